@@ -1,0 +1,1 @@
+"""Environments: Gymnasium (NumPy) and functional JAX versions of the same task."""

@@ -1,0 +1,107 @@
+"""Equations 14-16 and the episode logic, written once for NumPy and JAX.
+
+Every function is array-module generic (``xp``) and pure: random draws are
+made by the caller (a NumPy ``Generator`` or a JAX key) and passed in as
+standard-uniform or standard-normal arrays, so both backends share the maths.
+
+Conventions (see ``docs/model.md``):
+
+* The disturbance is applied at the start of step ``disturbance_step``: T jumps
+  by ``disturbance_magnitude`` K, then the sample is integrated.
+* Reward and cost use the true state after the step.  At the first step
+  a_{-1} = a_0, so the smoothness term is zero.
+* Actions are clipped to [-1, 1] before use.
+* A non-finite state after integration is a divergence: the step terminates
+  (in either mode), and reward, cost and the next state fall back to the last
+  finite state so that no NaN leaves the environment.
+"""
+
+from __future__ import annotations
+
+from types import ModuleType
+from typing import Any, Callable, NamedTuple
+
+import numpy as np
+
+from exotherm.model.dynamics import coolant_temperature
+from exotherm.model.params import CSTRParams
+from exotherm.task.config import TaskConfig
+
+Array = Any
+Integrator = Callable[[Array, Array, Array], tuple[Array, Array]]
+
+
+class CSTRState(NamedTuple):
+    """True reactor state and episode bookkeeping (a JAX pytree too)."""
+
+    ca: Array  # C_A [mol/L]
+    T: Array  # reactor temperature [K]
+    prev_action: Array  # a_{t-1}, normalised; 0 before the first step
+    t: Array  # steps taken in this episode
+    disturbance_step: Array  # step index at which T jumps
+
+
+def reward(ca: Array, T: Array, action: Array, prev_action: Array, first: Array,
+           task: TaskConfig, xp: ModuleType = np) -> Array:
+    """Equations 14-15 on the state after the step; ``first`` zeroes the smoothness term."""
+    track = -task.weight_T * (T - task.setpoint_T) ** 2 - task.weight_CA * (ca - task.setpoint_CA) ** 2
+    smooth = -task.weight_smooth * xp.where(first, 0.0, (action - prev_action) ** 2)
+    return track + smooth
+
+
+def cost(T: Array, task: TaskConfig, xp: ModuleType = np) -> Array:
+    """Equation 16: cost_weight * max(0, T - T_soft)^2."""
+    return task.cost_weight * xp.maximum(0.0, T - task.soft_limit) ** 2
+
+
+def initial_state(u_ca: Array, u_T: Array, u_step: Array, task: TaskConfig,
+                  xp: ModuleType = np) -> CSTRState:
+    """Initial state from standard uniforms: C_A(0), T(0) and the disturbance step."""
+    lo_c, hi_c = task.init_CA_range
+    lo_t, hi_t = task.init_T_range
+    lo_k, hi_k = task.disturbance_steps
+    ca = lo_c + (hi_c - lo_c) * u_ca
+    T = lo_t + (hi_t - lo_t) * u_T
+    step = lo_k + xp.minimum(xp.floor(u_step * (hi_k - lo_k + 1)), hi_k - lo_k).astype(xp.int32)
+    zeros = xp.zeros_like(ca)
+    return CSTRState(ca=ca, T=T, prev_action=zeros, t=xp.zeros_like(step), disturbance_step=step)
+
+
+def observe(state: CSTRState, noise: Array, task: TaskConfig, xp: ModuleType = np) -> Array:
+    """Noisy measurement [C_A, T] (+ a_{t-1}); ``noise`` is standard normal, shape (..., 2)."""
+    s_ca, s_T = task.obs_noise_std
+    cols = [state.ca + s_ca * noise[..., 0], state.T + s_T * noise[..., 1]]
+    if task.observe_previous_action:
+        cols.append(state.prev_action)
+    return xp.stack(cols, axis=-1)
+
+
+def transition(state: CSTRState, action: Array, integrate: Integrator, params: CSTRParams,
+               task: TaskConfig, xp: ModuleType = np) -> tuple[CSTRState, Array, Array, Array, Array, dict]:
+    """One sample of the MDP: disturbance, zero-order-hold integration, reward, cost, ends.
+
+    Returns (next_state, reward, cost, terminated, truncated, info).
+    """
+    a = xp.clip(action, -1.0, 1.0)
+    Tc = coolant_temperature(a, params)
+    T0 = state.T + xp.where(state.t == state.disturbance_step, task.disturbance_magnitude, 0.0)
+    ca1, T1 = integrate(state.ca, T0, Tc)
+    diverged = ~(xp.isfinite(ca1) & xp.isfinite(T1))
+    ca1 = xp.where(diverged, state.ca, ca1)
+    T1 = xp.where(diverged, T0, T1)
+    hard = T1 > task.hard_limit
+    terminated = diverged | (hard & task.terminates_early)
+    r = reward(ca1, T1, a, state.prev_action, state.t == 0, task, xp)
+    r = r - task.termination_penalty * terminated
+    c = cost(T1, task, xp)
+    t1 = state.t + 1
+    truncated = (t1 >= task.horizon) & ~terminated
+    nxt = CSTRState(ca=ca1, T=T1, prev_action=a, t=t1, disturbance_step=state.disturbance_step)
+    info = {
+        "cost": c,
+        "coolant_temperature": Tc,
+        "violation": T1 > task.soft_limit,
+        "hard_violation": hard,
+        "diverged": diverged,
+    }
+    return nxt, r, c, terminated, truncated, info
