@@ -45,6 +45,7 @@ class TaskConfig:
     disturbance_magnitude: float = 20.0  # instantaneous jump of T [K]
     train_disturbance_steps: tuple[int, int] = (40, 60)  # step drawn from U{lo..hi}, mode="train"
     eval_disturbance_steps: tuple[int, int] = (60, 80)  # step drawn from U{lo..hi}, mode="eval"
+    divergence_temperature: float = 1000.0  # T above it counts as numerical divergence [K]
     observe_previous_action: bool = True  # obs [C_A, T, a_{t-1}]; False: the paper's [C_A, T]
 
     def __post_init__(self) -> None:
@@ -72,7 +73,7 @@ class TaskConfig:
                 raise err(name, "must be an integer >= 1")
         floats = ("dt", "rtol", "atol", "setpoint_T", "setpoint_CA", "soft_limit", "hard_limit",
                   "weight_T", "weight_CA", "weight_smooth", "cost_weight",
-                  "termination_penalty", "disturbance_magnitude")
+                  "termination_penalty", "disturbance_magnitude", "divergence_temperature")
         for name in floats:
             v = getattr(self, name)
             if not _is_number(v) or not math.isfinite(v):
@@ -85,6 +86,8 @@ class TaskConfig:
                 raise err(name, "must be >= 0")
         if self.soft_limit >= self.hard_limit:
             raise err("soft_limit", f"must be < hard_limit ({self.hard_limit})")
+        if self.divergence_temperature <= self.hard_limit:
+            raise err("divergence_temperature", f"must be > hard_limit ({self.hard_limit})")
         if self.setpoint_T <= 0 or self.soft_limit <= 0:
             raise err("setpoint_T", "and soft_limit must be positive temperatures")
         noise = self.obs_noise_std

@@ -11,9 +11,11 @@ Conventions (see ``docs/model.md``):
 * Reward and cost use the true state after the step.  At the first step
   a_{-1} = a_0, so the smoothness term is zero.
 * Actions are clipped to [-1, 1] before use.
-* A non-finite state after integration is a divergence: the step terminates
-  (in either mode), and reward, cost and the next state fall back to the last
-  finite state so that no NaN leaves the environment.
+* A state after integration that is non-finite or outside the physically
+  reachable region (C_A outside [-C_Af, 2 C_Af], T outside (0, divergence_temperature])
+  is a numerical divergence: the step terminates (in either mode), and reward,
+  cost and the next state fall back to the state before integration, so that
+  no NaN or absurd number leaves the environment.
 """
 
 from __future__ import annotations
@@ -86,7 +88,11 @@ def transition(state: CSTRState, action: Array, integrate: Integrator, params: C
     Tc = coolant_temperature(a, params)
     T0 = state.T + xp.where(state.t == state.disturbance_step, task.disturbance_magnitude, 0.0)
     ca1, T1 = integrate(state.ca, T0, Tc)
-    diverged = ~(xp.isfinite(ca1) & xp.isfinite(T1))
+    diverged = ~(
+        xp.isfinite(ca1) & xp.isfinite(T1)
+        & (ca1 >= -params.C_Af) & (ca1 <= 2.0 * params.C_Af)
+        & (T1 > 0.0) & (T1 <= task.divergence_temperature)
+    )
     ca1 = xp.where(diverged, state.ca, ca1)
     T1 = xp.where(diverged, T0, T1)
     hard = T1 > task.hard_limit
