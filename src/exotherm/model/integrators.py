@@ -1,21 +1,32 @@
 """Integration of equation 11 over one sample, T_c held constant (zero-order hold).
 
 ``rk4_sample`` is the paper's fixed-step scheme (it may diverge once the reactor
-ignites).  The accurate default lives beside it; see ``docs/model.md`` for the
-measured error and cost of each.  Kernels are array-module generic (``xp``);
-the loops that drive adaptive steps are written per backend (NumPy here, JAX in
-``integrators_jax``) because control flow differs, the arithmetic does not.
+ignites).  The accurate default is :func:`adaptive_sample`: the L-stable,
+stiffly accurate Rosenbrock method RODAS4 (Hairer & Wanner) with its embedded
+third-order error estimate and step-size control; see ``docs/model.md``
+("Integration") for the method, the source of its coefficients and the measured
+error and cost of each option.
+
+Kernels are array-module generic (``xp``): :func:`rosenbrock_step` (one
+attempted step), :func:`control_step` (accept/reject and the next step size) and
+:func:`effective_tolerances`.  The loops that drive the adaptive steps are
+written per backend because control flow differs, the arithmetic does not:
+NumPy here, JAX (``lax.while_loop``) in :mod:`exotherm.model.integrators_jax`.
+This module never imports JAX (it must run on Python 3.10 with numpy 1.x).
 """
 
 from __future__ import annotations
 
 from types import ModuleType
-from typing import Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from exotherm.model.dynamics import rhs
+from exotherm.model.dynamics import jacobian, rhs
 from exotherm.model.params import CSTRParams
+
+if TYPE_CHECKING:  # pragma: no cover
+    from exotherm.task.config import TaskConfig
 
 Array = Any
 
@@ -39,3 +50,290 @@ def rk4_sample(
     for _ in range(substeps):
         ca, T = rk4_step(ca, T, Tc, h, p, xp)
     return ca, T
+
+
+# ---------------------------------------------------------------------------
+# Rosenbrock methods
+# ---------------------------------------------------------------------------
+
+
+class RosenbrockTableau(NamedTuple):
+    """A Rosenbrock method for an autonomous system in the increment form
+
+        (I / (h gamma) - J) K_i = f(y0 + sum_j a_ij K_j) + sum_j (c_ij / h) K_j
+        y1 = y0 + sum_i m_i K_i,      error estimate  sum_i e_i K_i
+
+    (J = df/dy at y0; the K_i are increments in state units).  ``a`` and ``c``
+    hold the strictly lower-triangular rows; ``new_f[i]`` is False where stage
+    i reuses the function value of stage i-1 (its a-row equals the previous one).
+    """
+
+    name: str
+    gamma: float
+    a: tuple[tuple[float, ...], ...]
+    c: tuple[tuple[float, ...], ...]
+    m: tuple[float, ...]
+    e: tuple[float, ...]
+    new_f: tuple[bool, ...]
+    order: int  # order of the propagated solution
+    err_order: int  # the error estimate is O(h^err_order): controller exponent 1/err_order
+
+    @property
+    def nfev(self) -> int:
+        """Right-hand-side evaluations per attempted step (plus one Jacobian)."""
+        return sum(self.new_f)
+
+
+# RODAS4: Hairer & Wanner, "Solving Ordinary Differential Equations II", 2nd ed.
+# (Springer 1996), Section VI.4 / the code RODAS (method 1), here in the
+# increment form with the transformed coefficients as published there and in
+# Sandu et al. (1997), "Benchmarking stiff ODE solvers for atmospheric
+# chemistry problems II: Rosenbrock solvers", Atmos. Environ. 31(20).
+# Order 4, embedded order 3, L-stable and stiffly accurate (y1 = Y_6 + K_6, so
+# the error estimate is K_6).  Verified by tests/test_integrators.py
+# (convergence order 4 of y1, 3 of the embedded solution).
+RODAS4 = RosenbrockTableau(
+    name="RODAS4",
+    gamma=0.25,
+    a=(
+        (),
+        (1.544,),
+        (0.9466785280815826, 0.2557011698983284),
+        (3.314825187068521, 2.896124015972201, 0.9986419139977817),
+        (1.221224509226641, 6.019134481288629, 12.53708332932087, -0.687886036105895),
+        (1.221224509226641, 6.019134481288629, 12.53708332932087, -0.687886036105895, 1.0),
+    ),
+    c=(
+        (),
+        (-5.6688,),
+        (-2.430093356833875, -0.2063599157091915),
+        (-0.1073529058151375, -9.594562251023355, -20.47028614809616),
+        (7.496443313967647, -10.24680431464352, -33.99990352819905, 11.70890893206160),
+        (8.083246795921522, -7.981132988064893, -31.52159432874371, 16.31930543123136, -6.058818238834054),
+    ),
+    m=(1.221224509226641, 6.019134481288629, 12.53708332932087, -0.687886036105895, 1.0, 1.0),
+    e=(0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+    new_f=(True, True, True, True, True, True),
+    order=4,
+    err_order=4,
+)
+
+# RODAS3: Sandu et al. (1997), same paper; order 3, embedded order 2, L-stable,
+# stiffly accurate; three function evaluations per step (stage 2 reuses f(y0)).
+# Kept as a cheaper alternative for comparison (see benchmarks/integrator_accuracy.py).
+RODAS3 = RosenbrockTableau(
+    name="RODAS3",
+    gamma=0.5,
+    a=((), (0.0,), (2.0, 0.0), (2.0, 0.0, 1.0)),
+    c=((), (4.0,), (1.0, -1.0), (1.0, -1.0, -8.0 / 3.0)),
+    m=(2.0, 0.0, 1.0, 1.0),
+    e=(0.0, 0.0, 0.0, 1.0),
+    new_f=(True, False, True, True),
+    order=3,
+    err_order=3,
+)
+
+DEFAULT_TABLEAU = RODAS4
+
+# Step-size controller (Hairer & Wanner's standard choices).
+SAFETY = 0.9  # safety factor on the optimal step
+FAC_MIN = 0.2  # most the step may shrink after one attempt
+FAC_MAX = 6.0  # most the step may grow after an accepted step
+# The stage matrix I/(h gamma) - J must stay safely non-singular: a step with
+# h*gamma*lambda_max(J) >= STIFF_GROWTH_LIMIT (an exploding mode, lambda > 0) is
+# rejected outright; error control would reject it anyway, this keeps a
+# near-singular solve from ever being accepted by chance.
+STIFF_GROWTH_LIMIT = 0.5
+# Tolerances below the resolution of the working precision cannot be met: the
+# effective rtol is at least EPS_FACTOR * eps(dtype), atol at least
+# EPS_FACTOR * eps * C_Af (float64: no effect at the defaults; float32: 4.8e-7).
+EPS_FACTOR = 4.0
+# Smallest step, as a fraction of dt (or of the dtype's resolution of dt, if
+# larger).  A step this small is accepted whatever its error estimate, so that
+# every sample terminates; the result is then still finite-checked by the caller.
+H_MIN_FRACTION = 1e-5
+# Attempted steps per sample before a reactor is declared failed: its state is
+# returned as NaN (never a silently wrong number), which the environment reports
+# as a divergence.  Never reached in the measured trajectory set (max ~25).
+MAX_ATTEMPTS = 400
+
+
+def rosenbrock_step(
+    ca: Array,
+    T: Array,
+    Tc: Array,
+    h: Array,
+    p: CSTRParams,
+    rtol: Array,
+    atol: Array,
+    xp: ModuleType = np,
+    tableau: RosenbrockTableau = DEFAULT_TABLEAU,
+) -> tuple[Array, Array, Array]:
+    """One attempted Rosenbrock step of length h [min] from (C_A, T), T_c held.
+
+    Returns the proposed (C_A, T) and the scaled RMS error norm of the embedded
+    estimate, ``sqrt(mean((e_i / (atol + rtol * max(|y0_i|, |y1_i|)))^2))``
+    (accept if <= 1).  The norm is +inf where the step is unusable (a non-finite
+    proposal, or a stage matrix near singularity).  The 2x2 stage systems are
+    solved in closed form (Cramer's rule) with the analytic Jacobian.
+    Cost: ``tableau.nfev`` right-hand sides and one Jacobian.
+    """
+    j11, j12, j21, j22 = jacobian(ca, T, p, xp)
+    g = 1.0 / (h * tableau.gamma)
+    m11 = g - j11
+    m22 = g - j22
+    inv_det = 1.0 / (m11 * m22 - j12 * j21)
+    inv_h = 1.0 / h
+    kc: list[Array] = []
+    kt: list[Array] = []
+    fc = ft = None
+    for i in range(len(tableau.m)):
+        if tableau.new_f[i]:
+            yc, yt = ca, T
+            for j, aij in enumerate(tableau.a[i]):
+                if aij != 0.0:
+                    yc = yc + aij * kc[j]
+                    yt = yt + aij * kt[j]
+            fc, ft = rhs(yc, yt, Tc, p, xp)
+        rc, rt = fc, ft
+        for j, cij in enumerate(tableau.c[i]):
+            if cij != 0.0:
+                rc = rc + (cij * inv_h) * kc[j]
+                rt = rt + (cij * inv_h) * kt[j]
+        kc.append((m22 * rc + j12 * rt) * inv_det)
+        kt.append((j21 * rc + m11 * rt) * inv_det)
+    ca1, T1 = ca, T
+    ec = et = 0.0
+    for i in range(len(tableau.m)):
+        if tableau.m[i] != 0.0:
+            ca1 = ca1 + tableau.m[i] * kc[i]
+            T1 = T1 + tableau.m[i] * kt[i]
+        if tableau.e[i] != 0.0:
+            ec = ec + tableau.e[i] * kc[i]
+            et = et + tableau.e[i] * kt[i]
+    sc = atol + rtol * xp.maximum(xp.abs(ca), xp.abs(ca1))
+    st = atol + rtol * xp.maximum(xp.abs(T), xp.abs(T1))
+    err = xp.sqrt(0.5 * ((ec / sc) ** 2 + (et / st) ** 2))
+    # Largest real part of the eigenvalues of J (2x2, closed form).
+    half_tr = 0.5 * (j11 + j22)
+    disc = half_tr * half_tr - (j11 * j22 - j12 * j21)
+    lam_max = half_tr + xp.sqrt(xp.maximum(disc, 0.0))
+    usable = (h * tableau.gamma * lam_max < STIFF_GROWTH_LIMIT) & xp.isfinite(err)
+    err = xp.where(usable, err, xp.inf)
+    return ca1, T1, err
+
+
+def effective_tolerances(rtol: float, atol: float, dt: float, p: CSTRParams, dtype: Any) -> tuple[float, float, float]:
+    """(rtol, atol, h_min) actually used in the working precision ``dtype``.
+
+    rtol and atol are raised to EPS_FACTOR times the dtype's resolution (so that
+    float32 never chases an error below its rounding noise), and h_min is
+    H_MIN_FRACTION * dt but at least 64 eps * dt (so that t + h != t).
+    """
+    eps = float(np.finfo(dtype).eps)
+    rtol_e = max(float(rtol), EPS_FACTOR * eps)
+    atol_e = max(float(atol), EPS_FACTOR * eps * p.C_Af)
+    h_min = max(H_MIN_FRACTION, 64.0 * eps) * dt
+    return rtol_e, atol_e, h_min
+
+
+def control_step(
+    err: Array,
+    hs: Array,
+    t: Array,
+    last: Array,
+    dt: float,
+    h_min: float,
+    xp: ModuleType = np,
+    tableau: RosenbrockTableau = DEFAULT_TABLEAU,
+) -> tuple[Array, Array, Array]:
+    """Accept/reject an attempted step of length ``hs`` and propose the next one.
+
+    ``last`` marks attempts that end exactly at dt.  Returns (accepted, t_new,
+    h_new).  The new step is hs * clip(SAFETY * err^(-1/err_order), FAC_MIN,
+    FAC_MAX), never growing after a rejection; a step of h_min or less is
+    accepted whatever its error (termination guarantee).
+    """
+    accepted = (err <= 1.0) | (hs <= h_min)
+    safe_err = xp.maximum(err, 1e-10)  # err = 0 -> maximal growth; err = inf -> FAC_MIN
+    fac = xp.clip(SAFETY * safe_err ** (-1.0 / tableau.err_order), FAC_MIN, FAC_MAX)
+    fac = xp.where(accepted, fac, xp.minimum(fac, 1.0))
+    h_new = xp.maximum(hs * fac, h_min)
+    t_new = xp.where(accepted, xp.where(last, dt, t + hs), t)
+    return accepted, t_new, h_new
+
+
+def adaptive_sample(
+    ca: Array,
+    T: Array,
+    Tc: Array,
+    dt: float,
+    p: CSTRParams,
+    rtol: float,
+    atol: float,
+    *,
+    tableau: RosenbrockTableau = DEFAULT_TABLEAU,
+    max_attempts: int = MAX_ATTEMPTS,
+) -> tuple[Array, Array, Array]:
+    """Integrate one sample of dt [min] with error-controlled RODAS4 steps (NumPy).
+
+    Works on scalars and on arrays of many reactors (broadcast together); each
+    reactor has its own step size, starting from h = dt, and finished reactors
+    drop out of the loop.  Pure: no state is kept between calls.
+
+    Returns (C_A, T, nfev): nfev is the number of right-hand-side evaluations
+    per reactor (one Jacobian evaluation comes with every ``tableau.nfev`` of
+    them).  A reactor that does not reach dt within ``max_attempts`` attempted
+    steps comes back as NaN.
+    """
+    ca_a, T_a, Tc_a = np.broadcast_arrays(np.asarray(ca), np.asarray(T), np.asarray(Tc))
+    dtype = np.result_type(ca_a, T_a, Tc_a)
+    if not np.issubdtype(dtype, np.floating):
+        dtype = np.dtype(np.float64)
+    shape = ca_a.shape
+    y_c = ca_a.astype(dtype).ravel()  # copies
+    y_t = T_a.astype(dtype).ravel()
+    tc = Tc_a.astype(dtype).ravel()
+    n = y_c.size
+    rtol_e, atol_e, h_min = effective_tolerances(rtol, atol, dt, p, dtype)
+    rtol_e, atol_e = dtype.type(rtol_e), dtype.type(atol_e)
+    t = np.zeros(n, dtype)
+    h = np.full(n, dt, dtype)
+    nfev = np.zeros(n, np.int64)
+    idx = np.arange(n)
+    for _ in range(max_attempts):
+        if idx.size == 0:
+            break
+        t_i = t[idx]
+        rem = dtype.type(dt) - t_i
+        last = h[idx] >= rem
+        hs = np.where(last, rem, h[idx])
+        c1, T1, err = rosenbrock_step(y_c[idx], y_t[idx], tc[idx], hs, p, rtol_e, atol_e, np, tableau)
+        nfev[idx] += tableau.nfev
+        acc, t_new, h_new = control_step(err, hs, t_i, last, dt, h_min, np, tableau)
+        y_c[idx] = np.where(acc, c1, y_c[idx])
+        y_t[idx] = np.where(acc, T1, y_t[idx])
+        t[idx] = t_new
+        h[idx] = h_new
+        idx = idx[~(acc & last)]
+    if idx.size:
+        y_c[idx] = np.nan
+        y_t[idx] = np.nan
+    out_c, out_t, out_n = y_c.reshape(shape), y_t.reshape(shape), nfev.reshape(shape)
+    if not shape:
+        return out_c[()], out_t[()], int(out_n)
+    return out_c, out_t, out_n
+
+
+def integrate_sample(ca: Array, T: Array, Tc: Array, p: CSTRParams, task: TaskConfig) -> tuple[Array, Array]:
+    """One sample of task.dt with the integrator the task selects (NumPy).
+
+    ``"adaptive"``: :func:`adaptive_sample` with task.rtol/atol;
+    ``"paper"``: :func:`rk4_sample` with task.rk4_substeps (may diverge).
+    """
+    if task.integrator == "adaptive":
+        ca1, T1, _ = adaptive_sample(ca, T, Tc, task.dt, p, task.rtol, task.atol)
+        return ca1, T1
+    if task.integrator == "paper":
+        return rk4_sample(ca, T, Tc, task.dt, p, task.rk4_substeps)
+    raise ValueError(f"unknown integrator {task.integrator!r}")

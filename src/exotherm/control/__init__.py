@@ -1,0 +1,5 @@
+"""Classical controllers: baselines for the learned policies."""
+
+from exotherm.control.pid import PIController
+
+__all__ = ["PIController"]

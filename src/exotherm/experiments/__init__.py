@@ -1,0 +1,1 @@
+"""Experiments: simulation, training, evaluation and sweeps over the environments."""
