@@ -67,7 +67,7 @@ def test_same_seed_same_episode_bit_for_bit():
         return out
 
     a, b, c = run(7), run(7), run(8)
-    assert len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b))
+    assert len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
     assert not np.array_equal(a[0], c[0])
 
 
@@ -139,10 +139,10 @@ def test_safety_gymnasium_wrapper_six_tuple():
 def test_vector_env_matches_single_env_on_pinned_scenarios():
     n = 4
     x0 = np.array([[0.6, 345.0], [0.8, 355.0], [1.0, 365.0], [0.7, 350.0]])
-    venv = CSTRVectorEnv(n, obs_noise_std=(0.0, 0.0))
+    venv = CSTRVectorEnv(n, mode="eval", obs_noise_std=(0.0, 0.0))
     obs, _ = venv.reset(seed=0, options={"initial_state": x0, "disturbance_step": 5})
     actions = np.linspace(-0.8, 0.2, n)[:, None]
-    singles = [UnstableCSTREnv(obs_noise_std=(0.0, 0.0)) for _ in range(n)]
+    singles = [UnstableCSTREnv(mode="eval", obs_noise_std=(0.0, 0.0)) for _ in range(n)]
     for i, e in enumerate(singles):
         e.reset(seed=0, options={"initial_state": tuple(x0[i]), "disturbance_step": 5})
     for _ in range(8):
@@ -155,7 +155,7 @@ def test_vector_env_matches_single_env_on_pinned_scenarios():
 
 
 def test_vector_env_next_step_autoreset():
-    venv = CSTRVectorEnv(3, horizon=5)
+    venv = CSTRVectorEnv(3, horizon=5, mode="eval")
     venv.reset(seed=1)
     for _ in range(5):
         obs, r, term, trunc, info = venv.step(np.zeros((3, 1)))

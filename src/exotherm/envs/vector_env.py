@@ -85,7 +85,7 @@ class CSTRVectorEnv(VectorEnv):
         reset = self._needs_reset
         if reset.any():
             fresh = self._fresh(self.num_envs)
-            nxt = core.CSTRState(*(np.where(reset, f, x) for f, x in zip(fresh, nxt)))
+            nxt = core.CSTRState(*(np.where(reset, f, x) for f, x in zip(fresh, nxt, strict=True)))
             r = np.where(reset, 0.0, r)
             c = np.where(reset, 0.0, c)
             terminated = terminated & ~reset

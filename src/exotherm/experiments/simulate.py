@@ -156,7 +156,7 @@ def _plot_episode(res: EpisodeResult, task, out: Path, title: str) -> Path:
     ax.set_ylabel("$T_c$ [K]")
     ax.set_xlabel("time [min]")
     for a in axes:
-        a.axvline(t_dist, color="purple", ls="-.", lw=1, label="+%g K disturbance" % task.disturbance_magnitude)
+        a.axvline(t_dist, color="purple", ls="-.", lw=1, label=f"+{task.disturbance_magnitude:g} K disturbance")
         a.legend(loc="best", fontsize=8)
         a.grid(alpha=0.3)
     axes[0].set_title(f"{title}: return {res.episode_return:.1f}, cost {res.episode_cost:.1f}, "

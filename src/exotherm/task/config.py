@@ -127,7 +127,7 @@ class TaskConfig:
     def obs_dim(self) -> int:
         return 3 if self.observe_previous_action else 2
 
-    def replace(self, **changes: Any) -> "TaskConfig":
+    def replace(self, **changes: Any) -> TaskConfig:
         """A copy with some fields changed (validated again)."""
         unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
         if unknown:
