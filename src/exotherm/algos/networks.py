@@ -61,7 +61,7 @@ def init_mlp(key: Array, sizes: list[int] | tuple[int, ...], mode: str = "kaimin
     """An MLP with layer sizes ``sizes`` (input first, output last)."""
     layers = []
     keys = jax.random.split(key, len(sizes) - 1)
-    for k, fan_in, fan_out in zip(keys, sizes[:-1], sizes[1:]):
+    for k, fan_in, fan_out in zip(keys, sizes[:-1], sizes[1:], strict=True):
         kw, kb = jax.random.split(k)
         bound = 1.0 / math.sqrt(fan_in)
         layers.append({
