@@ -1,0 +1,154 @@
+"""The training engine: one epoch = rollout + GAE + ``buffer.get()`` + update, one jitted function.
+
+    eng = Engine(cfg)                     # cfg: exotherm.algos.config.Config (static)
+    carry = eng.init(seeds)               # stacked over seeds (leading axis)
+    carry, metrics = eng.epoch(carry)     # jit(vmap(one epoch)); metrics: dict of (n_seeds,)
+
+The carry holds everything a checkpoint needs: the algorithm state (networks,
+optimisers, Lagrange/PID state), the three normalisers, the episode-statistic windows,
+the RNG key and the epoch counter.  Seeds are the vmapped leading axis.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from exotherm.algos import common, registry
+from exotherm.algos import networks as nets
+from exotherm.algos.gae import gae
+from exotherm.algos.normalize import norm_init
+from exotherm.algos.rollout import EpWindow, Norms, rollout, window_init, window_means
+
+Array = Any
+
+
+class TrainCarry(NamedTuple):
+    algo: common.AlgoState
+    norms: Norms
+    window: EpWindow
+    key: Array
+    epoch: Array  # () int32: epochs completed
+
+
+# progress.csv columns in OmniSafe's order (PolicyGradient._init_log); time columns are
+# filled in by the trainer; algorithm-specific keys follow.
+BASE_COLUMNS = (
+    "Metrics/EpRet", "Metrics/EpCost", "Metrics/EpLen", "Train/Epoch", "Train/Entropy", "Train/KL",
+    "Train/StopIter", "Train/PolicyRatio", "Train/PolicyRatio/Min", "Train/PolicyRatio/Max",
+    "Train/PolicyRatio/Std", "Train/LR", "Train/PolicyStd", "TotalEnvSteps", "Loss/Loss_pi",
+    "Loss/Loss_pi/Delta", "Value/Adv", "Loss/Loss_reward_critic", "Loss/Loss_reward_critic/Delta",
+    "Value/reward", "Loss/Loss_cost_critic", "Loss/Loss_cost_critic/Delta", "Value/cost",
+)
+TIME_COLUMNS = ("Time/Total", "Time/Epoch", "Time/FPS")
+
+
+def standardize(adv_r: Array, adv_c: Array, cfg: Any) -> tuple[Array, Array]:
+    """OmniSafe ``VectorOnPolicyBuffer.get``: (A_r - mean) / (std + 1e-8), A_c - mean."""
+    a = cfg.algo_cfgs
+    if a.standardized_rew_adv:
+        m = jnp.mean(adv_r)
+        adv_r = (adv_r - m) / (jnp.sqrt(jnp.mean((adv_r - m) ** 2)) + 1e-8)
+    if a.standardized_cost_adv:
+        adv_c = adv_c - jnp.mean(adv_c)
+    return adv_r, adv_c
+
+
+class Engine:
+    """Jitted, seed-vmapped epochs of one algorithm under one (static) config."""
+
+    def __init__(self, cfg: Any, env: Any = None, env_params: Any = None):
+        from exotherm.envs.jax_env import CSTRJaxEnv, EnvParams
+
+        self.cfg = cfg
+        self.algo = registry.get(cfg.algo)
+        self.env = env if env is not None else CSTRJaxEnv()
+        if env_params is None:
+            env_params = EnvParams(model=cfg.env_cfgs.model, task=cfg.env_cfgs.task)
+        self.env_params = env_params
+        self.obs_dim = int(env_params.task.obs_dim)
+        self.act_dim = 1
+        self.window_len = int(cfg.logger_cfgs.window_lens)
+        self.epochs = common.num_epochs(cfg)
+        self._epoch = jax.jit(jax.vmap(self._epoch_one), donate_argnums=0)
+        self._init = jax.jit(jax.vmap(self._init_one))
+
+    # ------------------------------------------------------------------ one seed
+    def _init_one(self, key: Array) -> TrainCarry:
+        k_init, k_run = jax.random.split(key)
+        algo_state = self.algo.init(k_init, self.cfg, self.obs_dim, self.act_dim)
+        norms = Norms(norm_init((self.obs_dim,)), norm_init(()), norm_init(()))
+        return TrainCarry(algo_state, norms, window_init(self.window_len), k_run, jnp.zeros((), jnp.int32))
+
+    def _epoch_one(self, carry: TrainCarry) -> tuple[TrainCarry, dict]:
+        cfg, a = self.cfg, self.cfg.algo_cfgs
+        key, k_roll, k_upd = jax.random.split(carry.key, 3)
+        params = carry.algo.params
+        traj, norms, window = rollout(k_roll, params.actor, carry.norms, carry.window, cfg, self.env,
+                                      self.env_params)
+        act_fn = cfg.model_cfgs.critic.activation
+        v_r = nets.value(params.reward_critic, traj.obs, act_fn)
+        v_c = nets.value(params.cost_critic, traj.obs, act_fn)
+        # bootstrap: 0 on termination, V(final obs) on truncation, V(next obs) at the epoch end
+        boot_obs = jnp.where(traj.truncated[:, None], traj.final_obs, traj.next_obs)
+        zero = jnp.zeros_like(v_r)
+        boot_r = jnp.where(traj.terminated, zero, nets.value(params.reward_critic, boot_obs, act_fn))
+        boot_c = jnp.where(traj.terminated, zero, nets.value(params.cost_critic, boot_obs, act_fn))
+        last = jnp.arange(a.steps_per_epoch) == a.steps_per_epoch - 1
+        path_end = traj.terminated | traj.truncated | last
+        # OmniSafe's buffer uses algo_cfgs.gamma for the cost too (cost_gamma is not read)
+        rewards = traj.reward - a.penalty_coef * traj.cost
+        adv_r, tv_r, ret = gae(rewards, v_r, boot_r, path_end, a.gamma, a.lam)
+        adv_c, tv_c, _ = gae(traj.cost, v_c, boot_c, path_end, a.gamma, a.lam_c)
+        adv_r, adv_c = standardize(adv_r, adv_c, cfg)
+        ep_ret, ep_cost, ep_len = window_means(window)
+        batch = common.Batch(traj.obs, traj.act, traj.logp, adv_r, adv_c, tv_r, tv_c, ret,
+                             ep_ret, ep_cost, ep_len, carry.epoch)
+        algo_state, m = self.algo.update(k_upd, carry.algo, batch, cfg)
+        metrics = {
+            "Metrics/EpRet": ep_ret,
+            "Metrics/EpCost": ep_cost,
+            "Metrics/EpLen": ep_len,
+            "Train/Epoch": carry.epoch.astype(jnp.float32),
+            "Train/LR": common.logged_lr(cfg, carry.epoch),
+            "Train/PolicyStd": jnp.mean(jnp.exp(algo_state.params.actor["log_std"])),
+            "TotalEnvSteps": ((carry.epoch + 1) * a.steps_per_epoch).astype(jnp.float32),
+            "Value/reward": jnp.mean(v_r),
+        }
+        if a.use_cost:
+            metrics["Value/cost"] = jnp.mean(v_c)
+        metrics.update(m)
+        metrics["Metrics/EpisodesFinished"] = (window.count - carry.window.count).astype(jnp.float32)
+        new = TrainCarry(algo_state, norms, window, key, carry.epoch + 1)
+        return new, {k: jnp.asarray(v, jnp.float32) for k, v in metrics.items()}
+
+    # ------------------------------------------------------------------ all seeds
+    def init(self, seeds: list[int] | tuple[int, ...]) -> TrainCarry:
+        keys = jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
+        return self._init(keys)
+
+    def epoch(self, carry: TrainCarry) -> tuple[TrainCarry, dict]:
+        """One epoch of every seed (the carry is donated: do not reuse the argument)."""
+        return self._epoch(carry)
+
+    def columns(self, metric_keys: list[str]) -> list[str]:
+        """progress.csv header: OmniSafe's order, time columns, then the algorithm's own keys.
+
+        (A jitted function returns its dict sorted by key, so the order is rebuilt here:
+        ``key, key/Min, key/Max, key/Std`` as OmniSafe's ``min_and_max``, ``key/Delta`` after
+        every ``Loss/*`` key.)
+        """
+        have = set(metric_keys) | {f"{k}/Delta" for k in metric_keys if k.startswith("Loss/")}
+        cols = [c for c in BASE_COLUMNS if c in have]
+        cols += list(TIME_COLUMNS)
+        suffixes = ("/Min", "/Max", "/Std", "/Delta")
+        bases = [k for k in metric_keys if not k.endswith(suffixes) and k not in cols]
+        bases.sort(key=lambda k: (k == "Metrics/EpisodesFinished", k))
+        for k in bases:
+            for c in (k, *(k + s for s in suffixes)):
+                if c in have and c not in cols:
+                    cols.append(c)
+        cols += [k for k in sorted(have) if k not in cols]
+        return cols

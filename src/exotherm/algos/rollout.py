@@ -1,0 +1,137 @@
+"""One epoch's rollout over the JAX environment, as OmniSafe's ``OnPolicyAdapter.rollout``.
+
+OmniSafe 0.5.0 semantics reproduced (``omnisafe/adapter/onpolicy_adapter.py``,
+``omnisafe/envs/wrapper.py``), for one environment per seed:
+
+* every epoch starts with ``env.reset()``: the episode cut off at the end of the previous
+  epoch is abandoned (not logged), and the episode counters restart at 0;
+* the wrappers normalise (push, then normalise, clip 5) the reset observation, every
+  next observation, the final observation of an ended episode (pushed before the reset
+  observation of the next one), every reward and every cost; the agent and the critics
+  only see normalised values; EpRet/EpCost/EpLen accumulate the *raw* reward and cost;
+* the action is a sample of the Gaussian policy, unclipped in the buffer (the environment
+  clips it), with its log-probability;
+* a path ends at termination (bootstrap 0), at truncation (bootstrap V(normalised final
+  observation)) and at the epoch end (bootstrap V(normalised next observation));
+* a finished episode (terminated or truncated) pushes (EpRet, EpCost, EpLen) into the
+  windows of the last ``window_lens`` episodes, which persist across epochs.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from exotherm.algos import networks as nets
+from exotherm.algos.normalize import NormState, norm_push_apply
+
+Array = Any
+
+
+class EpWindow(NamedTuple):
+    """Ring buffers of the last W finished episodes (OmniSafe's logger deques)."""
+
+    ret: Array  # (W,)
+    cost: Array  # (W,)
+    length: Array  # (W,)
+    count: Array  # () int32 episodes pushed so far
+
+
+class Norms(NamedTuple):
+    obs: NormState
+    reward: NormState
+    cost: NormState
+
+
+class Trajectory(NamedTuple):
+    obs: Array  # (S, obs_dim) normalised obs seen by the agent
+    act: Array  # (S, act_dim)
+    logp: Array  # (S,)
+    reward: Array  # (S,) normalised if reward_normalize
+    cost: Array  # (S,) normalised if cost_normalize
+    terminated: Array  # (S,) bool
+    truncated: Array  # (S,) bool
+    final_obs: Array  # (S, obs_dim) normalised observation reached (meaningful where done)
+    next_obs: Array  # (S, obs_dim) normalised next observation (after auto-reset)
+    raw_reward: Array  # (S,)
+    raw_cost: Array  # (S,)
+
+
+def window_init(size: int) -> EpWindow:
+    z = jnp.zeros((size,), jnp.float32)
+    return EpWindow(z, z, z, jnp.zeros((), jnp.int32))
+
+
+def window_push(w: EpWindow, done: Array, ret: Array, cost: Array, length: Array) -> EpWindow:
+    size = w.ret.shape[0]
+    i = w.count % size
+
+    def put(buf, v):
+        return buf.at[i].set(jnp.where(done, v, buf[i]))
+
+    return EpWindow(put(w.ret, ret), put(w.cost, cost), put(w.length, length),
+                    w.count + done.astype(jnp.int32))
+
+
+def window_means(w: EpWindow) -> tuple[Array, Array, Array]:
+    """Mean EpRet, EpCost, EpLen over the window (NaN while empty)."""
+    size = w.ret.shape[0]
+    n = jnp.minimum(w.count, size)
+    valid = (jnp.arange(size) < n).astype(jnp.float32)
+    denom = jnp.where(n > 0, n.astype(jnp.float32), jnp.nan)
+    return tuple(jnp.sum(b * valid) / denom for b in (w.ret, w.cost, w.length))
+
+
+def _maybe_norm(flag: bool, state: NormState, x: Array) -> tuple[NormState, Array]:
+    return norm_push_apply(state, x) if flag else (state, x)
+
+
+def _select(pred: Array, a: Any, b: Any) -> Any:
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(pred, x, y), a, b)
+
+
+def rollout(key: Array, actor: dict, norms: Norms, window: EpWindow, cfg: Any, env: Any,
+            env_params: Any) -> tuple[Trajectory, Norms, EpWindow]:
+    """``steps_per_epoch`` steps of one seed with ``lax.scan``."""
+    a = cfg.algo_cfgs
+    act_dim = actor["log_std"].shape[0]
+    activation = cfg.model_cfgs.actor.activation
+    k_reset, k_steps = jax.random.split(key)
+    raw0, env_state = env.reset(k_reset, env_params)
+    obs_norm, obs0 = _maybe_norm(a.obs_normalize, norms.obs, raw0)
+    zero = jnp.zeros((), jnp.float32)
+
+    def step(carry, k):
+        env_state, obs, obs_norm, rew_norm, cost_norm, ep_ret, ep_cost, ep_len, window = carry
+        k_act, k_env = jax.random.split(k)
+        mean, std = nets.actor_dist(actor, obs, activation)
+        act = mean + std * jax.random.normal(k_act, (act_dim,), jnp.float32)
+        logp = nets.gaussian_log_prob(mean, std, act)
+        raw_next, env_state, r, c, term, trunc, info = env.step(k_env, env_state, act, env_params)
+        r = jnp.asarray(r, jnp.float32)
+        c = jnp.asarray(c, jnp.float32)
+        done = term | trunc
+        if a.obs_normalize:
+            pushed, final = norm_push_apply(obs_norm, info["final_obs"])
+            obs_norm = _select(done, pushed, obs_norm)
+            obs_norm, next_obs = norm_push_apply(obs_norm, raw_next)
+        else:
+            final, next_obs = info["final_obs"], raw_next
+        rew_norm, r_n = _maybe_norm(a.reward_normalize, rew_norm, r)
+        cost_norm, c_n = _maybe_norm(a.cost_normalize, cost_norm, c)
+        ep_ret, ep_cost, ep_len = ep_ret + r, ep_cost + c, ep_len + 1.0
+        window = window_push(window, done, ep_ret, ep_cost, ep_len)
+        ep_ret, ep_cost, ep_len = (jnp.where(done, zero, x) for x in (ep_ret, ep_cost, ep_len))
+        out = Trajectory(obs, act, logp, r_n, c_n, term, trunc, final.astype(jnp.float32),
+                         next_obs.astype(jnp.float32), r, c)
+        carry = (env_state, next_obs.astype(jnp.float32), obs_norm, rew_norm, cost_norm,
+                 ep_ret, ep_cost, ep_len, window)
+        return carry, out
+
+    init = (env_state, obs0.astype(jnp.float32), obs_norm, norms.reward, norms.cost, zero, zero, zero, window)
+    keys = jax.random.split(k_steps, a.steps_per_epoch)
+    carry, traj = jax.lax.scan(step, init, keys)
+    _, _, obs_norm, rew_norm, cost_norm, _, _, _, window = carry
+    return traj, Norms(obs_norm, rew_norm, cost_norm), window

@@ -1,0 +1,129 @@
+"""Run folders: one per algorithm x seed, every file written atomically.
+
+Layout of ``<out>/<algo>/seed-<seed>/``::
+
+    config.yaml      the resolved config of this run (its own ``seed``)
+    meta.json        algorithm, seed, the job's seeds, package versions, git revision, command
+    progress.csv     one row per finished epoch, OmniSafe's column names
+    checkpoints/     epoch-<N>.npz: the full training state after N epochs (last two kept)
+    policy.npz       actor + observation normaliser of the latest checkpoint (load_policy)
+    done.json        written last: the run is finished and is not trained again
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+PACKAGES = ("exotherm", "jax", "jaxlib", "optax", "numpy", "gymnasium", "scipy", "pyyaml", "tqdm")
+
+
+def run_path(out: str | os.PathLike, algo: str, seed: int) -> Path:
+    return Path(out) / algo / f"seed-{int(seed)}"
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to a temporary file next to ``path``, fsync, then ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:
+    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
+
+
+def package_versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def git_revision() -> dict[str, Any]:
+    """The source tree's commit and whether it had uncommitted changes (None outside git)."""
+    here = Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True,
+                             timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+        return {"commit": rev, "dirty": bool(dirty)}
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+
+
+def meta(algo: str, seed: int, seeds: list[int], extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    return {
+        "algo": algo,
+        "seed": int(seed),
+        "job_seeds": [int(s) for s in seeds],
+        "versions": package_versions(),
+        "git": git_revision(),
+        "platform": platform.platform(),
+        "command": sys.argv,
+        **(extra or {}),
+    }
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        if v.is_integer() and abs(v) < 2**53:
+            return repr(v)
+        return repr(v)
+    return str(v)
+
+
+def write_progress(path: str | os.PathLike, columns: list[str], rows: list[dict[str, Any]]) -> None:
+    """progress.csv, rewritten atomically (floats as repr, so they read back exactly)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(columns)
+    for row in rows:
+        w.writerow([_fmt(row.get(c, "")) for c in columns])
+    atomic_write_text(path, buf.getvalue())
+
+
+def read_progress(path: str | os.PathLike) -> tuple[list[str], list[dict[str, Any]]]:
+    """Columns and rows of a progress.csv (values as float; '' kept as None)."""
+    path = Path(path)
+    if not path.exists():
+        return [], []
+    with open(path, newline="", encoding="utf-8") as f:
+        r = csv.reader(f)
+        try:
+            cols = next(r)
+        except StopIteration:
+            return [], []
+        rows = []
+        for line in r:
+            rows.append({c: (float(v) if v != "" else None) for c, v in zip(cols, line, strict=False)})
+    return cols, rows

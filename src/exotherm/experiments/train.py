@@ -1,0 +1,292 @@
+"""Training jobs: one algorithm, many seeds (vmapped), run folders, checkpoints and resume.
+
+    from exotherm.experiments.train import train
+    runs = train("PPOLag", seeds=[0, 1, 2], out="runs", total_steps=6e6,
+                 overrides={"algo_cfgs.clip": "0.2"})
+
+* Everything is validated before anything is written (algorithm, seeds, overrides, steps).
+* Each seed has its run folder ``<out>/<algo>/seed-<s>`` (see :mod:`run_dir`).  A seed
+  whose ``done.json`` exists is skipped; a seed with checkpoints resumes from the latest
+  one (its progress.csv is cut back to that epoch), so killing a job and rerunning the
+  same command ends with the same final parameters as an uninterrupted run.
+* Seeds at the same epoch are trained together as one vmapped batch; checkpoints every
+  ``logger_cfgs.save_model_freq`` epochs and at the end.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from exotherm.experiments import checkpoint as ckpt
+from exotherm.experiments import run_dir as rd
+
+_SEED_RANGE = re.compile(r"^\s*(\d+)\s*-\s*(\d+)\s*$")
+
+
+def parse_seeds(spec: str | int | list[int] | tuple[int, ...]) -> list[int]:
+    """``"0-8"``, ``"0,3,5"``, ``"0-2,7"``, an int or a list -> sorted distinct seeds."""
+    if isinstance(spec, bool):
+        raise ValueError(f"bad seed spec {spec!r}")
+    if isinstance(spec, int):
+        items: list[int] = [spec]
+    elif isinstance(spec, (list, tuple)):
+        items = list(spec)
+    elif isinstance(spec, str):
+        items = []
+        if not spec.strip():
+            raise ValueError("bad seed spec '': give e.g. 0-8 or 0,3,5")
+        for part in spec.split(","):
+            m = _SEED_RANGE.match(part)
+            if m:
+                lo, hi = int(m.group(1)), int(m.group(2))
+                if hi < lo:
+                    raise ValueError(f"bad seed spec {spec!r}: range {part.strip()!r} is reversed")
+                items.extend(range(lo, hi + 1))
+            elif part.strip().isdigit():
+                items.append(int(part))
+            else:
+                raise ValueError(f"bad seed spec {spec!r}: {part.strip()!r} is not a seed or a range "
+                                 "(give e.g. 0-8 or 0,3,5)")
+    else:
+        raise ValueError(f"bad seed spec {spec!r}")
+    for s in items:
+        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0 or s >= 2**31:
+            raise ValueError(f"bad seed {s!r}: seeds are integers in [0, 2**31)")
+    if len(set(items)) != len(items):
+        raise ValueError(f"bad seed spec {spec!r}: a seed is repeated")
+    return sorted(int(s) for s in items)
+
+
+def parse_steps(value: Any) -> int:
+    """A positive integer number of steps from ``6e6``, ``"6e6"``, ``6000000``."""
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"total steps must be a positive number, got {value!r}") from None
+    if not math.isfinite(f) or f <= 0 or f != int(f):
+        raise ValueError(f"total steps must be a positive integer, got {value!r}")
+    return int(f)
+
+
+def resolve_config(algo: str, seeds: list[int], total_steps: Any = None,
+                   overrides: Mapping[str, Any] | list[str] | None = None) -> Any:
+    """The validated job config (raises ValueError naming the bad input)."""
+    from exotherm.algos import registry
+    from exotherm.algos.config import load_config, parse_overrides
+
+    registry.check_name(algo)
+    ov = parse_overrides(overrides)
+    if total_steps is not None:
+        ov["train_cfgs.total_steps"] = parse_steps(total_steps)
+    cfg = load_config(algo, ov)
+    registry.get(algo)  # registered but not implemented -> ValueError
+    return dataclasses.replace(cfg, seed=int(seeds[0]),
+                               train_cfgs=dataclasses.replace(cfg.train_cfgs, seeds=tuple(seeds)))
+
+
+@dataclasses.dataclass
+class _Run:
+    seed: int
+    path: Path
+    start_epoch: int = 0
+    ckpt: Path | None = None
+    rows: list = dataclasses.field(default_factory=list)
+
+
+def _prepare(cfg: Any, seeds: list[int], out: Path) -> tuple[list[_Run], list[Path]]:
+    """Check every run folder; return the runs to train and the finished ones."""
+    from exotherm.algos.config import dump_yaml
+
+    todo, finished = [], []
+    for s in seeds:
+        path = rd.run_path(out, cfg.algo, s)
+        mine = dump_yaml(dataclasses.replace(cfg, seed=s))
+        cfg_file = path / "config.yaml"
+        if cfg_file.exists():
+            old = cfg_file.read_text(encoding="utf-8")
+            if _strip_seeds(old) != _strip_seeds(mine):
+                raise ValueError(f"run folder {path} holds a different config; use another --out or "
+                                 "remove it to start over")
+        if (path / "done.json").exists():
+            finished.append(path)
+            continue
+        todo.append(_Run(seed=s, path=path))
+    return todo, finished
+
+
+def _strip_seeds(yaml_text: str) -> str:
+    # the job's seed list may differ between a run and its resumption; the rest may not
+    import yaml
+
+    d = yaml.safe_load(yaml_text)
+    d.get("train_cfgs", {}).pop("seeds", None)
+    return yaml.safe_dump(d, sort_keys=True)
+
+
+def _row(metrics: dict[str, np.ndarray], i: int, prev: dict[str, Any] | None, columns: list[str],
+         times: dict[str, float]) -> dict[str, Any]:
+    row: dict[str, Any] = {}
+    for k, v in metrics.items():
+        row[k] = float(v[i])
+    for k in list(metrics):
+        if k.startswith("Loss/"):
+            row[f"{k}/Delta"] = row[k] - (prev.get(k, 0.0) if prev else 0.0)
+    for k in ("Train/Epoch", "Train/StopIter", "TotalEnvSteps", "Metrics/EpisodesFinished"):
+        if k in row:
+            row[k] = int(row[k])
+    row.update(times)
+    return {c: row.get(c, "") for c in columns}
+
+
+def _write_checkpoint(run: _Run, epoch: int, carry_one: Any, cfg: Any) -> None:
+    from exotherm.policy import POLICY_FILE, policy_arrays
+
+    ckpt.save(run.path, epoch, carry_one)
+    arrays = policy_arrays(carry_one.algo.params.actor, carry_one.norms.obs, cfg.algo_cfgs.obs_normalize,
+                           cfg.model_cfgs.actor.activation, epoch)
+    import io
+
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    rd.atomic_write_bytes(run.path / POLICY_FILE, buf.getvalue())
+
+
+def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: Any = None,
+          overrides: Mapping[str, Any] | list[str] | None = None, progress: bool = True,
+          stop_after_epochs: int | None = None, csv_every_s: float = 2.0) -> list[Path]:
+    """Train (or resume) ``algo`` for ``seeds``; return the run folders.
+
+    ``stop_after_epochs`` stops this call after that many epochs as if the job had been
+    killed (for tests of resumption): no final checkpoint, no done.json.
+    """
+    seeds = parse_seeds(seeds)
+    cfg = resolve_config(algo, seeds, total_steps, overrides)
+    out = Path(out)
+    todo, finished = _prepare(cfg, seeds, out)
+    if progress and finished:
+        print(f"{algo}: {len(finished)} finished run(s) skipped: {', '.join(p.name for p in finished)}")
+    if not todo:
+        return [rd.run_path(out, algo, s) for s in seeds]
+
+    import jax
+
+    from exotherm.algos.config import dump_yaml
+    from exotherm.algos.engine import Engine
+
+    engine = Engine(cfg)
+    template = None
+    for run in todo:
+        c = ckpt.latest(run.path)
+        if c is not None:
+            run.start_epoch, run.ckpt = c
+    groups: dict[int, list[_Run]] = {}
+    for run in todo:
+        groups.setdefault(run.start_epoch, []).append(run)
+
+    for run in todo:  # write the run folder's description before training starts
+        rd.atomic_write_text(run.path / "config.yaml", dump_yaml(dataclasses.replace(cfg, seed=run.seed)))
+        meta_file = run.path / "meta.json"
+        if not meta_file.exists():
+            rd.atomic_write_json(meta_file, rd.meta(algo, run.seed, seeds, {
+                "total_steps": cfg.train_cfgs.total_steps, "epochs": engine.epochs,
+                "steps_per_epoch": cfg.algo_cfgs.steps_per_epoch}))
+
+    stop_budget = stop_after_epochs
+    for start, group in sorted(groups.items()):
+        carry = engine.init([r.seed for r in group])
+        if start > 0:
+            if template is None:
+                template = jax.tree_util.tree_map(lambda x: np.asarray(x[0]), carry)
+            loaded = []
+            for r in group:
+                epoch, one = ckpt.load(r.ckpt, template)
+                if epoch != start:
+                    raise ValueError(f"checkpoint {r.ckpt} says epoch {epoch}, its name says {start}")
+                loaded.append(one)
+            carry = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *loaded)
+            carry = jax.device_put(carry)
+        for r in group:
+            _, rows = rd.read_progress(r.path / "progress.csv")
+            r.rows = [row for row in rows if row.get("Train/Epoch") is not None and row["Train/Epoch"] < start]
+        stopped = _train_group(engine, cfg, group, carry, start, progress, stop_budget, csv_every_s)
+        if stopped is not None:
+            stop_budget = stopped
+            if stop_budget <= 0:
+                break
+    return [rd.run_path(out, algo, s) for s in seeds]
+
+
+def _train_group(engine: Any, cfg: Any, group: list[_Run], carry: Any, start: int, progress: bool,
+                 stop_budget: int | None, csv_every_s: float) -> int | None:
+    import jax
+
+    n = len(group)
+    spe = cfg.algo_cfgs.steps_per_epoch
+    freq = max(int(cfg.logger_cfgs.save_model_freq), 1)
+    epochs = engine.epochs
+    columns: list[str] | None = None
+    t_prev = [r.rows[-1].get("Time/Total", 0.0) if r.rows else 0.0 for r in group]
+    t0 = time.time()
+    last_csv = 0.0
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=(epochs - start) * spe * n, unit="step", unit_scale=True, dynamic_ncols=True,
+                   desc=f"{cfg.algo} seeds {','.join(str(r.seed) for r in group)}")
+    try:
+        for epoch in range(start, epochs):
+            if stop_budget is not None and stop_budget <= 0:
+                return 0
+            te = time.time()
+            carry, metrics = engine.epoch(carry)
+            metrics = jax.device_get(metrics)
+            dt = time.time() - te
+            if columns is None:
+                columns = engine.columns(list(metrics))
+            for i, r in enumerate(group):
+                prev = r.rows[-1] if r.rows else None
+                times = {"Time/Total": t_prev[i] + (time.time() - t0), "Time/Epoch": dt, "Time/FPS": spe / dt}
+                r.rows.append(_row(metrics, i, prev, columns, times))
+            done = epoch + 1 == epochs
+            save = done or (epoch + 1) % freq == 0
+            if save:
+                host = jax.device_get(carry)
+                for i, r in enumerate(group):
+                    one = jax.tree_util.tree_map(lambda x, i=i: np.asarray(x[i]), host)
+                    _write_checkpoint(r, epoch + 1, one, cfg)
+            if save or time.time() - last_csv >= csv_every_s:
+                for r in group:
+                    rd.write_progress(r.path / "progress.csv", columns, r.rows)
+                last_csv = time.time()
+            if done:
+                for i, r in enumerate(group):
+                    last = r.rows[-1]
+                    rd.atomic_write_json(r.path / "done.json", {
+                        "epochs": epochs, "total_env_steps": epochs * spe,
+                        "final": {k: last.get(k) for k in ("Metrics/EpRet", "Metrics/EpCost", "Metrics/EpLen",
+                                                           "Metrics/LagrangeMultiplier") if k in last},
+                        "wall_time_s": last.get("Time/Total"),
+                    })
+            if bar is not None:
+                post = {"steps/s": f"{n * spe / dt:,.0f}",
+                        "EpRet": f"{np.nanmean(metrics['Metrics/EpRet']):.1f}",
+                        "EpCost": f"{np.nanmean(metrics['Metrics/EpCost']):.1f}"}
+                if "Metrics/LagrangeMultiplier" in metrics:
+                    post["lambda"] = f"{np.mean(metrics['Metrics/LagrangeMultiplier']):.3f}"
+                bar.set_postfix(post, refresh=False)
+                bar.update(n * spe)
+            if stop_budget is not None:
+                stop_budget -= 1
+    finally:
+        if bar is not None:
+            bar.close()
+    return stop_budget
