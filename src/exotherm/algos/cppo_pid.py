@@ -1,0 +1,34 @@
+"""CPPOPID (Stooke, Achiam & Abbeel 2020): OmniSafe 0.5.0 ``pid_lagrange/cppo_pid.py``.
+
+Once per epoch, before the policy update, the PID Lagrangian
+(:func:`exotherm.algos.lagrange.pid_update`) turns Jc (the windowed mean EpCost) into the
+multiplier lambda; then PPO's update with the penalised advantage
+``(A_r - lambda A_c) / (1 + lambda)``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from exotherm.algos import common
+from exotherm.algos import lagrange as lg
+
+NAME = "CPPOPID"
+
+
+def init(key: Any, cfg: Any, obs_dim: int, act_dim: int) -> common.AlgoState:
+    return common.init_state(key, cfg, obs_dim, act_dim, extra=lg.pid_init(cfg.lagrange_cfgs))
+
+
+def _actor_loss(actor: Any, mb: common.Minibatch, ctx: tuple):
+    cfg, lam = ctx
+    return common.clip_surrogate_loss(actor, mb, lg.penalised_advantage(mb.adv_r, mb.adv_c, lam), cfg)
+
+
+def update(key: Any, state: common.AlgoState, batch: common.Batch, cfg: Any):
+    pid = lg.pid_update(state.extra, batch.ep_cost, cfg.lagrange_cfgs)
+    lam = pid.multiplier
+    state, metrics = common.minibatch_update(key, state._replace(extra=pid), batch, cfg, _actor_loss,
+                                             ctx=(cfg, lam))
+    metrics["Metrics/LagrangeMultiplier"] = lam
+    return state, metrics
