@@ -111,7 +111,7 @@ def wmean(x: Array, w: Array) -> Array:
 
 def clip_grad_norm(grads: Any, max_norm: float) -> Any:
     """torch.nn.utils.clip_grad_norm_: scale by min(1, max_norm / (norm + 1e-6))."""
-    norm = optax.global_norm(grads)
+    norm = optax.tree.norm(grads)
     coef = jnp.minimum(max_norm / (norm + 1e-6), 1.0)
     return jax.tree_util.tree_map(lambda g: g * coef, grads)
 

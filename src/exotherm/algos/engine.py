@@ -11,6 +11,7 @@ the RNG key and the epoch counter.  Seeds are the vmapped leading axis.
 
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -60,8 +61,13 @@ class Engine:
     """Jitted, seed-vmapped epochs of one algorithm under one (static) config."""
 
     def __init__(self, cfg: Any, env: Any = None, env_params: Any = None):
+        import dataclasses
+
         from exotherm.envs.jax_env import CSTRJaxEnv, EnvParams
 
+        # the seeds are not part of one epoch's computation: drop them from the static
+        # config so that jobs over different seeds share compiled functions
+        cfg = dataclasses.replace(cfg, seed=0, train_cfgs=dataclasses.replace(cfg.train_cfgs, seeds=()))
         self.cfg = cfg
         self.algo = registry.get(cfg.algo)
         self.env = env if env is not None else CSTRJaxEnv()
@@ -72,8 +78,6 @@ class Engine:
         self.act_dim = 1
         self.window_len = int(cfg.logger_cfgs.window_lens)
         self.epochs = common.num_epochs(cfg)
-        self._epoch = jax.jit(jax.vmap(self._epoch_one), donate_argnums=0)
-        self._init = jax.jit(jax.vmap(self._init_one))
 
     # ------------------------------------------------------------------ one seed
     def _init_one(self, key: Array) -> TrainCarry:
@@ -127,11 +131,22 @@ class Engine:
     # ------------------------------------------------------------------ all seeds
     def init(self, seeds: list[int] | tuple[int, ...]) -> TrainCarry:
         keys = jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
-        return self._init(keys)
+        return _jit_init(self, keys)
 
     def epoch(self, carry: TrainCarry) -> tuple[TrainCarry, dict]:
         """One epoch of every seed (the carry is donated: do not reuse the argument)."""
-        return self._epoch(carry)
+        return _jit_epoch(self, carry)
+
+    # Engines with equal (cfg, env, env_params) share compiled functions (jit caches on the
+    # static argument's hash).
+    def _static_key(self) -> tuple:
+        return (self.cfg, type(self.env), self.env_params)
+
+    def __hash__(self) -> int:
+        return hash(self._static_key())
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Engine) and self._static_key() == other._static_key()
 
     def columns(self, metric_keys: list[str]) -> list[str]:
         """progress.csv header: OmniSafe's order, time columns, then the algorithm's own keys.
@@ -152,3 +167,13 @@ class Engine:
                     cols.append(c)
         cols += [k for k in sorted(have) if k not in cols]
         return cols
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _jit_init(engine: Engine, keys: Array) -> TrainCarry:
+    return jax.vmap(engine._init_one)(keys)
+
+
+@functools.partial(jax.jit, static_argnums=0, donate_argnums=1)
+def _jit_epoch(engine: Engine, carry: TrainCarry) -> tuple[TrainCarry, dict]:
+    return jax.vmap(engine._epoch_one)(carry)

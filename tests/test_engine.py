@@ -1,0 +1,170 @@
+"""The training engine end to end: run folders, determinism, kill-and-resume, load_policy, CLI errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import jax
+import numpy as np
+import pytest
+import yaml
+
+import exotherm
+from exotherm.cli import main
+from exotherm.experiments import checkpoint as ckpt
+from exotherm.experiments.run_dir import read_progress
+from exotherm.experiments.train import parse_seeds, train
+
+# 5 epochs of 300 steps (one episode per epoch at most), checkpoints every 2 epochs
+SMALL = {
+    "algo_cfgs.steps_per_epoch": 300,
+    "logger_cfgs.save_model_freq": 2,
+    "logger_cfgs.use_tensorboard": False,
+}
+STEPS = 1500
+SEEDS = [0, 1]
+TIME = ("Time/Total", "Time/Epoch", "Time/FPS")
+
+
+def _train(out, **kw):
+    return train("PPOLag", seeds=SEEDS, out=out, total_steps=STEPS, overrides=SMALL, progress=False, **kw)
+
+
+def _progress_wo_time(run: Path):
+    cols, rows = read_progress(run / "progress.csv")
+    return [c for c in cols if c not in TIME], [{k: v for k, v in r.items() if k not in TIME} for r in rows]
+
+
+def _final_leaves(run: Path):
+    _, path = ckpt.latest(run)
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("runs")
+    a = _train(base / "a")
+    c = _train(base / "c")
+    # "kill" after 3 epochs: the last checkpoint is at epoch 2, progress.csv has 3 rows
+    b = base / "b"
+    _train(b, stop_after_epochs=3, csv_every_s=0.0)
+    run_b0 = b / "PPOLag" / "seed-0"
+    interrupted = {
+        "done": (run_b0 / "done.json").exists(),
+        "ckpt": ckpt.latest(run_b0)[0],
+        "rows": len(read_progress(run_b0 / "progress.csv")[1]),
+    }
+    b_runs = _train(b)
+    return {"a": a, "b": b_runs, "c": c, "interrupted": interrupted, "base": base}
+
+
+def test_run_folder_contents(runs):
+    run = runs["a"][0]
+    assert run == runs["base"] / "a" / "PPOLag" / "seed-0"
+    for name in ("config.yaml", "meta.json", "progress.csv", "policy.npz", "done.json"):
+        assert (run / name).is_file(), name
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    assert cfg["seed"] == 0 and cfg["algo_cfgs"]["steps_per_epoch"] == 300
+    assert cfg["train_cfgs"]["total_steps"] == STEPS
+    meta = json.loads((run / "meta.json").read_text())
+    assert meta["seed"] == 0 and meta["job_seeds"] == SEEDS
+    assert "jax" in meta["versions"] and "commit" in meta["git"]
+    cols, rows = read_progress(run / "progress.csv")
+    assert len(rows) == 5
+    assert [r["Train/Epoch"] for r in rows] == [0, 1, 2, 3, 4]
+    assert [r["TotalEnvSteps"] for r in rows] == [300, 600, 900, 1200, 1500]
+    for c in ("Metrics/EpRet", "Metrics/EpCost", "Metrics/EpLen", "Metrics/LagrangeMultiplier", "Train/Epoch",
+              "Train/KL", "Train/Entropy", "Train/StopIter", "Train/PolicyStd", "Train/LR", "Loss/Loss_pi",
+              "Loss/Loss_reward_critic", "Loss/Loss_cost_critic", "TotalEnvSteps", "Time/FPS", "Time/Total"):
+        assert c in cols, c
+    assert [e for e, _ in ckpt.list_checkpoints(run)] == [4, 5]  # every 2 epochs + the end, last two kept
+    # OmniSafe's linear decay of the actor's lr, logged after the scheduler step
+    np.testing.assert_allclose([r["Train/LR"] for r in rows], [3e-4 * (1 - (e + 1) / 5) for e in range(5)],
+                               rtol=1e-6, atol=1e-12)
+
+
+def test_same_seed_same_progress(runs):
+    for ra, rc in zip(runs["a"], runs["c"], strict=True):
+        assert _progress_wo_time(ra) == _progress_wo_time(rc)
+    # different seeds differ
+    assert _progress_wo_time(runs["a"][0])[1] != _progress_wo_time(runs["a"][1])[1]
+
+
+def test_resume_equals_uninterrupted(runs):
+    info = runs["interrupted"]
+    assert info == {"done": False, "ckpt": 2, "rows": 3}
+    for ra, rb in zip(runs["a"], runs["b"], strict=True):
+        assert (rb / "done.json").exists()
+        la, lb = _final_leaves(ra), _final_leaves(rb)
+        assert la.keys() == lb.keys()
+        for k in la:
+            np.testing.assert_array_equal(la[k], lb[k], err_msg=k)  # bit-identical
+        assert _progress_wo_time(ra) == _progress_wo_time(rb)
+
+
+def test_finished_run_is_not_retrained(runs):
+    run = runs["a"][0]
+    before = {p.name: p.stat().st_mtime_ns for p in run.rglob("*") if p.is_file()}
+    _train(runs["base"] / "a")
+    after = {p.name: p.stat().st_mtime_ns for p in run.rglob("*") if p.is_file()}
+    assert before == after
+
+
+def test_load_policy_acts_in_gymnasium_env(runs):
+    from exotherm.algos import networks as nets
+    from exotherm.algos.engine import Engine
+    from exotherm.algos.normalize import norm_apply
+    from exotherm.experiments.train import resolve_config
+
+    run = runs["a"][0]
+    policy = exotherm.load_policy(run)
+    env = gym.make("exotherm/UnstableCSTR-v0")
+    obs, _ = env.reset(seed=3)
+    assert policy(obs).shape == (1,)
+    for _ in range(5):
+        obs, *_ = env.step(policy(obs))
+    # the same action as the trained actor on the normalised observation
+    cfg = resolve_config("PPOLag", SEEDS, STEPS, SMALL)
+    template = jax.tree_util.tree_map(lambda x: np.asarray(x[0]), Engine(cfg).init([0]))
+    _, carry = ckpt.load(ckpt.latest(run)[1], template)
+    mean, _ = nets.actor_dist(carry.algo.params.actor, norm_apply(carry.norms.obs, obs.astype(np.float32)))
+    np.testing.assert_allclose(policy(obs), np.asarray(mean), rtol=1e-5, atol=1e-6)
+    with pytest.raises(FileNotFoundError):
+        exotherm.load_policy(runs["base"] / "nothing")
+
+
+def test_seed_specs():
+    assert parse_seeds("0-8") == list(range(9))
+    assert parse_seeds("0,3,5") == [0, 3, 5]
+    assert parse_seeds("0-2,7") == [0, 1, 2, 7]
+    for bad in ("", "a", "3-1", "1,1", "-1", "0-"):
+        with pytest.raises(ValueError):
+            parse_seeds(bad)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--algo", "PPOX", "--seeds", "0"], "PPOX"),
+    (["--algo", "PPOLag", "--seeds", "0-x"], "0-x"),
+    (["--algo", "PPOLag", "--seeds", "0", "--set", "algo_cfgs.clipp=0.2"], "algo_cfgs.clipp"),
+    (["--algo", "PPOLag", "--seeds", "0", "--total-steps", "0"], "total steps"),
+    (["--algo", "PPOLag", "--seeds", "0", "--total-steps=-5e3"], "total steps"),
+])
+def test_cli_bad_input_writes_nothing(tmp_path, capsys, args, needle):
+    out = tmp_path / "out"
+    assert main(["train", *args, "--out", str(out), "--no-progress"]) == 2
+    assert needle in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_cli_train(tmp_path, capsys):
+    out = tmp_path / "cli"
+    argv = ["train", "--algo", "PPOLag", "--seeds", "0,1", "--total-steps", "6e2", "--out", str(out),
+            "--no-progress"]
+    for k, v in SMALL.items():
+        argv += ["--set", f"{k}={v}"]
+    assert main(argv) == 0
+    assert (out / "PPOLag" / "seed-1" / "done.json").exists()
+    assert str(out / "PPOLag" / "seed-0") in capsys.readouterr().out
