@@ -146,16 +146,23 @@ FAC_MAX = 6.0  # most the step may grow after an accepted step
 STIFF_GROWTH_LIMIT = 0.5
 # Tolerances below the resolution of the working precision cannot be met: the
 # effective rtol is at least EPS_FACTOR * eps(dtype), atol at least
-# EPS_FACTOR * eps * C_Af (float64: no effect at the defaults; float32: 4.8e-7).
-EPS_FACTOR = 4.0
+# EPS_FACTOR * eps * C_Af (float64: 3.6e-15, no effect at the defaults;
+# float32: 1.9e-6, i.e. 7e-4 K at 360 K; measured per-sample float32 error
+# 4e-4 K below 400 K, and 20% fewer RHS evaluations than with 4 eps).
+EPS_FACTOR = 16.0
 # Smallest step, as a fraction of dt (or of the dtype's resolution of dt, if
 # larger).  A step this small is accepted whatever its error estimate, so that
 # every sample terminates; the result is then still finite-checked by the caller.
 H_MIN_FRACTION = 1e-5
 # Attempted steps per sample before a reactor is declared failed: its state is
 # returned as NaN (never a silently wrong number), which the environment reports
-# as a divergence.  Never reached in the measured trajectory set (max ~25).
-MAX_ATTEMPTS = 400
+# as a divergence.  The measured trajectory set needs at most 137 attempts at
+# rtol = atol = 1e-7 and 234 at 1e-8 (a passing ignition front); tolerances
+# much below 1e-10 can exhaust the limit there, and then return NaN.
+MAX_ATTEMPTS = 2000
+# A step that would leave less than 1% of itself to the end of the sample is
+# stretched to reach dt (no sliver steps).
+LAST_STRETCH = 1.01
 
 
 def rosenbrock_step(
@@ -306,9 +313,10 @@ def adaptive_sample(
             break
         t_i = t[idx]
         rem = dtype.type(dt) - t_i
-        last = h[idx] >= rem
+        last = LAST_STRETCH * h[idx] >= rem
         hs = np.where(last, rem, h[idx])
-        c1, T1, err = rosenbrock_step(y_c[idx], y_t[idx], tc[idx], hs, p, rtol_e, atol_e, np, tableau)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # bad trials are rejected
+            c1, T1, err = rosenbrock_step(y_c[idx], y_t[idx], tc[idx], hs, p, rtol_e, atol_e, np, tableau)
         nfev[idx] += tableau.nfev
         acc, t_new, h_new = control_step(err, hs, t_i, last, dt, h_min, np, tableau)
         y_c[idx] = np.where(acc, c1, y_c[idx])
