@@ -178,7 +178,8 @@ def test_numpy_adaptive_per_sample_closed_loop(closed_loop, p, task, capsys):
     assert regulated.sum() > 500
     with capsys.disabled():
         print(f"\n[integrators] RODAS4 closed loop, per sample: max err T {np.abs(T - ref_t).max():.2e} K; "
-              f"RHS/sample mean {nfev.mean():.1f}, regulated (step>=100, |T-360|<5 K) mean {nfev[regulated].mean():.1f} "
+              f"RHS/sample mean {nfev.mean():.1f}, regulated (step>=100, |T-360|<5 K) "
+              f"mean {nfev[regulated].mean():.1f} "
               f"(max {nfev[regulated].max()})")
 
 
