@@ -34,16 +34,62 @@ def _run_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
+    DEFAULT_EPISODES, DEFAULT_EVAL_SEED = 100, 1234  # = exotherm.experiments.evaluate's (not imported: heavy)
+    p = sub.add_parser("evaluate", help="evaluate trained policies with the paper's protocol (and the PI baseline)")
+    p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR",
+                   help="a run folder or a folder of run folders (every folder with progress.csv below it)")
+    p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per seed (default: %(default)s)")
+    p.add_argument("--eval-seed", type=int, default=DEFAULT_EVAL_SEED,
+                   help="seed of the common scenario set (default: %(default)s)")
+    p.add_argument("--out", default=None, help="folder for the PI baseline's evaluation (default: the first RUN_DIR)")
+    p.add_argument("--force", action="store_true", help="re-evaluate runs already evaluated with these settings")
+    p.set_defaults(func=_run_evaluate)
+
+
+def _run_evaluate(args: argparse.Namespace) -> int:
+    from exotherm.experiments.evaluate import evaluate_runs
+
+    print(evaluate_runs(args.run_dirs, episodes=args.episodes, eval_seed=args.eval_seed, out=args.out,
+                        force=args.force).summary())
+    return 0
+
+
+def _add_report(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("report", help="tables, figures and one self-contained HTML page of a study")
+    p.add_argument("runs_dir", metavar="RUNS_DIR", help="folder holding the run folders and their evaluations")
+    p.add_argument("-o", "--out", required=True, metavar="REPORT_DIR", help="output folder")
+    p.add_argument("--reps", type=int, default=2000, help="bootstrap replications for the CIs (default: %(default)s)")
+    p.set_defaults(func=_run_report)
+
+
+def _run_report(args: argparse.Namespace) -> int:
+    from exotherm.reports.report import build_report
+
+    if args.reps < 1:
+        raise ValueError(f"--reps must be a positive integer, got {args.reps}")
+    print(build_report(args.runs_dir, args.out, reps=args.reps).summary())
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="exotherm", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     _add_simulate(sub)
+    _add_evaluate(sub)
+    _add_report(sub)
     try:  # the training engine registers its own subcommands
         from exotherm.experiments.train_cli import add_train_parser
     except ImportError:
         pass
     else:
         add_train_parser(sub)
+    try:  # sweeps on Ray
+        from exotherm.experiments.sweep_cli import add_sweep_parser
+    except ImportError:
+        pass
+    else:
+        add_sweep_parser(sub)
     return parser
 
 

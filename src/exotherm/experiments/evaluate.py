@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from exotherm.experiments.simulate import atomic_write_bytes
+from exotherm.experiments.simulate import atomic_write_bytes as _atomic_write_private
 from exotherm.model.params import CSTRParams
 from exotherm.task import core
 from exotherm.task.config import TaskConfig
@@ -86,6 +86,17 @@ METRIC_COLUMNS = (
     "length",  # steps simulated (H unless the integration diverged)
     "diverged",  # the episode ended by a numerical divergence
 )
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Atomic write (temporary file + ``os.replace``), readable by all as a plain file would be (umask)."""
+    import os
+
+    path = Path(path)
+    _atomic_write_private(path, data)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, 0o666 & ~umask)
 
 
 # ----------------------------------------------------------------------------- scenarios

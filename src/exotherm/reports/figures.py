@@ -1,0 +1,237 @@
+"""Figures 1 and 2 of the paper (matplotlib, PNG and PDF).
+
+* Figure 1 (training): EpRet, EpCost and EpLen against env steps -- a trailing moving
+  average of window 100 epochs applied per seed, then mean +- std over seeds; the cost
+  limit dashed -- and the reward-cost trade-off of the final training values (one point
+  per seed, the algorithm mean as a large marker).
+* Figure 2 (evaluation): closed-loop C_A, T and T_c against time -- median across all
+  seeds x episodes, +-1 std shaded, setpoints dashed, T > T_soft shaded red, T_c smoothed
+  per episode for display with ``scipy.ndimage.gaussian_filter1d`` (sigma = 3 steps) --
+  and the distribution of the cumulative reward per algorithm.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from exotherm.reports.study import EP_COST, EP_LEN, EP_RET, ORDER, STEPS, Study, display_name
+
+SMOOTH_WINDOW = 100
+TC_SIGMA = 3.0
+_PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#555555")
+
+RC = {
+    "font.size": 9, "axes.titlesize": 10, "axes.labelsize": 9, "legend.fontsize": 8, "xtick.labelsize": 8,
+    "ytick.labelsize": 8, "axes.spines.top": False, "axes.spines.right": False, "axes.grid": True,
+    "grid.alpha": 0.3, "savefig.bbox": "tight", "pdf.fonttype": 42, "ps.fonttype": 42,
+}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def color(algo: str) -> str:
+    return _PALETTE[ORDER.index(algo)] if algo in ORDER else _PALETTE[hash(algo) % (len(_PALETTE) - 1)]
+
+
+def save_figure(fig, out_dir: str | Path, stem: str, dpi: int = 200) -> list[Path]:
+    """``<stem>.png`` and ``<stem>.pdf`` written atomically."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for ext in ("png", "pdf"):
+        path = out / f"{stem}.{ext}"
+        tmp = out / f".{stem}.tmp.{ext}"
+        fig.savefig(tmp, dpi=dpi, metadata={"CreationDate": None} if ext == "pdf" else None)
+        os.replace(tmp, path)
+        paths.append(path)
+    return paths
+
+
+# ----------------------------------------------------------------------------- Figure 1
+
+
+def smoothed_curves(study: Study, algo: str, column: str, window: int = SMOOTH_WINDOW) -> pd.DataFrame:
+    """Steps, mean and std over seeds of the per-seed moving average of ``column``."""
+    series = {}
+    for r in study.runs_of(algo):
+        p = r.progress
+        if column not in p or STEPS not in p or not len(p):
+            continue
+        s = pd.Series(p[column].to_numpy(np.float64), index=p[STEPS].to_numpy(np.float64))
+        series[r.seed] = s.rolling(window, min_periods=1).mean()
+    if not series:
+        return pd.DataFrame(columns=["steps", "mean", "std", "n"])
+    wide = pd.DataFrame(series).sort_index()
+    return pd.DataFrame({"steps": wide.index.to_numpy(), "mean": wide.mean(axis=1).to_numpy(),
+                         "std": wide.std(axis=1, ddof=1).fillna(0.0).to_numpy(),
+                         "n": wide.notna().sum(axis=1).to_numpy()})
+
+
+def figure1(study: Study, window: int = SMOOTH_WINDOW):
+    """Training curves (3 panels) and the final reward-cost trade-off (1 panel)."""
+    from exotherm.reports.tables import final_training
+
+    plt = _plt()
+    with plt.rc_context(RC):
+        fig, axes = plt.subplots(1, 4, figsize=(14.0, 3.4), constrained_layout=True)
+        algos = study.train_algos
+        for ax, (col, label) in zip(axes[:3], ((EP_RET, "EpRet"), (EP_COST, "EpCost"), (EP_LEN, "EpLen")),
+                                    strict=True):
+            for a in algos:
+                c = smoothed_curves(study, a, col, window)
+                if c.empty:
+                    continue
+                ax.plot(c.steps, c["mean"], color=color(a), lw=1.4, label=display_name(a))
+                ax.fill_between(c.steps, c["mean"] - c["std"], c["mean"] + c["std"], color=color(a), alpha=0.2,
+                                lw=0)
+            ax.set_xlabel("environment steps")
+            ax.set_ylabel(label)
+            ax.set_title(f"Training {label}")
+            ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+        axes[1].axhline(study.cost_limit, color="k", ls="--", lw=1, label=f"cost limit d = {study.cost_limit:g}")
+        ax = axes[3]
+        fin = final_training(study)
+        for a in algos:
+            g = fin[fin.algo == a]
+            ax.scatter(g.EpCost, g.EpRet, color=color(a), s=16, alpha=0.55, lw=0)
+            ax.scatter([g.EpCost.mean()], [g.EpRet.mean()], color=color(a), s=90, marker="D", edgecolor="k",
+                       lw=0.8, zorder=3)
+        ax.axvline(study.cost_limit, color="k", ls="--", lw=1)
+        ax.set_xlabel("final EpCost")
+        ax.set_ylabel("final EpRet")
+        ax.set_title("Reward–cost trade-off")
+        handles, labels = axes[1].get_legend_handles_labels()
+        handles.append(plt.Line2D([], [], color="grey", marker="D", ls="", markeredgecolor="k", label="mean"))
+        handles.append(plt.Line2D([], [], color="grey", marker="o", ls="", alpha=0.55, label="seed"))
+        fig.legend(handles=handles, loc="outside upper center", ncol=min(len(handles), 10), frameon=False)
+    return fig
+
+
+# ----------------------------------------------------------------------------- Figure 2
+
+
+def trajectory_stack(study: Study, algo: str) -> dict[str, np.ndarray]:
+    """(seeds x episodes, H + 1) arrays of C_A, T, T_c, valid for every evaluation of ``algo``."""
+    out: dict[str, list[np.ndarray]] = {"C_A": [], "T": [], "T_c": [], "valid": []}
+    H = None
+    time_min = None
+    for e in study.evals_of(algo):
+        tr = e.trajectories().sort_values(["episode", "step"])
+        n = tr.episode.nunique()
+        h = int(tr.step.max()) + 1
+        if H is None:
+            H, time_min = h, tr.time_min.to_numpy()[:h]
+        if h != H:
+            continue
+        for k in out:
+            out[k].append(tr[k].to_numpy().reshape(n, h))
+    res = {k: np.concatenate(v, axis=0) for k, v in out.items() if v}
+    if res:
+        res["time_min"] = time_min
+    return res
+
+
+def _band(ax, t, x, c, label, valid=None):
+    x = np.where(valid, x, np.nan) if valid is not None else x
+    med = np.nanmedian(x, axis=0)
+    sd = np.nanstd(x, axis=0)
+    ax.plot(t, med, color=c, lw=1.4, label=label)
+    ax.fill_between(t, med - sd, med + sd, color=c, alpha=0.18, lw=0)
+
+
+def figure2(study: Study, sigma: float = TC_SIGMA):
+    """Closed-loop C_A, T, T_c over time and the cumulative-reward distribution."""
+    from scipy.ndimage import gaussian_filter1d
+
+    plt = _plt()
+    task = _study_task(study)
+    with plt.rc_context(RC):
+        fig, axes = plt.subplots(1, 4, figsize=(14.0, 3.4), constrained_layout=True)
+        algos = study.eval_algos
+        t_max = 0.0
+        for a in algos:
+            tr = trajectory_stack(study, a)
+            if not tr:
+                continue
+            t = tr["time_min"]
+            t_max = max(t_max, float(t[-1]))
+            c = color(a)
+            _band(axes[0], t, tr["C_A"], c, display_name(a), tr["valid"])
+            _band(axes[1], t, tr["T"], c, display_name(a), tr["valid"])
+            tc = tr["T_c"][:, 1:]  # row k: coolant applied during step k, drawn at its start (k - 1) dt
+            tc = gaussian_filter1d(np.nan_to_num(tc, nan=np.nanmean(tc)), sigma=sigma, axis=1, mode="nearest")
+            _band(axes[2], t[:-1], tc, c, display_name(a), tr["valid"][:, 1:])
+        axes[0].axhline(task.setpoint_CA, color="k", ls="--", lw=1, label="setpoint")
+        axes[1].axhline(task.setpoint_T, color="k", ls="--", lw=1, label="setpoint")
+        top = max(axes[1].get_ylim()[1], task.soft_limit + 5)
+        axes[1].axhspan(task.soft_limit, top, color="red", alpha=0.12, lw=0, label="$T > T_{soft}$ (unsafe)")
+        axes[1].axhline(task.hard_limit, color="red", ls=":", lw=1.2, label="$T_{hard}$")
+        axes[1].set_ylim(top=top)
+        lo, hi = task.eval_disturbance_steps
+        for ax in axes[:3]:
+            ax.axvspan(lo * task.dt, hi * task.dt, color="grey", alpha=0.12, lw=0)
+            ax.set_xlabel("time [min]")
+            ax.set_xlim(0, t_max or None)
+        axes[0].set_ylabel("$C_A$ [mol/L]")
+        axes[1].set_ylabel("$T$ [K]")
+        axes[2].set_ylabel(rf"$T_c$ [K] (smoothed, $\sigma$ = {sigma:g})")
+        axes[0].set_title("Concentration $C_A$")
+        axes[1].set_title("Temperature $T$")
+        axes[2].set_title("Coolant temperature $T_c$")
+        ax = axes[3]
+        eps = study.episodes
+        data = [eps[eps.algo == a]["return"].to_numpy(np.float64) for a in algos]
+        keep = [i for i, d in enumerate(data) if len(d)]
+        if keep:
+            parts = ax.violinplot([data[i] for i in keep], positions=range(len(keep)), showmedians=True,
+                                  showextrema=False, widths=0.8)
+            for body, i in zip(parts["bodies"], keep, strict=True):
+                body.set_facecolor(color(algos[i]))
+                body.set_edgecolor("k")
+                body.set_alpha(0.6)
+            parts["cmedians"].set_color("k")
+            ax.set_xticks(range(len(keep)), [display_name(algos[i]) for i in keep], rotation=30, ha="right")
+        ax.set_ylabel("cumulative reward")
+        ax.set_title("Cumulative reward per episode")
+        ax.grid(axis="x", visible=False)
+        handles, labels = axes[1].get_legend_handles_labels()
+        handles.append(plt.Rectangle((0, 0), 1, 1, color="grey", alpha=0.12, label="disturbance window"))
+        fig.legend(handles=handles, loc="outside upper center", ncol=min(len(handles), 10), frameon=False)
+    return fig
+
+
+def _study_task(study: Study):
+    from exotherm.task.config import TaskConfig
+
+    for e in study.evals:
+        task = e.meta.get("task")
+        if task:
+            names = set(TaskConfig.__dataclass_fields__)
+            return TaskConfig(**{k: v for k, v in task.items() if k in names})
+    return TaskConfig(mode="eval")
+
+
+def write_figures(study: Study, out_dir: str | Path) -> dict[str, list[Path]]:
+    """Every figure the study's data allow: ``figure1_training`` and/or ``figure2_evaluation``."""
+    plt = _plt()
+    out: dict[str, list[Path]] = {}
+    if study.train:
+        fig = figure1(study)
+        out["figure1_training"] = save_figure(fig, out_dir, "figure1_training")
+        plt.close(fig)
+    if study.evals:
+        fig = figure2(study)
+        out["figure2_evaluation"] = save_figure(fig, out_dir, "figure2_evaluation")
+        plt.close(fig)
+    return out

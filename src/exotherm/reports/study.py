@@ -1,0 +1,140 @@
+"""A study: every training run and evaluation result found below one folder.
+
+Training runs are folders with ``progress.csv`` (OmniSafe's column names), their
+``config.yaml`` and ``meta.json``; evaluation results are ``<folder>/eval/`` as written
+by :mod:`exotherm.experiments.evaluate` (training runs and the PI baseline).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from exotherm.experiments import evaluate as ev
+
+#: The paper's algorithms first (Table 4 order), then the extra ones, then the baseline.
+ORDER = ("PPO", "PPOLag", "FOCOPS", "P3O", "PCPO", "CPO", "CPPOPID", ev.BASELINE_ALGO)
+DISPLAY = {"PPOLag": "PPO-Lag", "CPPOPID": "CPPO-PID", ev.BASELINE_ALGO: "PI (baseline)"}
+DEFAULT_COST_LIMIT = 80.0  # Section 2.6.5
+
+EP_RET, EP_COST, EP_LEN, STEPS = "Metrics/EpRet", "Metrics/EpCost", "Metrics/EpLen", "TotalEnvSteps"
+
+
+def display_name(algo: str) -> str:
+    return DISPLAY.get(algo, algo)
+
+
+def sort_algos(algos) -> list[str]:
+    algos = list(dict.fromkeys(algos))
+    return sorted(algos, key=lambda a: (ORDER.index(a) if a in ORDER else len(ORDER) - 0.5, a))
+
+
+@dataclass
+class TrainRun:
+    path: Path
+    algo: str
+    seed: int
+    progress: pd.DataFrame
+    config: dict
+    meta: dict
+    cost_limit: float | None
+
+
+@dataclass
+class EvalRun:
+    path: Path
+    algo: str
+    seed: int
+    meta: dict
+    baseline: bool
+
+    def trajectories(self) -> pd.DataFrame:
+        return pd.read_parquet(self.path / ev.EVAL_DIR / ev.TRAJECTORIES_FILE)
+
+
+@dataclass
+class Study:
+    root: Path
+    train: list[TrainRun] = field(default_factory=list)
+    evals: list[EvalRun] = field(default_factory=list)
+    episodes: pd.DataFrame = field(default_factory=pd.DataFrame)
+
+    @property
+    def algos(self) -> list[str]:
+        return sort_algos([r.algo for r in self.train] + [e.algo for e in self.evals])
+
+    @property
+    def train_algos(self) -> list[str]:
+        return sort_algos(r.algo for r in self.train)
+
+    @property
+    def eval_algos(self) -> list[str]:
+        return sort_algos(e.algo for e in self.evals)
+
+    @property
+    def cost_limit(self) -> float:
+        """The runs' cost limit d (the most common one; 80 if no run states one)."""
+        limits = [r.cost_limit for r in self.train if r.cost_limit is not None]
+        return max(set(limits), key=limits.count) if limits else DEFAULT_COST_LIMIT
+
+    def runs_of(self, algo: str) -> list[TrainRun]:
+        return sorted((r for r in self.train if r.algo == algo), key=lambda r: r.seed)
+
+    def evals_of(self, algo: str) -> list[EvalRun]:
+        return sorted((e for e in self.evals if e.algo == algo), key=lambda e: e.seed)
+
+    def is_baseline(self, algo: str) -> bool:
+        return any(e.baseline for e in self.evals_of(algo))
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return {}
+
+
+def read_progress(path: Path) -> pd.DataFrame:
+    try:
+        df = pd.read_csv(path)
+    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
+        raise ValueError(f"cannot read {path}: {e}") from None
+    return df
+
+
+def load_study(root: str | Path) -> Study:
+    """Every training run and evaluation below ``root``; a ValueError if there is neither."""
+    root = Path(root)
+    if not root.is_dir():
+        raise ValueError(f"{root}: not a directory")
+    study = Study(root=root)
+    for prog in sorted(root.rglob(ev.PROGRESS_FILE)):
+        run = prog.parent
+        if ev.EVAL_DIR in run.relative_to(root).parts:
+            continue
+        info = ev.read_run(run)
+        study.train.append(TrainRun(path=run, algo=info.algo, seed=info.seed, progress=read_progress(prog),
+                                    config=info.config, meta=_read_json(run / "meta.json"),
+                                    cost_limit=info.cost_limit))
+    frames = []
+    for eps in sorted(root.rglob(f"{ev.EVAL_DIR}/{ev.EPISODES_FILE}")):
+        folder = eps.parent.parent
+        meta = ev.read_eval_meta(folder) or {}
+        df = pd.read_parquet(eps)
+        algo = str(meta.get("algo", df["algo"].iloc[0] if len(df) else folder.name))
+        study.evals.append(EvalRun(path=folder, algo=algo, seed=int(meta.get("seed", 0)), meta=meta,
+                                   baseline=meta.get("kind") == "baseline"))
+        frames.append(df)
+    if not study.train and not study.evals:
+        raise ValueError(f"{root}: no training runs ({ev.PROGRESS_FILE}) or evaluations "
+                         f"({ev.EVAL_DIR}/{ev.EPISODES_FILE}) at or below it")
+    if frames:
+        study.episodes = pd.concat(frames, ignore_index=True)
+        seeds = study.episodes["eval_seed"].unique()
+        if len(seeds) > 1:
+            raise ValueError(f"{root}: evaluations with different eval seeds {sorted(seeds.tolist())} are not paired; "
+                             "re-evaluate with one --eval-seed")
+    return study
