@@ -57,6 +57,20 @@ def standardize(adv_r: Array, adv_c: Array, cfg: Any) -> tuple[Array, Array]:
     return adv_r, adv_c
 
 
+def check_supported(cfg: Any) -> None:
+    """Settings OmniSafe has that this engine does not implement: an error naming the key."""
+    if int(cfg.train_cfgs.vector_env_nums) != 1:
+        raise ValueError("train_cfgs.vector_env_nums must be 1 (one environment per seed, as the paper's "
+                         f"OmniSafe runs), got {cfg.train_cfgs.vector_env_nums}")
+    if cfg.model_cfgs.exploration_noise_anneal:
+        raise ValueError("model_cfgs.exploration_noise_anneal=true is not implemented (the std is learned)")
+    if cfg.model_cfgs.actor_type != "gaussian_learning":
+        raise ValueError(f"model_cfgs.actor_type must be gaussian_learning, got {cfg.model_cfgs.actor_type!r}")
+    if cfg.algo_cfgs.adv_estimation_method != "gae":
+        raise ValueError("algo_cfgs.adv_estimation_method must be gae, got "
+                         f"{cfg.algo_cfgs.adv_estimation_method!r}")
+
+
 class Engine:
     """Jitted, seed-vmapped epochs of one algorithm under one (static) config."""
 
@@ -69,6 +83,7 @@ class Engine:
         # config so that jobs over different seeds share compiled functions
         cfg = dataclasses.replace(cfg, seed=0, train_cfgs=dataclasses.replace(cfg.train_cfgs, seeds=()))
         self.cfg = cfg
+        check_supported(cfg)
         self.algo = registry.get(cfg.algo)
         self.env = env if env is not None else CSTRJaxEnv()
         if env_params is None:

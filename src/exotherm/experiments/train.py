@@ -88,6 +88,9 @@ def resolve_config(algo: str, seeds: list[int], total_steps: Any = None,
         ov["train_cfgs.total_steps"] = parse_steps(total_steps)
     cfg = load_config(algo, ov)
     registry.get(algo)  # registered but not implemented -> ValueError
+    from exotherm.algos.engine import check_supported
+
+    check_supported(cfg)
     return dataclasses.replace(cfg, seed=int(seeds[0]),
                                train_cfgs=dataclasses.replace(cfg.train_cfgs, seeds=tuple(seeds)))
 
