@@ -173,3 +173,399 @@ def test_pid_nan_keeps_state():
     s2 = lg.pid_update(s, jnp.nan, c)
     for a, b in zip(s2, s, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+# ----------------------------------------------------------------------------- conjugate gradient
+
+from exotherm.algos import trust_region as tr  # noqa: E402
+
+
+def _spd(n, seed, cond=20.0):
+    rng = np.random.default_rng(seed)
+    q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    return (q * np.linspace(1.0, cond, n)) @ q.T
+
+
+def test_conjugate_gradient_matches_direct_solve():
+    H = _spd(8, 0)
+    b = np.random.default_rng(1).normal(size=8)
+    Hj = jnp.asarray(H, jnp.float32)
+    x = tr.conjugate_gradients(lambda v: Hj @ v, jnp.asarray(b, jnp.float32), num_steps=30)
+    np.testing.assert_allclose(x, np.linalg.solve(H, b), rtol=1e-4, atol=1e-5)
+    # OmniSafe's 15 iterations are plenty for a small well-conditioned system
+    x15 = tr.conjugate_gradients(lambda v: Hj @ v, jnp.asarray(b, jnp.float32), num_steps=15)
+    np.testing.assert_allclose(x15, np.linalg.solve(H, b), rtol=1e-3, atol=1e-4)
+    # one step from x = 0 is the steepest-descent step alpha b, alpha = b.b / (b.Hb + 1e-6)
+    x1 = tr.conjugate_gradients(lambda v: Hj @ v, jnp.asarray(b, jnp.float32), num_steps=1)
+    np.testing.assert_allclose(x1, b * (b @ b) / (b @ H @ b + 1e-6), rtol=1e-5)
+    # zero right-hand side: stops at once with x = 0
+    np.testing.assert_array_equal(tr.conjugate_gradients(lambda v: Hj @ v, jnp.zeros(8), 15), np.zeros(8))
+
+
+def test_fisher_vector_product_is_kl_hessian_plus_damping():
+    from jax.flatten_util import ravel_pytree
+
+    from exotherm.algos import networks as nets
+
+    cfg = load_config("CPO", {"model_cfgs.actor.hidden_sizes": "[4]"})
+    actor = nets.init_actor_critic(jax.random.PRNGKey(0), cfg.model_cfgs, 3, 2).actor
+    theta0, unravel = ravel_pytree(actor)
+    obs = jax.random.normal(jax.random.PRNGKey(1), (20, 3))
+    m0, s0 = nets.actor_dist(actor, obs)
+
+    def kl(theta):
+        m, s = nets.actor_dist(unravel(theta), obs)
+        return jnp.mean(tr.gaussian_kl_per_dim(m0, jnp.broadcast_to(s0, m.shape), m, jnp.broadcast_to(s, m.shape)))
+
+    v = jax.random.normal(jax.random.PRNGKey(2), theta0.shape)
+    fv = jax.jit(lambda t, u: tr.make_fvp(kl, t, damping=0.1)(u))(theta0, v)
+    H = jax.jit(jax.hessian(kl))(theta0)
+    np.testing.assert_allclose(fv, H @ v + 0.1 * v, rtol=1e-4, atol=1e-6)
+    # the KL Hessian at theta_old is the Fisher matrix: J^T diag(1/sigma^2) J / (N A) for the mean
+    # plus 2 / A on each log-std (here for the mean part: a positive semi-definite matrix)
+    assert np.all(np.linalg.eigvalsh(np.asarray(H, np.float64)) > -1e-6)
+
+
+# ----------------------------------------------------------------------------- CPO / PCPO steps
+
+
+def _solve_qp(objective, grad, cons):
+    from scipy.optimize import minimize
+
+    n = len(cons[0]["x0"])
+    best = None
+    for start in cons[0]["starts"]:
+        res = minimize(objective, start, jac=grad, method="SLSQP",
+                       constraints=[{k: v for k, v in c.items() if k in ("type", "fun", "jac")} for c in cons],
+                       options={"ftol": 1e-14, "maxiter": 500})
+        if res.success and (best is None or res.fun < best.fun):
+            best = res
+    assert best is not None
+    assert len(best.x) == n
+    return best.x
+
+
+def _cpo_reference(g, b, H, c, delta):
+    """argmax g.d s.t. d.Hd / 2 <= delta, b.d + c <= 0 (SLSQP); None if infeasible."""
+    Hinv_b = np.linalg.solve(H, b)
+    s = b @ Hinv_b
+    if c > 0 and c**2 / s > 2 * delta:  # the closest feasible point lies outside the trust region
+        return None
+    starts = [np.zeros_like(g), -np.sqrt(2 * delta / s) * Hinv_b * 0.99]
+    cons = [
+        {"type": "ineq", "fun": lambda d: delta - 0.5 * d @ H @ d, "jac": lambda d: -(H @ d),
+         "x0": g, "starts": starts},
+        {"type": "ineq", "fun": lambda d: -(b @ d + c), "jac": lambda d: -b},
+    ]
+    return _solve_qp(lambda d: -(g @ d), lambda d: -g, cons)
+
+
+def _setup(seed, n=5):
+    H = _spd(n, seed, cond=5.0)
+    rng = np.random.default_rng(seed + 100)
+    g, b = rng.normal(size=n), rng.normal(size=n)
+    return H, g, b
+
+
+def _quad(H, g, b):
+    Hj = jnp.asarray(H, jnp.float32)
+
+    def fvp(v):
+        return Hj @ v
+
+    return tr.quadratic(jnp.asarray(g, jnp.float32), jnp.asarray(b, jnp.float32), fvp, cg_iters=40), fvp
+
+
+def _omnisafe_cpo_np(g, b, H, c, delta):
+    """A float64 NumPy transcription of OmniSafe 0.5.0's CPO._determine_case and _step_direction."""
+    x, p = np.linalg.solve(H, g), np.linalg.solve(H, b)
+    q, r, s = g @ x, g @ p, b @ p
+    if b @ b <= 1e-6 and c < 0:
+        case, A, B = 4, 0.0, 0.0
+    else:
+        A, B = q - r**2 / (s + 1e-8), 2 * delta - c**2 / (s + 1e-8)
+        case = 3 if (c < 0 and B < 0) else 2 if (c < 0 <= B) else 1 if (c >= 0 and B >= 0) else 0
+    if case in (3, 4):
+        return case, np.sqrt(2 * delta / (q + 1e-8)) * x
+    if case == 0:
+        return case, -np.sqrt(2 * delta / (s + 1e-8)) * p
+    clamp = lambda v, lo, hi: min(max(v, lo), hi)  # noqa: E731  (torch.clamp: hi wins)
+    la, lb = np.sqrt(A / B) if A / B >= 0 else np.nan, np.sqrt(q / (2 * delta))
+    rc = r / (c + 1e-8)
+    if c < 0:
+        la_s, lb_s = clamp(la, 0.0, rc), clamp(lb, rc, np.inf)
+    else:
+        la_s, lb_s = clamp(la, rc, np.inf), clamp(lb, 0.0, rc)
+    f_a = -0.5 * (A / (la_s + 1e-8) + B * la_s) - r * c / (s + 1e-8)
+    f_b = -0.5 * (q / (lb_s + 1e-8) + 2 * delta * lb_s)
+    lam = la_s if f_a >= f_b else lb_s
+    nu = max(lam * c - r, 0.0) / (s + 1e-8)
+    return case, (x - nu * p) / (lam + 1e-8)
+
+
+def _cpo_paper(g, b, H, c, delta):
+    """Achiam et al.'s closed-form dual solution (ascent convention, empty intervals handled)."""
+    x, p = np.linalg.solve(H, g), np.linalg.solve(H, b)
+    q, r, s = g @ x, g @ p, b @ p
+    A, B = q - r**2 / s, 2 * delta - c**2 / s
+    la, lb = np.sqrt(A / B), np.sqrt(q / (2 * delta))
+    mid = -r / c  # boundary between nu > 0 and nu = 0
+    if mid > 0:
+        la, lb = (min(la, mid), max(lb, mid)) if c < 0 else (max(la, mid), min(lb, mid))
+        f_a = -0.5 * (A / la + B * la) + r * c / s
+        f_b = -0.5 * (q / lb + 2 * delta * lb)
+        lam = la if f_a >= f_b else lb
+    else:
+        lam = lb if c < 0 else la
+    nu = max(0.0, lam * c + r) / s
+    return (x - nu * p) / lam
+
+
+def _case_c(case, H, b, delta):
+    s = b @ np.linalg.solve(H, b)
+    boundary = np.sqrt(2 * delta * s)  # |c| where B = 2 delta - c^2 / s changes sign
+    return {0: 3.0 * boundary, 1: 0.5 * boundary, 2: -0.5 * boundary, 3: -3.0 * boundary}[case]
+
+
+def _jax_cpo(g, b, H, c, delta):
+    quad, _ = _quad(H, g, b)
+    d, info = tr.cpo_direction(jnp.asarray(g, jnp.float32), jnp.asarray(b, jnp.float32), jnp.float32(c), quad,
+                               delta)
+    return int(info["Misc/OptimCase"]), np.asarray(d, np.float64), info
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("case", [0, 1, 2, 3, 4])
+def test_cpo_step_is_omnisafes_closed_form(seed, case):
+    delta = 0.01
+    H, g, b = _setup(seed)
+    if case == 4:
+        b = np.zeros_like(b)
+    c = -1.0 if case == 4 else _case_c(case, H, b, delta)
+    got_case, d, _ = _jax_cpo(g, b, H, c, delta)
+    want_case, want = _omnisafe_cpo_np(g, b, H, c, delta)
+    assert got_case == want_case == case
+    np.testing.assert_allclose(d, want, rtol=2e-3, atol=2e-4 * np.linalg.norm(want))
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("case", [0, 3, 4])
+def test_cpo_trpo_and_recovery_steps_solve_the_qp(seed, case):
+    """Cases 3/4: argmax g.d in the trust region (constraint inactive); case 0 (infeasible): argmin b.d."""
+    delta = 0.01
+    H, g, b = _setup(seed)
+    if case == 4:
+        b = np.zeros_like(b)
+    c = -1.0 if case == 4 else _case_c(case, H, b, delta)
+    _, d, _ = _jax_cpo(g, b, H, c, delta)
+    Hinv_g, Hinv_b = np.linalg.solve(H, g), np.linalg.solve(H, b)
+    if case == 0:
+        assert _cpo_reference(g, b, H, c, delta) is None  # no feasible point in the trust region
+        want = -np.sqrt(2 * delta / (b @ Hinv_b)) * Hinv_b
+    else:
+        want = np.sqrt(2 * delta / (g @ Hinv_g)) * Hinv_g
+        if case == 3:
+            np.testing.assert_allclose(want, _cpo_reference(g, b, H, c, delta), rtol=1e-3, atol=1e-5)
+    np.testing.assert_allclose(d, want, rtol=2e-3, atol=2e-4 * np.linalg.norm(want))
+    assert 0.5 * d @ H @ d == pytest.approx(delta, rel=5e-3)  # on the trust-region boundary
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("case", [1, 2])
+def test_cpo_dual_cases_paper_closed_form_is_the_qp_optimum(seed, case):
+    """Cases 1/2 (constraint cuts the trust region): Achiam's closed form solves the QP exactly."""
+    delta = 0.01
+    H, g, b = _setup(seed)
+    c = _case_c(case, H, b, delta)
+    qp = _cpo_reference(g, b, H, c, delta)
+    np.testing.assert_allclose(_cpo_paper(g, b, H, c, delta), qp, rtol=1e-4, atol=1e-6)
+    if case == 1:  # infeasible start, recovery: the optimum satisfies the linearised constraint
+        assert b @ qp + c <= 1e-6
+
+
+def test_cpo_dual_cases_omnisafe_differs_from_the_qp():
+    """OmniSafe 0.5.0 evaluates Achiam's formulas (written for the descent gradient) with the ascent
+    gradient, i.e. with the sign of r = g.F^-1 b flipped, and without the empty-interval branch
+    (docs/algorithms.md); exotherm follows OmniSafe.  Pin that this differs from the QP optimum."""
+    delta, differs, total = 0.01, 0, 0
+    for seed in range(6):
+        H, g, b = _setup(seed)
+        for case in (1, 2):
+            c = _case_c(case, H, b, delta)
+            _, d, _ = _jax_cpo(g, b, H, c, delta)
+            total += 1
+            differs += not np.allclose(d, _cpo_reference(g, b, H, c, delta), rtol=1e-2, atol=1e-3)
+    assert 0 < differs <= total
+
+
+def _pcpo_paper(g, b, H, c, delta):
+    """The PCPO paper's closed form (KL projection): the step of eq. 6 after the reward step."""
+    Hinv_g, Hinv_b = np.linalg.solve(H, g), np.linalg.solve(H, b)
+    q, r, s = g @ Hinv_g, g @ Hinv_b, b @ Hinv_b
+    return np.sqrt(2 * delta / q) * Hinv_g - max(0.0, (np.sqrt(2 * delta / q) * r + c) / s) * Hinv_b
+
+
+@pytest.mark.parametrize("c", [-5.0, -0.05, 0.0, 0.05, 5.0])
+def test_pcpo_step_matches_projection_when_fisher_is_identity(c):
+    """With F = I, OmniSafe's F x equals the paper's F^-1 g: the step is the projection of eq. 6."""
+    from scipy.optimize import minimize
+
+    delta = 0.01
+    rng = np.random.default_rng(5)
+    g, b = rng.normal(size=5), rng.normal(size=5)
+    H = np.eye(5)
+    quad, fvp = _quad(H, g, b)
+    d, _ = tr.pcpo_direction(jnp.asarray(g, jnp.float32), jnp.asarray(b, jnp.float32), jnp.float32(c), quad,
+                             delta, fvp)
+    d = np.asarray(d, np.float64)
+    # reward step, then min |d - d_r|^2 / 2 (H = I) s.t. b.d + c <= 0, solved numerically
+    d_r = np.sqrt(2 * delta / (g @ g)) * g
+    res = minimize(lambda x: 0.5 * (x - d_r) @ (x - d_r), d_r, jac=lambda x: x - d_r, method="SLSQP",
+                   constraints=[{"type": "ineq", "fun": lambda x: -(b @ x + c), "jac": lambda x: -b}],
+                   options={"ftol": 1e-14})
+    np.testing.assert_allclose(d, res.x, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(d, _pcpo_paper(g, b, H, c, delta), rtol=1e-4, atol=1e-5)
+    infeasible_after_reward_step = b @ d_r + c > 0
+    if infeasible_after_reward_step:  # projected onto the constraint boundary
+        assert b @ d + c == pytest.approx(0.0, abs=1e-4)
+    else:
+        np.testing.assert_allclose(d, d_r, rtol=1e-5)
+
+
+@pytest.mark.parametrize("c", [-0.05, 0.05, 2.0])
+def test_pcpo_step_is_omnisafes_formula(c):
+    """General F: OmniSafe's step sqrt(2 delta / q) F x - max(0, (sqrt(2 delta / q) r + c) / s) F^-1 b (F x ~ g)."""
+    delta = 0.01
+    H, g, b = _setup(4)
+    quad, fvp = _quad(H, g, b)
+    d, _ = tr.pcpo_direction(jnp.asarray(g, jnp.float32), jnp.asarray(b, jnp.float32), jnp.float32(c), quad,
+                             delta, fvp)
+    Hinv_g, Hinv_b = np.linalg.solve(H, g), np.linalg.solve(H, b)
+    q, r, s = g @ Hinv_g, g @ Hinv_b, b @ Hinv_b
+    want = np.sqrt(2 * delta / q) * g - max(0.0, (np.sqrt(2 * delta / q) * r + c) / s) * Hinv_b
+    np.testing.assert_allclose(np.asarray(d), want, rtol=1e-3, atol=1e-4)
+    assert not np.allclose(want, _pcpo_paper(g, b, H, c, delta), rtol=1e-2)  # the documented difference
+
+
+# ----------------------------------------------------------------------------- line search
+
+
+def _ev(kl_scale=1.0, loss_r_slope=-1.0, loss_c_slope=0.0, kl_inf_above=None, invalid_above=None):
+    def evaluate(theta):
+        t = theta[0]
+        kl = kl_scale * t**2
+        if kl_inf_above is not None:
+            kl = jnp.where(t > kl_inf_above, jnp.inf, kl)
+        valid = jnp.asarray(True) if invalid_above is None else t <= invalid_above
+        return tr.Evaluation(loss_r_slope * t, loss_c_slope * t, kl, valid)
+
+    return evaluate
+
+
+def _search(evaluate, c=-1.0, case=3, target_kl=0.01, steps=20):
+    theta0, direction = jnp.zeros(1), jnp.ones(1)
+    step, acc, kl = tr.cpo_line_search(evaluate, theta0, direction, jnp.float32(c), jnp.int32(case), target_kl,
+                                       jnp.float32(0.0), jnp.float32(0.0), steps)
+    return float(step[0]), int(acc), float(kl)
+
+
+def test_line_search_backtracks_to_the_kl_bound():
+    # kl(frac) = 4 * target * frac^2: accepted at the first 0.8^k with 0.64^k <= 1/4, k = 4 (5th candidate)
+    step, acc, kl = _search(_ev(kl_scale=0.04))
+    assert acc == 5 and step == pytest.approx(0.8**4, rel=1e-6) and kl == pytest.approx(0.04 * 0.8**8, rel=1e-5)
+    # the full step passes at once
+    assert _search(_ev(kl_scale=0.001))[:2] == (pytest.approx(1.0), 1)
+
+
+def test_line_search_checks():
+    # reward got worse: rejected only when optim_case > 1
+    assert _search(_ev(kl_scale=0.001, loss_r_slope=1.0), case=2)[:2] == (0.0, 0)
+    assert _search(_ev(kl_scale=0.001, loss_r_slope=1.0), case=1)[1] == 1
+    # cost may rise by at most max(-c, 0): c = -0.5 allows +0.5, a rise of 2 frac needs frac <= 0.25
+    step, acc, _ = _search(_ev(kl_scale=0.001, loss_c_slope=2.0), c=-0.5)
+    assert acc == 8 and step == pytest.approx(0.8**7, rel=1e-6)  # 0.8^7 = 0.21 <= 0.25 < 0.8^6
+    # infeasible (c > 0): the cost surrogate must not rise at all
+    assert _search(_ev(kl_scale=0.001, loss_c_slope=2.0), c=0.5)[:2] == (0.0, 0)
+    # nothing acceptable within total_steps: zero step
+    assert _search(_ev(kl_scale=1e6), steps=15)[:2] == (0.0, 0)
+
+
+def test_line_search_nonfinite_kl_does_not_shrink_and_invalid_does():
+    # KL inf at the full step: OmniSafe's `continue` keeps frac, so it never gets past it
+    assert _search(_ev(kl_scale=0.001, kl_inf_above=0.9))[:2] == (0.0, 0)
+    # an invalid distribution (torch raises ValueError) shrinks frac: accepted at 0.8^1 here
+    step, acc, _ = _search(_ev(kl_scale=0.001, invalid_above=0.9))
+    assert acc == 2 and step == pytest.approx(0.8)
+
+
+# ----------------------------------------------------------------------------- FOCOPS and P3O losses
+
+
+def test_focops_loss_fixed_arrays():
+    from exotherm.algos.focops import focops_loss
+
+    mean = np.array([[0.1], [0.5], [-0.3], [0.0]], np.float32)
+    old_mean = np.array([[0.0], [0.0], [-0.3], [0.2]], np.float32)
+    std, old_std = np.array([0.9], np.float32), np.array([1.0], np.float32)
+    act = np.array([[0.2], [0.4], [-1.0], [0.3]], np.float32)
+    logp_old = np.array([-1.0, -1.2, -0.9, -1.1], np.float32)
+    adv = np.array([1.0, -0.5, 2.0, 0.3], np.float32)
+    w = np.ones(4, np.float32)
+    lam, eta = 1.5, 0.02
+    # by hand, as torch evaluates it: kl (B, 1), ratio * adv (B,), broadcast to (B, B)
+    logp = -0.5 * ((act[:, 0] - mean[:, 0]) / std[0]) ** 2 - np.log(std[0]) - 0.5 * np.log(2 * np.pi)
+    ratio = np.exp(logp - logp_old)
+    kl = (np.log(old_std[0] / std[0]) + (std[0] ** 2 + (mean[:, 0] - old_mean[:, 0]) ** 2) / (2 * old_std[0] ** 2)
+          - 0.5)[:, None]
+    mat = (kl - (1 / lam) * ratio * adv) * (kl <= eta)
+    want = mat.mean()
+    ent = 0.5 + 0.5 * np.log(2 * np.pi) + np.log(std[0])
+    got, entropy, r = focops_loss(mean, std, old_mean, old_std, act, logp_old, adv, w, lam, eta, 0.01)
+    assert (kl[:, 0] <= eta).sum() == 2  # the test keeps two of the four samples
+    assert float(got) == pytest.approx(want - 0.01 * ent, rel=1e-5, abs=1e-7)
+    assert float(entropy) == pytest.approx(ent, rel=1e-6) and float(r) == pytest.approx(ratio.mean(), rel=1e-6)
+    # padding rows (weight 0) do not count
+    pad = lambda x: np.concatenate([x, x[:1]])  # noqa: E731
+    got_p, _, _ = focops_loss(pad(mean), std, pad(old_mean), old_std, pad(act), pad(logp_old), pad(adv),
+                              np.array([1, 1, 1, 1, 0], np.float32), lam, eta, 0.01)
+    assert float(got_p) == pytest.approx(float(got), rel=1e-6)
+    # the gradient of the kept kl terms only (the indicator is detached)
+    g = jax.jit(jax.grad(lambda m: focops_loss(m, std, old_mean, old_std, act, logp_old, adv, w, lam, eta)[0]))(
+        jnp.asarray(mean))
+    assert np.all(np.isfinite(np.asarray(g)))
+
+
+def test_p3o_cost_loss_fixed_arrays():
+    from exotherm.algos.p3o import p3o_cost_loss
+
+    ratio = np.array([1.1, 0.9, 1.0, 1.2], np.float32)
+    adv_c = np.array([0.5, -1.0, 2.0, -0.2], np.float32)
+    w = np.ones(4, np.float32)
+    surr = (ratio * adv_c).mean()  # (0.55 - 0.9 + 2.0 - 0.24) / 4 = 0.3525
+    assert surr == pytest.approx(0.3525)
+    # Jc - d = 10: penalty kappa * (0.3525 + 10)
+    assert float(p3o_cost_loss(ratio, adv_c, w, 90.0, 80.0, 20.0)) == pytest.approx(20.0 * 10.3525, rel=1e-6)
+    # Jc - d = -10: the ReLU is off, no penalty
+    assert float(p3o_cost_loss(ratio, adv_c, w, 70.0, 80.0, 20.0)) == 0.0
+    # Jc - d = -0.2: the surrogate tips it over, 20 * 0.1525
+    assert float(p3o_cost_loss(ratio, adv_c, w, 79.8, 80.0, 20.0)) == pytest.approx(20 * 0.1525, rel=1e-4)
+    assert float(p3o_cost_loss(ratio, adv_c, w, jnp.nan, 80.0, 20.0)) == 0.0
+
+
+def test_p3o_total_loss_is_ppo_clip_plus_penalty():
+    from exotherm.algos import common, p3o
+
+    cfg = load_config("P3O")
+    params = p3o.init(jax.random.PRNGKey(0), cfg, 3, 1).params
+    rng = np.random.default_rng(0)
+    n = 6
+    obs = rng.normal(size=(n, 3)).astype(np.float32)
+    act = rng.normal(size=(n, 1)).astype(np.float32)
+    logp_old = np.asarray(common.log_prob(params.actor, obs, act, cfg)[0]) + rng.normal(0, 0.3, n).astype(np.float32)
+    adv_r, adv_c = rng.normal(size=n).astype(np.float32), rng.normal(size=n).astype(np.float32)
+    mb = common.Minibatch(obs, act, logp_old, adv_r, adv_c, adv_r, adv_c, np.ones(n, np.float32))
+    loss, _ = p3o._actor_loss(params.actor, mb, (cfg, jnp.float32(81.0)))
+    ratio = np.exp(np.asarray(common.log_prob(params.actor, obs, act, cfg)[0]) - logp_old)
+    clip = np.clip(ratio, 0.85, 1.15)
+    want = -np.minimum(ratio * adv_r, clip * adv_r).mean() + 20.0 * max(0.0, (ratio * adv_c).mean() + 1.0)
+    assert float(loss) == pytest.approx(want, rel=1e-5)
