@@ -17,6 +17,7 @@ and the task logic are the shared functions of :mod:`exotherm.task.core`.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -24,7 +25,8 @@ import numpy as np
 from gymnasium import spaces
 
 from exotherm.envs.config import build_configs
-from exotherm.model.integrators import rk4_sample
+from exotherm.model import scalar_math
+from exotherm.model.integrators import adaptive_sample_scalar, rk4_sample
 from exotherm.model.params import CSTRParams
 from exotherm.task import core
 from exotherm.task.config import TaskConfig
@@ -41,6 +43,19 @@ def numpy_integrator(params: CSTRParams, task: TaskConfig):
     from exotherm.model.integrators import integrate_sample
 
     return lambda ca, T, Tc: integrate_sample(ca, T, Tc, params, task)
+
+
+def scalar_integrator(params: CSTRParams, task: TaskConfig):
+    """The sample integrator for one reactor on Python floats (the Gymnasium env's hot path)."""
+    if task.integrator == "paper":
+        def paper(ca, T, Tc):
+            try:
+                return rk4_sample(ca, T, Tc, task.dt, params, task.rk4_substeps, scalar_math)
+            except ArithmeticError:  # overflow: a divergence, detected downstream
+                return math.nan, math.nan
+
+        return paper
+    return lambda ca, T, Tc: adaptive_sample_scalar(ca, T, Tc, task.dt, params, task.rtol, task.atol)[:2]
 
 
 def observation_space(params: CSTRParams, task: TaskConfig, shape: tuple[int, ...] = ()) -> spaces.Box:
@@ -79,12 +94,12 @@ class UnstableCSTREnv(gym.Env):
         self.params, self.task = build_configs(params, task, **overrides)
         self.observation_space = observation_space(self.params, self.task)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
-        self._integrate = numpy_integrator(self.params, self.task)
-        self._state: core.CSTRState | None = None
+        self._integrate = scalar_integrator(self.params, self.task)
+        self._state: core.CSTRState | None = None  # Python floats: see exotherm.model.scalar_math
 
     def _observe(self) -> np.ndarray:
         noise = self.np_random.standard_normal(2)
-        return core.observe(self._state, noise, self.task, np).astype(np.float32)
+        return core.observe(self._state, noise, self.task, scalar_math).astype(np.float32)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -104,16 +119,18 @@ class UnstableCSTREnv(gym.Env):
             if not isinstance(k, (int, np.integer)) or isinstance(k, bool) or k < 0:
                 raise ValueError(f"disturbance_step must be an integer >= 0, got {k!r}")
             state = state._replace(disturbance_step=np.int32(k))
+        state = core.CSTRState(ca=float(state.ca), T=float(state.T), prev_action=0.0, t=0,
+                               disturbance_step=int(state.disturbance_step))
         self._state = state
-        info = {"state": np.array([state.ca, state.T]), "disturbance_step": int(state.disturbance_step)}
+        info = {"state": np.array([state.ca, state.T]), "disturbance_step": state.disturbance_step}
         return self._observe(), info
 
     def step(self, action: Any):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
-        a = check_action(action)[0]
+        a = float(check_action(action)[0])
         nxt, r, c, terminated, truncated, info = core.transition(
-            self._state, a, self._integrate, self.params, self.task, np)
+            self._state, a, self._integrate, self.params, self.task, scalar_math)
         self._state = nxt
         info = {
             "cost": float(c),

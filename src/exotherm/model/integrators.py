@@ -17,11 +17,13 @@ This module never imports JAX (it must run on Python 3.10 with numpy 1.x).
 
 from __future__ import annotations
 
+import math
 from types import ModuleType
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
+from exotherm.model import scalar_math
 from exotherm.model.dynamics import jacobian, rhs
 from exotherm.model.params import CSTRParams
 
@@ -331,6 +333,45 @@ def adaptive_sample(
     if not shape:
         return out_c[()], out_t[()], int(out_n)
     return out_c, out_t, out_n
+
+
+def adaptive_sample_scalar(
+    ca: float,
+    T: float,
+    Tc: float,
+    dt: float,
+    p: CSTRParams,
+    rtol: float,
+    atol: float,
+    *,
+    tableau: RosenbrockTableau = DEFAULT_TABLEAU,
+    max_attempts: int = MAX_ATTEMPTS,
+) -> tuple[float, float, int]:
+    """:func:`adaptive_sample` for one reactor on Python floats (same kernel, same control).
+
+    The Gymnasium env's hot path: the kernel runs on :mod:`exotherm.model.scalar_math`
+    instead of NumPy 0-d arrays, about ten times faster.  Results equal the NumPy
+    driver's to rounding.  A trial step whose arithmetic fails (overflow, division
+    by zero) is rejected like a non-finite one in NumPy.
+    """
+    rtol_e, atol_e, h_min = effective_tolerances(rtol, atol, dt, p, np.float64)
+    t, h, nfev = 0.0, float(dt), 0
+    ca, T, Tc = float(ca), float(T), float(Tc)
+    for _ in range(max_attempts):
+        rem = dt - t
+        last = LAST_STRETCH * h >= rem
+        hs = rem if last else h
+        try:
+            c1, T1, err = rosenbrock_step(ca, T, Tc, hs, p, rtol_e, atol_e, scalar_math, tableau)
+        except ArithmeticError:
+            c1, T1, err = ca, T, math.inf
+        nfev += tableau.nfev
+        accepted, t, h = control_step(err, hs, t, last, dt, h_min, scalar_math, tableau)
+        if accepted:
+            ca, T = c1, T1
+            if last:
+                return ca, T, nfev
+    return math.nan, math.nan, nfev
 
 
 def integrate_sample(ca: Array, T: Array, Tc: Array, p: CSTRParams, task: TaskConfig) -> tuple[Array, Array]:

@@ -89,7 +89,7 @@ def transition(state: CSTRState, action: Array, integrate: Integrator, params: C
     Tc = coolant_temperature(a, params)
     T0 = state.T + xp.where(state.t == state.disturbance_step, task.disturbance_magnitude, 0.0)
     ca1, T1 = integrate(state.ca, T0, Tc)
-    diverged = ~(
+    diverged = xp.logical_not(
         xp.isfinite(ca1) & xp.isfinite(T1)
         & (ca1 >= -params.C_Af) & (ca1 <= 2.0 * params.C_Af)
         & (T1 > 0.0) & (T1 <= task.divergence_temperature)
@@ -102,7 +102,7 @@ def transition(state: CSTRState, action: Array, integrate: Integrator, params: C
     r = r - task.termination_penalty * terminated
     c = cost(T1, task, xp)
     t1 = state.t + 1
-    truncated = (t1 >= task.horizon) & ~terminated
+    truncated = (t1 >= task.horizon) & xp.logical_not(terminated)
     nxt = CSTRState(ca=ca1, T=T1, prev_action=a, t=t1, disturbance_step=state.disturbance_step)
     info = {
         "cost": c,
