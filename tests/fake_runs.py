@@ -39,7 +39,7 @@ def make_run(root: Path, algo: str, seed: int, gain: float, epochs: int = 30, co
     cost = 200 * np.exp(-i / 8) + 70 + rng.normal(0, 5, epochs)
     length = 300 - 150 * np.exp(-i / 10)
     lines = ["Metrics/EpRet,Metrics/EpCost,Metrics/EpLen,TotalEnvSteps,Time/Total"]
-    lines += [f"{a!r},{b!r},{c!r},{(k + 1) * 5000},{(k + 1) * 0.5}" for k, (a, b, c) in
+    lines += [f"{float(a)!r},{float(b)!r},{float(c)!r},{(k + 1) * 5000},{(k + 1) * 0.5}" for k, (a, b, c) in
               enumerate(zip(ret, cost, length, strict=True))]
     (run / "progress.csv").write_text("\n".join(lines) + "\n")
     save_policy_npz(run / "policy.npz", p_policy_layers(gain), obs_mean=OBS_MEAN, obs_std=OBS_STD, obs_count=1000)

@@ -9,7 +9,8 @@ every algorithm), so a column is the same task for every algorithm.
   resampled with replacement within each scenario).
 * :func:`probability_of_improvement` -- rliable's P(X > Y): for each scenario the
   Mann-Whitney probability that a seed of X beats a seed of Y (ties count 1/2),
-  averaged over scenarios; the CI comes from rliable's stratified bootstrap.  The
+  averaged over scenarios; the CI comes from rliable's stratified independent bootstrap
+  (the seeds of X and of Y resampled independently within each scenario).  The
   function is a vectorised equivalent of ``rliable.metrics.probability_of_improvement``
   (tested equal), because scipy's per-task loop is too slow inside thousands of
   bootstrap replications.
@@ -22,6 +23,7 @@ without running its ``__init__`` when needed, so that ``arch.bootstrap`` loads.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import importlib.util
 import sys
@@ -52,6 +54,20 @@ def _rliable() -> tuple[ModuleType, ModuleType]:
     return library, metrics
 
 
+@contextlib.contextmanager
+def _global_seed(seed: int):
+    """rliable's bootstraps draw from NumPy's global RNG (its ``random_state`` is not used for the
+    indices), so reproducibility needs the global state seeded -- and restored afterwards."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():  # arch: "random_state is deprecated" (rliable passes it)
+            warnings.simplefilter("ignore", FutureWarning)
+            yield
+    finally:
+        np.random.set_state(state)
+
+
 def _as_matrix(x: Any) -> np.ndarray:
     a = np.asarray(x, dtype=np.float64)
     if a.ndim == 1:
@@ -76,10 +92,8 @@ def iqm_with_ci(score_dict: dict[str, Any], reps: int = DEFAULT_REPS, seed: int 
     def func(x: np.ndarray) -> np.ndarray:
         return np.array([metrics.aggregate_iqm(x)])
 
-    with warnings.catch_warnings():  # arch: "random_state is deprecated" (rliable passes it)
-        warnings.simplefilter("ignore", FutureWarning)
-        point, ci = library.get_interval_estimates(data, func, reps=reps, confidence_interval_size=CI_SIZE,
-                                                   random_state=np.random.RandomState(seed))
+    with _global_seed(seed):
+        point, ci = library.get_interval_estimates(data, func, reps=reps, confidence_interval_size=CI_SIZE)
     return {k: (float(point[k][0]), float(ci[k][0, 0]), float(ci[k][1, 0])) for k in data}
 
 
@@ -92,7 +106,7 @@ def _poi(x: np.ndarray, y: np.ndarray) -> float:
 
 def probability_of_improvement(x: Any, y: Any, reps: int = DEFAULT_REPS, seed: int = 0,
                                higher_is_better: bool = True) -> tuple[float, float, float]:
-    """(P(X > Y), ci_low, ci_high); CI NaN unless X and Y have the same number (> 1) of runs."""
+    """(P(X > Y), ci_low, ci_high); the CI resamples the runs of X and of Y independently within each task."""
     library, _ = _rliable()
     x, y = _as_matrix(x), _as_matrix(y)
     if x.shape[1] != y.shape[1]:
@@ -100,14 +114,10 @@ def probability_of_improvement(x: Any, y: Any, reps: int = DEFAULT_REPS, seed: i
     if not higher_is_better:
         x, y = -x, -y
     p = _poi(x, y)
-    if x.shape[0] != y.shape[0] or x.shape[0] < 2:
-        return p, float("nan"), float("nan")
 
     def func(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.array([_poi(a, b)])
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FutureWarning)
-        _, ci = library.get_interval_estimates({"p": (x, y)}, func, reps=reps, confidence_interval_size=CI_SIZE,
-                                               random_state=np.random.RandomState(seed))
+    with _global_seed(seed):  # a tuple: rliable's StratifiedIndependentBootstrap (run counts may differ)
+        _, ci = library.get_interval_estimates({"p": (x, y)}, func, reps=reps, confidence_interval_size=CI_SIZE)
     return p, float(ci["p"][0, 0]), float(ci["p"][1, 0])

@@ -64,7 +64,7 @@ class Study:
 
     @property
     def algos(self) -> list[str]:
-        return sort_algos([r.algo for r in self.train] + [e.algo for e in self.evals])
+        return sort_algos([r.algo for r in self.train] + self.eval_algos)
 
     @property
     def train_algos(self) -> list[str]:
@@ -72,7 +72,10 @@ class Study:
 
     @property
     def eval_algos(self) -> list[str]:
-        return sort_algos(e.algo for e in self.evals)
+        found = [e.algo for e in self.evals]
+        if not self.episodes.empty:
+            found += self.episodes["algo"].unique().tolist()
+        return sort_algos(found)
 
     @property
     def cost_limit(self) -> float:

@@ -328,11 +328,6 @@ def table_poi(study: Study, col: str = "return", reps: int = stats.DEFAULT_REPS,
                 cells[display_name(y)] = "–"
                 continue
             mx, my = mats[x], mats[y]
-            # a deterministic baseline (one run) is a point mass over seeds: repeat it to pair with the other
-            if study.is_baseline(x) and mx.shape[0] == 1:
-                mx = np.repeat(mx, my.shape[0], axis=0)
-            if study.is_baseline(y) and my.shape[0] == 1:
-                my = np.repeat(my, mx.shape[0], axis=0)
             p, lo, hi = stats.probability_of_improvement(mx, my, reps=reps, seed=seed, higher_is_better=higher)
             num.append({"x": x, "y": y, "metric": col, "poi": p, "ci_low": lo, "ci_high": hi})
             cells[display_name(y)] = fmt_ci(p, lo, hi)
