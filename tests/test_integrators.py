@@ -362,3 +362,17 @@ def test_paper_rk4_diverges_or_errs_in_runaway(substeps, scenarios, reference, p
     with capsys.disabled():
         print(f"\n[integrators] RK4 x{substeps}: non-finite states {e['nonfinite']} of {T.size}, "
               f"runaway trajectories failing {int(bad_runaway.any(axis=1).sum())}/{len(runaway)}")
+
+
+def test_scalar_driver_equals_numpy_driver():
+    """The Gymnasium env's Python-float path runs the same kernel as the NumPy driver."""
+    from exotherm.model.integrators import adaptive_sample_scalar
+
+    p = CSTRParams()
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        ca, T, Tc = rng.uniform(0.0, 1.0), rng.uniform(330.0, 560.0), rng.uniform(240.0, 380.0)
+        c_np, T_np, n_np = adaptive_sample(ca, T, Tc, 0.05, p, 1e-7, 1e-7)
+        c_py, T_py, n_py = adaptive_sample_scalar(ca, T, Tc, 0.05, p, 1e-7, 1e-7)
+        assert n_py == n_np
+        assert abs(T_py - T_np) < 1e-9 and abs(c_py - c_np) < 1e-12
