@@ -6,7 +6,7 @@ VENV ?= .venv
 LOCK := requirements/lock-py311.txt
 STAMP := $(VENV)/.installed
 
-.PHONY: test lint pytest compat310 quick simulate bench clean
+.PHONY: test lint pytest compat310 quick simulate bench clean omnisafe test-omnisafe
 
 $(STAMP): pyproject.toml $(LOCK)
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -34,6 +34,25 @@ compat310: $(VENV310)/.installed
 	cd tests/compat && ../../$(VENV310)/bin/python py310_smoke.py
 
 test: lint pytest compat310
+
+# The OmniSafe 0.5.0 reference backend (issue 5): its own Python 3.10 venv, pinned by its lock.
+# pip's cache for it lives outside the checkout, keyed by the lock's hash (reused when present;
+# the target also works from nothing).  exotherm goes in with --no-deps: light modules only, no JAX.
+VENVOMNI ?= .venv-omnisafe
+LOCKOMNI := requirements/lock-omnisafe-py310.txt
+OMNICACHE = $(HOME)/.cache/exotherm/pip-omnisafe-$(shell sha256sum $(LOCKOMNI) | cut -c1-16)
+$(VENVOMNI)/.installed: pyproject.toml $(LOCKOMNI)
+	test -x $(VENVOMNI)/bin/python || $(PYTHON310) -m venv $(VENVOMNI)
+	PIP_CACHE_DIR=$(OMNICACHE) $(VENVOMNI)/bin/python -m pip install --quiet --progress-bar off -r $(LOCKOMNI)
+	$(VENVOMNI)/bin/python -m pip install --quiet --no-deps -e .
+	$(VENVOMNI)/bin/python -c "import omnisafe, exotherm.omnisafe; print('omnisafe', omnisafe.__version__, 'ok')"
+	touch $@
+
+omnisafe: $(VENVOMNI)/.installed
+
+# OmniSafe's own tests of the backend (tests/omnisafe is not collected by the main pytest).
+test-omnisafe: $(VENVOMNI)/.installed
+	$(VENVOMNI)/bin/python -m pytest -p no:cacheprovider tests/omnisafe
 
 simulate: $(STAMP)
 	$(VENV)/bin/exotherm simulate --out runs/simulate

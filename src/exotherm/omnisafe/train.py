@@ -1,0 +1,223 @@
+"""Train one seed with OmniSafe 0.5.0's own algorithm on the CSTR, into an exotherm run folder.
+
+    .venv-omnisafe/bin/python -m exotherm.omnisafe.train --run-dir runs/omnisafe/PCPO/seed-0
+
+Started by ``exotherm train --backend omnisafe`` (one process per seed), which writes the
+run folder's resolved ``config.yaml`` first.  This process:
+
+1. validates ``config.yaml`` (:func:`exotherm.algos.config.from_dict`) and translates it to
+   OmniSafe's ``custom_cfgs`` (:mod:`exotherm.omnisafe.config`);
+2. writes ``meta.json`` (backend, this interpreter's package versions, git revision, the
+   OmniSafe config);
+3. runs ``omnisafe.Agent(algo, "UnstableCSTR-v0", custom_cfgs).learn()`` with OmniSafe's own
+   log folder inside the run folder (``omnisafe/<algo>-{UnstableCSTR-v0}/seed-XXX-<time>/``:
+   its progress.csv, config.json, torch_save/epoch-N.pt, TensorBoard files), so that runs
+   never share a log folder;
+4. after every epoch copies OmniSafe's progress.csv (its column names, its values) to the run
+   folder's ``progress.csv``; at every OmniSafe model save (``save_model_freq`` epochs and the
+   end) exports the actor and the observation normaliser to ``policy.npz`` in the layout of
+   :mod:`exotherm.policy` (so ``exotherm.load_policy`` and ``exotherm evaluate`` use it);
+5. writes ``done.json`` last.
+
+OmniSafe 0.5.0 cannot resume a run: an unfinished run folder is trained again from scratch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import shutil
+import sys
+import time
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from exotherm.experiments import run_dir as rd
+from exotherm.policy import POLICY_FILE
+
+OMNISAFE_DIR = "omnisafe"
+PACKAGES = ("exotherm", "omnisafe", "torch", "numpy", "gymnasium", "safety-gymnasium", "pandas", "pyyaml")
+INT_COLUMNS = ("Train/Epoch", "Train/StopIter", "TotalEnvSteps")
+
+
+def versions() -> dict[str, str]:
+    import platform
+
+    out = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def read_omnisafe_progress(path: Path) -> tuple[list[str], list[dict[str, Any]]]:
+    """Columns and rows of OmniSafe's progress.csv (values as float; counters as int)."""
+    with open(path, newline="", encoding="utf-8") as f:
+        r = csv.reader(f)
+        try:
+            cols = next(r)
+        except StopIteration:
+            return [], []
+        rows = []
+        for line in r:
+            row: dict[str, Any] = {}
+            for c, v in zip(cols, line, strict=False):
+                try:
+                    x: Any = float(v)
+                except ValueError:
+                    x = v
+                if c in INT_COLUMNS and isinstance(x, float) and x.is_integer():
+                    x = int(x)
+                row[c] = x
+            rows.append(row)
+    return cols, rows
+
+
+def actor_arrays(actor: Any, obs_normalizer: Any, obs_normalize: bool, activation: str, epoch: int) -> dict:
+    """``policy.npz`` arrays (:func:`exotherm.policy.policy_arrays` layout) from OmniSafe's actor."""
+    import torch
+
+    linears = [m for m in actor.mean.modules() if isinstance(m, torch.nn.Linear)]
+    out: dict[str, np.ndarray] = {}
+    for i, lin in enumerate(linears):
+        out[f"w{i}"] = lin.weight.detach().cpu().numpy().T.astype(np.float32)  # torch (out, in) -> (in, out)
+        out[f"b{i}"] = lin.bias.detach().cpu().numpy().astype(np.float32)
+    obs_dim = linears[0].in_features
+    if obs_normalizer is not None:
+        mean = obs_normalizer.mean.detach().cpu().numpy().astype(np.float32)
+        std = obs_normalizer.std.detach().cpu().numpy().astype(np.float32)
+        count = int(obs_normalizer._count)
+    else:
+        mean, std, count = np.zeros(obs_dim, np.float32), np.ones(obs_dim, np.float32), 0
+    out.update({
+        "n_layers": np.asarray(len(linears)),
+        "log_std": actor.log_std.detach().cpu().numpy().astype(np.float32),
+        "obs_mean": mean,
+        "obs_std": std,
+        "obs_count": np.asarray(count),
+        "obs_normalize": np.asarray(bool(obs_normalize)),
+        "activation": np.asarray(activation),
+        "epoch": np.asarray(int(epoch)),
+    })
+    return out
+
+
+def _write_npz(path: Path, arrays: dict) -> None:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    rd.atomic_write_bytes(path, buf.getvalue())
+
+
+def train_run(run: str | Path, torch_threads: int = 1, progress: bool = True) -> Path:
+    """Train the run folder ``run`` (holding its ``config.yaml``) with OmniSafe; return it."""
+    import yaml
+
+    from exotherm.algos.config import from_dict, to_dict
+    from exotherm.omnisafe.config import check_against_omnisafe, to_omnisafe
+
+    run = Path(run).resolve()
+    cfg_file = run / "config.yaml"
+    if not cfg_file.exists():
+        raise ValueError(f"no config.yaml in {run}: start OmniSafe runs with `exotherm train --backend omnisafe`")
+    data = yaml.safe_load(cfg_file.read_text(encoding="utf-8"))
+    algo = data.get("algo") if isinstance(data, dict) else None
+    cfg = from_dict(str(algo), data)
+    plain = to_dict(cfg)
+    if (run / "done.json").exists():
+        return run
+    log_root = run / OMNISAFE_DIR
+    if log_root.exists():  # an unfinished earlier attempt: OmniSafe cannot resume
+        shutil.rmtree(log_root)
+    for stale in ("progress.csv", POLICY_FILE):
+        (run / stale).unlink(missing_ok=True)
+    custom = to_omnisafe(plain, str(log_root), torch_threads=torch_threads)
+    check_against_omnisafe(algo, custom)
+
+    import omnisafe
+
+    from exotherm.omnisafe.env import OMNISAFE_ENV_ID, set_default_env
+
+    set_default_env(task=cfg.env_cfgs.task, params=cfg.env_cfgs.model)
+    epochs = cfg.train_cfgs.total_steps // cfg.algo_cfgs.steps_per_epoch
+    rd.atomic_write_json(run / "meta.json", rd.meta(algo, cfg.seed, list(cfg.train_cfgs.seeds), {
+        "backend": "omnisafe",
+        "versions": versions(),
+        "total_steps": cfg.train_cfgs.total_steps, "epochs": epochs,
+        "steps_per_epoch": cfg.algo_cfgs.steps_per_epoch,
+        "torch_threads": int(torch_threads),
+        "omnisafe_env_id": OMNISAFE_ENV_ID,
+        "omnisafe_custom_cfgs": custom,
+    }))
+
+    agent = omnisafe.Agent(algo, OMNISAFE_ENV_ID, custom_cfgs=custom)
+    algo_obj = agent.agent
+    logger = algo_obj.logger
+    omni_dir = Path(logger.log_dir)
+    saved = logger._what_to_save  # {'pi': actor, 'obs_normalizer': Normalizer} (OmniSafe's torch_save)
+    activation = cfg.model_cfgs.actor.activation
+    state = {"t0": time.time(), "cols": [], "rows": []}
+
+    def ingest() -> None:
+        cols, rows = read_omnisafe_progress(omni_dir / "progress.csv")
+        state["cols"], state["rows"] = cols, rows
+        rd.write_progress(run / "progress.csv", cols, rows)
+
+    orig_dump, orig_save = logger.dump_tabular, logger.torch_save
+
+    def dump_tabular() -> None:
+        orig_dump()
+        ingest()
+        if progress and state["rows"]:
+            row = state["rows"][-1]
+            print(f"omnisafe {algo} seed {cfg.seed}: epoch {int(row.get('Train/Epoch', 0)) + 1}/{epochs}, "
+                  f"{int(row.get('TotalEnvSteps', 0))} steps, {row.get('Time/FPS', float('nan')):.0f} steps/s, "
+                  f"EpRet {row.get('Metrics/EpRet', float('nan')):.1f}, "
+                  f"EpCost {row.get('Metrics/EpCost', float('nan')):.1f}", file=sys.stderr, flush=True)
+
+    def torch_save() -> None:
+        orig_save()
+        epoch = int(logger._epoch)
+        if epoch > 0:  # OmniSafe also saves the untrained model before the first epoch
+            _write_npz(run / POLICY_FILE, actor_arrays(saved["pi"], saved.get("obs_normalizer"),
+                                                       cfg.algo_cfgs.obs_normalize, activation, epoch))
+
+    logger.dump_tabular, logger.torch_save = dump_tabular, torch_save
+    ep_ret, ep_cost, ep_len = agent.learn()
+    ingest()
+    if (omni_dir / "config.json").exists():
+        shutil.copyfile(omni_dir / "config.json", run / "omnisafe_config.json")
+    last = state["rows"][-1] if state["rows"] else {}
+    rd.atomic_write_json(run / "done.json", {
+        "backend": "omnisafe",
+        "epochs": epochs, "total_env_steps": epochs * cfg.algo_cfgs.steps_per_epoch,
+        "final": {k: last.get(k) for k in ("Metrics/EpRet", "Metrics/EpCost", "Metrics/EpLen",
+                                           "Metrics/LagrangeMultiplier") if k in last},
+        "wall_time_s": time.time() - state["t0"],
+        "omnisafe_log_dir": str(omni_dir.relative_to(run)),
+    })
+    return run
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m exotherm.omnisafe.train", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--run-dir", required=True, help="run folder holding the resolved config.yaml")
+    p.add_argument("--torch-threads", type=int, default=1, help="torch threads (OmniSafe's torch_threads)")
+    p.add_argument("--quiet", action="store_true", help="no per-epoch line on stderr")
+    args = p.parse_args(argv)
+    try:
+        train_run(args.run_dir, torch_threads=args.torch_threads, progress=not args.quiet)
+    except ValueError as e:
+        print(f"exotherm.omnisafe.train: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
