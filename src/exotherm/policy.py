@@ -65,12 +65,14 @@ class Policy:
         self.act_dim = self.weights[-1].shape[1]
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
-        from exotherm.algos.normalize import norm_apply_np
-
         obs = np.asarray(obs, np.float32)
         if not self.obs_normalize:
             return obs
-        return norm_apply_np(self.obs_mean, self.obs_std, self.obs_count, obs)
+        # exotherm.algos.normalize.norm_apply_np, inlined: that module imports JAX, and policies
+        # must also load where there is none (.venv-omnisafe, Python 3.10)
+        if self.obs_count <= 1:
+            return obs
+        return np.clip((obs - self.obs_mean) / self.obs_std, -5.0, 5.0).astype(np.float32)
 
     def mean_action(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, np.float32)

@@ -22,12 +22,21 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
                    help="environment steps per seed, e.g. 6e6 (default: the config's train_cfgs.total_steps)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a config key, e.g. --set algo_cfgs.clip=0.2 (repeatable)")
-    p.add_argument("--out", default="runs", help="root of the run folders (<out>/<algo>/seed-<s>)")
+    p.add_argument("--out", default=None,
+                   help="root of the run folders (<out>/<algo>/seed-<s>); default runs (jax), runs/omnisafe (omnisafe)")
+    p.add_argument("--backend", choices=["jax", "omnisafe"], default="jax",
+                   help="jax: exotherm's engine; omnisafe: OmniSafe 0.5.0's own algorithms in .venv-omnisafe "
+                        "(`make omnisafe`), one process per seed")
+    p.add_argument("--torch-threads", type=int, default=1, help="torch threads per seed (omnisafe backend only)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_train)
 
 
 def _run_train(args: argparse.Namespace) -> int:
+    if args.backend == "omnisafe":
+        return _run_train_omnisafe(args)
+    if args.out is None:
+        args.out = "runs"
     from exotherm.experiments.train import parse_seeds, parse_steps, train
 
     if args.total_steps is not None:
@@ -42,6 +51,26 @@ def _run_train(args: argparse.Namespace) -> int:
         seeds = parse_seeds(args.seeds)
     runs = train(args.algo, seeds=seeds, out=args.out, total_steps=args.total_steps, overrides=args.set,
                  progress=not args.no_progress)
+    for r in runs:
+        print(r)
+    return 0
+
+
+def _run_train_omnisafe(args: argparse.Namespace) -> int:
+    from exotherm.experiments.omnisafe_backend import DEFAULT_OUT, resolve_config, train_omnisafe
+
+    if args.seeds is None:
+        seeds = list(resolve_config(args.algo, [0], args.total_steps, args.set).train_cfgs.seeds)
+    else:
+        seeds = args.seeds
+    try:
+        runs = train_omnisafe(args.algo, seeds=seeds, out=args.out or DEFAULT_OUT, total_steps=args.total_steps,
+                              overrides=args.set, progress=not args.no_progress, torch_threads=args.torch_threads)
+    except RuntimeError as exc:  # a seed's OmniSafe process failed: its log tail is in the message
+        import sys
+
+        print(f"exotherm train: error: {exc}", file=sys.stderr)
+        return 1
     for r in runs:
         print(r)
     return 0
