@@ -207,7 +207,8 @@ def test_one_epoch_run_folder(tmp_path: Path) -> None:
     from exotherm.experiments.run_dir import read_progress
 
     cols, rows = read_progress(run / "progress.csv")
-    omni = sorted((run / "omnisafe").rglob("progress.csv"))
+    assert sorted((run / "omnisafe").rglob("progress.csv")) == []  # only the run folder's: one run folder
+    omni = sorted((run / "omnisafe").rglob("progress.omnisafe.csv"))
     assert len(omni) == 1
     ocols = omni[0].read_text().splitlines()[0].split(",")
     assert cols == ocols and len(rows) == 1

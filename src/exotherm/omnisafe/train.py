@@ -11,8 +11,9 @@ run folder's resolved ``config.yaml`` first.  This process:
    OmniSafe config);
 3. runs ``omnisafe.Agent(algo, "UnstableCSTR-v0", custom_cfgs).learn()`` with OmniSafe's own
    log folder inside the run folder (``omnisafe/<algo>-{UnstableCSTR-v0}/seed-XXX-<time>/``:
-   its progress.csv, config.json, torch_save/epoch-N.pt, TensorBoard files), so that runs
-   never share a log folder;
+   its progress.csv -- renamed ``progress.omnisafe.csv`` at the end, so that exotherm's tools do
+   not take OmniSafe's folder for a run folder --, config.json, torch_save/epoch-N.pt,
+   TensorBoard files), so that runs never share a log folder;
 4. after every epoch copies OmniSafe's progress.csv (its column names, its values) to the run
    folder's ``progress.csv``; at every OmniSafe model save (``save_model_freq`` epochs and the
    end) exports the actor and the observation normaliser to ``policy.npz`` in the layout of
@@ -41,6 +42,7 @@ from exotherm.policy import POLICY_FILE
 
 OMNISAFE_DIR = "omnisafe"
 PACKAGES = ("exotherm", "omnisafe", "torch", "numpy", "gymnasium", "safety-gymnasium", "pandas", "pyyaml")
+OMNISAFE_PROGRESS = "progress.omnisafe.csv"  # OmniSafe's progress.csv, renamed at the end
 INT_COLUMNS = ("Train/Epoch", "Train/StopIter", "TotalEnvSteps")
 
 
@@ -188,8 +190,11 @@ def train_run(run: str | Path, torch_threads: int = 1, progress: bool = True) ->
                                                        cfg.algo_cfgs.obs_normalize, activation, epoch))
 
     logger.dump_tabular, logger.torch_save = dump_tabular, torch_save
-    ep_ret, ep_cost, ep_len = agent.learn()
+    agent.learn()
     ingest()
+    # a folder holding progress.csv is a run folder to exotherm's tools (evaluate, reports):
+    # OmniSafe's own copy, inside this run folder, is renamed once OmniSafe has closed it
+    (omni_dir / "progress.csv").replace(omni_dir / OMNISAFE_PROGRESS)
     if (omni_dir / "config.json").exists():
         shutil.copyfile(omni_dir / "config.json", run / "omnisafe_config.json")
     last = state["rows"][-1] if state["rows"] else {}
