@@ -70,11 +70,17 @@ def test_plan_is_deterministic_and_deduplicated():
     # PPO has no lagrange_cfgs.cost_limit: one config per env variant, not one per cost limit
     assert [(u.algo, dict(u.labels)) for u in units if u.seeds == (0, 1)] == [
         ("PPO", {"termination_penalty": 0.0}), ("PPO", {"termination_penalty": 100.0}),
-        ("PPOLag", {"lagrange_cfgs.cost_limit": 40, "termination_penalty": 0.0}),
-        ("PPOLag", {"lagrange_cfgs.cost_limit": 40, "termination_penalty": 100.0}),
-        ("PPOLag", {"lagrange_cfgs.cost_limit": 80, "termination_penalty": 0.0}),
-        ("PPOLag", {"lagrange_cfgs.cost_limit": 80, "termination_penalty": 100.0}),
+        ("PPOLag", {"cost_limit": 40, "termination_penalty": 0.0}),
+        ("PPOLag", {"cost_limit": 40, "termination_penalty": 100.0}),
+        ("PPOLag", {"cost_limit": 80, "termination_penalty": 0.0}),
+        ("PPOLag", {"cost_limit": 80, "termination_penalty": 100.0}),
     ]
+    ppo = [u for u in units if u.algo == "PPO" and u.seeds == (0, 1)]
+    assert ppo[0].variants == ("cost_limit=40,termination_penalty=0.0", "cost_limit=80,termination_penalty=0.0")
+    # one PI baseline per env variant
+    assert sorted(b.variants for b in sw.baseline_jobs(units)) == [
+        ("cost_limit=40,termination_penalty=0.0", "cost_limit=80,termination_penalty=0.0"),
+        ("cost_limit=40,termination_penalty=100.0", "cost_limit=80,termination_penalty=100.0")]
     assert sorted({u.seeds for u in units}) == [(0, 1), (2,)]
     assert [u.uid for u in units] == [u.uid for u in sw.plan_units(sw.load_spec(spec(
         seeds="0-2", env={"termination_penalty": [0, 100]})))]
@@ -184,10 +190,10 @@ def test_tiny_sweep_end_to_end(clean):
 
     r = clean
     assert not r.failed, r.failed
-    assert len(r.units) == 3 and len(r.completed) == 3 and not r.skipped
+    assert len(r.units) == 3 and len(r.baselines) == 1 and len(r.completed) == 4 and not r.skipped
     assert sorted(u.algo for u in r.units) == ["PPO", "PPOLag", "PPOLag"]
     for u in r.units:
-        assert u.dirname == f"{u.algo}-{u.config_hash}"
+        assert u.dirname == f"runs/{u.algo}-{u.config_hash}"
         assert sw.unit_finished(u, r.out_root)
         for run in u.run_dirs(r.out_root):
             _, rows = read_progress(run / "progress.csv")
@@ -199,21 +205,37 @@ def test_tiny_sweep_end_to_end(clean):
         assert unit["labels"] == dict(u.labels) and unit["config"]["algo"] == u.algo
         rec = json.loads(u.record_path(r.out_root).read_text())
         assert rec["attempts"] == 1 and rec["evaluated"]
-    lag = {u.labels["lagrange_cfgs.cost_limit"]: u for u in r.units if u.algo == "PPOLag"}
+    lag = {u.labels["cost_limit"]: u for u in r.units if u.algo == "PPOLag"}
     for limit, u in lag.items():
         cfg = json.loads(json.dumps(__import__("yaml").safe_load(
             (u.run_dirs(r.out_root)[0] / "config.yaml").read_text())))
         assert cfg["lagrange_cfgs"]["cost_limit"] == limit
     manifest = json.loads((r.out_root / sw.MANIFEST).read_text())
     assert sorted(e["unit"] for e in manifest["units"]) == sorted(u.uid for u in r.units)
-    assert len(find_run_dirs([r.out_root])) == 6  # exotherm evaluate / report find every run folder
+    assert len(find_run_dirs([r.out_root / sw.RUNS_DIR])) == 6  # exotherm evaluate / report find each run once
+    (b,) = r.baselines
+    base = json.loads((r.out_root / sw.RUNS_DIR / b / "eval" / "meta.json").read_text())
+    assert (base["algo"], base["kind"], base["episodes"]) == ("PI", "baseline", 4)
+
+
+def test_one_report_folder_per_grid_point(clean):
+    from exotherm.reports.study import load_study
+
+    views = sorted(p.name for p in (clean.out_root / sw.VIEWS_DIR).iterdir())
+    assert views == ["cost_limit=40", "cost_limit=80"]
+    for limit in (40, 80):
+        st = load_study(clean.out_root / sw.VIEWS_DIR / f"cost_limit={limit}")
+        assert st.train_algos == ["PPO", "PPOLag"]
+        assert [run.seed for run in st.runs_of("PPOLag")] == [0, 1]
+        assert {run.cost_limit for run in st.runs_of("PPOLag")} == {float(limit)}
+        assert sorted(st.episodes["algo"].unique()) == ["PI", "PPO", "PPOLag"]
 
 
 def test_killed_worker_is_retried_and_results_match(clean, faulted):
     r = faulted
     assert not r.failed, r.failed
     (u,) = r.units
-    assert r.completed == [u.uid]
+    assert sorted(r.completed) == sorted([u.uid, *r.baselines])
     # the worker died once (the marker came back with the gathered files) and the retry resumed
     marker = r.out_root / u.dirname / sw.UNITS_DIR / f"{u.chunk}{sw.FAULT_MARKER}"
     assert marker.exists()
@@ -239,7 +261,7 @@ def test_stopped_sweep_resumes_from_checkpoints(clean, tmp_path):
     first_rows = {run.name: read_progress(run / "progress.csv")[1][0] for run in stopped.run_dirs(out)}
     r = _grid(spec(), out)
     assert not r.failed, r.failed
-    assert r.completed == [stopped.uid] and len(r.skipped) == 2
+    assert r.completed == [stopped.uid] and len(r.skipped) == 3
     for run, twin in zip(stopped.run_dirs(out), stopped.run_dirs(clean.out_root), strict=True):
         _same_results(run, twin)
         # epoch 0 came from the checkpoint, not from training it again (its wall times are kept)
@@ -253,6 +275,6 @@ def test_rerun_skips_everything(clean, faulted):
             d = spec(algorithms=["PPOLag"], grid={"lagrange_cfgs.cost_limit": [40]}, storage="gather",
                      _test_fault_kill_after_epochs=1)
         r = _grid(d, prev.out_root)
-        assert r.submitted == 0 and not r.completed and len(r.skipped) == len(r.units)
+        assert r.submitted == 0 and not r.completed and len(r.skipped) == len(r.units) + len(r.baselines)
         after = {p: p.stat().st_mtime_ns for p in prev.out_root.rglob("*") if p.is_file()}
         assert after == before  # nothing retrained, re-evaluated or rewritten

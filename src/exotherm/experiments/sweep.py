@@ -39,15 +39,20 @@ requesting ``num_cpus`` CPUs (and ``num_gpus`` GPUs only if the cluster reports 
 
 **Layout** (deterministic, never a timestamp)::
 
-    <out>/sweep.json                         the units of the sweeps run into <out>
-    <out>/<algo>-<hash>/unit.json            algorithm, overrides, grid labels, resolved config
-    <out>/<algo>-<hash>/<algo>/seed-<s>/     exotherm's run folder (run_dir.py), eval/ inside
-    <out>/<algo>-<hash>/units/seeds-<..>.json  one unit's record: host, attempts, wall time
+    <out>/sweep.json                              the units of the sweeps run into <out>
+    <out>/runs/<algo>-<hash>/unit.json            algorithm, overrides, grid labels, resolved config
+    <out>/runs/<algo>-<hash>/<algo>/seed-<s>/     exotherm's run folder (run_dir.py), eval/ inside
+    <out>/runs/<algo>-<hash>/units/seeds-<..>.json  one unit's record: host, attempts, wall time
+    <out>/runs/PI-baseline-<hash>/eval/           the PI baseline on one env variant's scenarios
+    <out>/variants/<grid point>/                  hard links: every algorithm at that grid point
 
 ``<hash>`` is :func:`config_hash`: SHA-256 of the resolved config dict (sorted keys,
 numbers as floats) without the seeds, so each ``<algo>-<hash>`` folder is a valid
-``exotherm train --out`` root and ``exotherm evaluate``/``exotherm report`` find its run
-folders.
+``exotherm train --out`` root.  ``exotherm report <out>/runs`` reads every run once (an
+algorithm's grid points pooled); ``exotherm report <out>/variants/<grid point>``
+compares the algorithms at one grid point (``cost_limit=40,termination_penalty=100.0``).
+The variant folders exist when the grid has more than one point; do not report ``<out>``
+itself then (it holds every run twice).
 
 **Storage**: ``shared`` -- every worker writes under ``<out>`` (a shared filesystem such as
 NFS, or the local disk of a one-machine instance).  ``gather`` -- a worker trains in a
@@ -88,6 +93,7 @@ STORAGE = ("auto", "shared", "gather")
 EVAL_KEYS = ("episodes", "eval_seed", "horizon")
 COST_LIMIT_ALIAS = "cost_limit"
 MANIFEST = "sweep.json"
+RUNS_DIR = "runs"
 UNIT_FILE = "unit.json"
 UNITS_DIR = "units"
 TOKEN_FILE = ".sweep-token"
@@ -139,11 +145,18 @@ class UnitSpec:
     num_gpus: float | str = "auto"
     compile_cache: bool = True
     test_fault_kill_after_epochs: int | None = None
+    variants: tuple[str, ...] = ()  # the grid points (variant_name) this config stands for
+    env: Mapping[str, Any] | None = None  # {"task": TaskConfig fields, "model": CSTRParams fields}
+
+    @property
+    def name(self) -> str:
+        """The unit's config folder: ``<algo>-<hash>``."""
+        return f"{self.algo}-{self.config_hash}"
 
     @property
     def dirname(self) -> str:
-        """The unit's config folder under the output root: ``<algo>-<hash>``."""
-        return f"{self.algo}-{self.config_hash}"
+        """The config folder relative to the output root: ``runs/<algo>-<hash>``."""
+        return f"{RUNS_DIR}/{self.name}"
 
     @property
     def chunk(self) -> str:
@@ -151,7 +164,7 @@ class UnitSpec:
 
     @property
     def uid(self) -> str:
-        return f"{self.dirname}/{self.chunk}"
+        return f"{self.name}/{self.chunk}"
 
     def label(self) -> str:
         lab = " ".join(f"{k}={v}" for k, v in self.labels.items())
@@ -425,6 +438,14 @@ def _canonical(v: Any) -> Any:
     return str(v)
 
 
+def _plain(v: Any) -> Any:
+    if isinstance(v, Mapping):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    return v
+
+
 def config_dict_without_seeds(cfg: Any) -> dict[str, Any]:
     """The resolved config as plain data, without ``seed`` and ``train_cfgs.seeds``."""
     from exotherm.algos.config import to_dict
@@ -441,14 +462,27 @@ def config_hash(cfg: Any, length: int = 12) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:length]
 
 
+def _short_keys(keys: Sequence[str]) -> list[str]:
+    short = [k.rsplit(".", 1)[-1] for k in keys]
+    return short if len(set(short)) == len(short) else [k.removeprefix("env_cfgs.") for k in keys]
+
+
+def variant_name(labels: Mapping[str, Any]) -> str:
+    """A folder name for one grid point, e.g. ``cost_limit=40,termination_penalty=100.0`` (``all`` if none)."""
+    if not labels:
+        return "all"
+    text = ",".join(f"{k}={v}" for k, v in labels.items())
+    return "".join(c if c.isalnum() or c in "._=,+-" else "_" for c in text)
+
+
 def plan_units(spec: SweepSpec) -> list[UnitSpec]:
     """Every unit of the grid, in a deterministic order (algorithm, grid point, seed chunk)."""
     from exotherm.experiments.train import resolve_config
 
-    units: list[UnitSpec] = []
-    seen: set[str] = set()
     keys = [k for k, _ in spec.grid]
+    short = _short_keys(keys)
     chunks = [spec.seeds[i:i + spec.seeds_per_unit] for i in range(0, len(spec.seeds), spec.seeds_per_unit)]
+    configs: dict[str, dict[str, Any]] = {}  # hash -> what the units of that config share
     for algo in spec.algorithms:
         base = {}
         for key, value in spec.set.items():
@@ -460,27 +494,34 @@ def plan_units(spec: SweepSpec) -> list[UnitSpec]:
         for point in itertools.product(*(values for _, values in spec.grid)):
             overrides = dict(base)
             labels = {}
-            for key, value in zip(keys, point, strict=True):
+            for key, name, value in zip(keys, short, point, strict=True):
                 k = resolve_key(key, algo)
                 if k is None:
                     continue
                 overrides[k] = value
-                labels[key.removeprefix("env_cfgs.task.").removeprefix("env_cfgs.")] = value
+                labels[name] = value
+            variant = variant_name(dict(zip(short, point, strict=True)))
             try:
                 cfg = resolve_config(algo, list(spec.seeds), None, overrides)
             except ValueError as e:
                 where = ", ".join(f"{k}={v!r}" for k, v in labels.items())
                 raise _err(f"{algo}{' with ' + where if where else ''}: {e}") from None
             h = config_hash(cfg)
-            if h in seen:  # e.g. PPO under every cost limit: one config, one unit
+            if h in configs:  # e.g. PPO under every cost limit: one config, one unit, in every variant
+                configs[h]["variants"].append(variant)
                 continue
-            seen.add(h)
-            for chunk in chunks:
-                units.append(UnitSpec(algo=algo, seeds=tuple(chunk), overrides=overrides, config_hash=h,
-                                      labels=labels, epochs=cfg.epochs, evaluate=spec.evaluate,
-                                      num_cpus=spec.num_cpus, num_gpus=spec.num_gpus,
-                                      compile_cache=spec.compile_cache,
-                                      test_fault_kill_after_epochs=spec.test_fault_kill_after_epochs))
+            env = {"task": _plain(dataclasses.asdict(cfg.env_cfgs.task)),
+                   "model": _plain(dataclasses.asdict(cfg.env_cfgs.model))}
+            configs[h] = {"algo": algo, "overrides": overrides, "labels": labels, "epochs": cfg.epochs,
+                          "variants": [variant], "env": env}
+    units = []
+    for h, c in configs.items():
+        for chunk in chunks:
+            units.append(UnitSpec(algo=c["algo"], seeds=tuple(chunk), overrides=c["overrides"], config_hash=h,
+                                  labels=c["labels"], epochs=c["epochs"], evaluate=spec.evaluate,
+                                  num_cpus=spec.num_cpus, num_gpus=spec.num_gpus, compile_cache=spec.compile_cache,
+                                  test_fault_kill_after_epochs=spec.test_fault_kill_after_epochs,
+                                  variants=tuple(c["variants"]), env=c["env"]))
     return units
 
 
@@ -604,6 +645,148 @@ def run_unit(spec: UnitSpec, out_root: str | os.PathLike,
     return unit_root
 
 
+# ----------------------------------------------------------------------------- the PI baseline
+
+
+@dataclass(frozen=True)
+class BaselineSpec:
+    """The PI baseline on one env variant's evaluation scenarios (one per distinct env and eval settings)."""
+
+    env: Mapping[str, Any]
+    evaluate: Mapping[str, Any]
+    env_hash: str
+    variants: tuple[str, ...] = ()
+    num_cpus: float = 1.0
+    compile_cache: bool = True
+    num_gpus: float = 0.0
+    epochs: int = 0
+    labels: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    algo = "PI"
+    seeds: tuple[int, ...] = ()
+
+    @property
+    def name(self) -> str:
+        from exotherm.experiments.evaluate import BASELINE_DIR
+
+        return f"{BASELINE_DIR}-{self.env_hash}"
+
+    @property
+    def dirname(self) -> str:
+        return f"{RUNS_DIR}/{self.name}"
+
+    @property
+    def uid(self) -> str:
+        return self.name
+
+    def label(self) -> str:
+        return f"{self.name} (PI baseline on {', '.join(self.variants) or 'the default env'})"
+
+    def wants_gpu(self) -> bool:
+        return False
+
+
+def baseline_jobs(units: Sequence[UnitSpec]) -> list[BaselineSpec]:
+    """One PI-baseline evaluation per distinct (env, evaluation settings) of the evaluated units."""
+    out: dict[str, dict[str, Any]] = {}
+    for u in units:
+        if u.evaluate is None or u.env is None:
+            continue
+        kw = _eval_kwargs(u)
+        h = hashlib.sha256(json.dumps(_canonical({"env": u.env, "eval": kw}), sort_keys=True).encode()
+                           ).hexdigest()[:12]
+        entry = out.setdefault(h, {"env": u.env, "evaluate": kw, "variants": [], "num_cpus": u.num_cpus,
+                                   "compile_cache": u.compile_cache})
+        entry["variants"] += [v for v in u.variants if v not in entry["variants"]]
+    return [BaselineSpec(env=e["env"], evaluate=e["evaluate"], env_hash=h, variants=tuple(e["variants"]),
+                         num_cpus=e["num_cpus"], compile_cache=e["compile_cache"]) for h, e in out.items()]
+
+
+def run_baseline(spec: BaselineSpec, out_root: str | os.PathLike) -> Path:
+    """Evaluate the PI baseline as :func:`~exotherm.experiments.evaluate.evaluate_runs` does; return its folder."""
+    from exotherm.experiments import evaluate as ev
+    from exotherm.model.params import CSTRParams
+    from exotherm.task.config import TaskConfig
+
+    folder = Path(out_root) / spec.dirname
+    kw = dict(spec.evaluate)
+    model = CSTRParams(**spec.env["model"])
+    task = ev.eval_task(TaskConfig(**spec.env["task"]), kw["horizon"])
+    scen = ev.make_scenarios(kw["eval_seed"], kw["episodes"], task)
+    rows = ev.rollout(ev.pi_baseline(model, task), scen, model, task)
+    ev.write_eval(folder, rows, scen, task, model, ev.BASELINE_ALGO, 0,
+                  {"policy": "PIController.tuned", "kind": "baseline", "variants": list(spec.variants)})
+    return folder
+
+
+def job_finished(job: UnitSpec | BaselineSpec, root: str | os.PathLike) -> bool:
+    if isinstance(job, BaselineSpec):
+        return _evaluated(Path(root) / job.dirname, job.evaluate)
+    return unit_finished(job, root)
+
+
+# ----------------------------------------------------------------------------- per-variant views
+
+VIEWS_DIR = "variants"
+
+
+def _link(src: Path, dest: Path) -> None:
+    """Hard-link ``src`` at ``dest`` (a copy across filesystems); nothing to do if it is the same file."""
+    try:
+        if dest.exists() and os.path.samefile(src, dest):
+            return
+    except OSError:
+        pass
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dest.with_name(f".{dest.name}.{os.getpid()}.link")
+    try:
+        os.link(src, tmp)
+    except OSError:
+        import shutil
+
+        shutil.copy2(src, tmp)
+    os.replace(tmp, dest)
+
+
+def write_views(units: Sequence[UnitSpec], baselines: Sequence[BaselineSpec],
+                out_root: str | os.PathLike) -> list[Path]:
+    """``<out>/variants/<grid point>/``: every algorithm's runs (and the PI baseline) at that grid point.
+
+    ``exotherm report <out>/variants/<grid point>`` then compares the algorithms under one
+    cost limit / env variant; ``exotherm report <out>`` would pool the variants of an
+    algorithm.  Files are hard links (copies across filesystems), checkpoints left out.
+    Written only when the grid has more than one point.
+    """
+    root = Path(out_root)
+    variants = {v for u in units for v in u.variants}
+    if len(variants) < 2:
+        return []
+    made = set()
+    for u in units:
+        for run in u.run_dirs(root):
+            if not (run / "done.json").exists():
+                continue
+            files = [p for p in run.rglob("*") if p.is_file() and "checkpoints" not in p.relative_to(run).parts
+                     and not p.name.endswith(".tmp")]
+            for v in u.variants:
+                dest = root / VIEWS_DIR / v / u.algo / run.name
+                for f in files:
+                    _link(f, dest / f.relative_to(run))
+                made.add(root / VIEWS_DIR / v)
+    for b in baselines:
+        src = root / b.dirname
+        if not src.is_dir():
+            continue
+        for v in b.variants:
+            from exotherm.experiments.evaluate import BASELINE_DIR
+
+            for f in src.rglob("*"):
+                if f.is_file() and not f.name.endswith(".tmp"):
+                    _link(f, root / VIEWS_DIR / v / BASELINE_DIR / f.relative_to(src))
+            made.add(root / VIEWS_DIR / v)
+    return sorted(made)
+
+
 # ----------------------------------------------------------------------------- Ray task
 
 
@@ -683,6 +866,13 @@ def _unit_task(spec: UnitSpec, out_root: str, storage: str, token: str, driver_h
         if board is not None:
             board.put.remote({"unit": spec.uid, **ev})
 
+    if isinstance(spec, BaselineSpec):
+        if report is not None:
+            report({"kind": "start", "host": socket.gethostname(), "attempt": 1})
+        folder = run_baseline(spec, work)
+        files = None if shared else {p.relative_to(work).as_posix(): p.read_bytes()
+                                     for p in sorted(folder.rglob("*")) if p.is_file()}
+        return {"unit": spec.uid, "host": socket.gethostname(), "shared": shared, "files": files}
     run_unit(spec, work, report=report)
     files = None if shared else _unit_files(spec, work)
     return {"unit": spec.uid, "host": socket.gethostname(), "shared": shared, "files": files}
@@ -712,6 +902,7 @@ class SweepResult:
     skipped: list[str] = dataclasses.field(default_factory=list)  # finished before this call
     completed: list[str] = dataclasses.field(default_factory=list)  # run to the end in this call
     failed: dict[str, str] = dataclasses.field(default_factory=dict)  # unit -> error
+    baselines: list[str] = dataclasses.field(default_factory=list)  # the PI-baseline jobs
     attempts: dict[str, int] = dataclasses.field(default_factory=dict)
     wall_s: float = 0.0
     workers: float = 0.0  # CPUs of the Ray cluster
@@ -721,7 +912,8 @@ class SweepResult:
         return len(self.completed) + len(self.failed)
 
     def summary(self) -> str:
-        lines = [f"sweep: {len(self.units)} unit(s) under {self.out_root}: {len(self.completed)} run, "
+        lines = [f"sweep: {len(self.units)} unit(s) + {len(self.baselines)} PI baseline(s) under {self.out_root}: "
+                 f"{len(self.completed)} run, "
                  f"{len(self.skipped)} skipped (finished before), {len(self.failed)} failed, "
                  f"in {self.wall_s:.1f} s"]
         for uid, err in self.failed.items():
@@ -793,7 +985,8 @@ def _connect(address: str | None, num_cpus: int | None, quiet: bool) -> bool:
 
 def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: str | None = None,
              num_cpus: int | None = None, storage: str = "auto", max_retries: int = 3, progress: bool = True,
-             spec: SweepSpec | None = None, echo: Callable[[str], None] | None = None) -> SweepResult:
+             spec: SweepSpec | None = None, echo: Callable[[str], None] | None = None,
+             baseline: bool = True) -> SweepResult:
     """Run ``units`` as Ray tasks; results under ``out_root``.  Finished units are skipped.
 
     Connects to the Ray instance already initialised in this process, else to ``address``
@@ -801,6 +994,11 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
     CPUs (default: all).  A unit whose worker dies is retried ``max_retries`` times and
     resumes from its checkpoint; a unit that raises fails (its error is reported) and the
     others go on.  ``exotherm reproduce --ray`` calls this with its own units.
+
+    With ``baseline``, the PI baseline is evaluated once per distinct env variant (and
+    evaluation settings) of the evaluated units, as a job of its own
+    (``<out>/PI-baseline-<hash>``).  At the end, when the grid has several points,
+    ``<out>/variants/<point>/`` gathers each point's runs for ``exotherm report``.
     """
     if storage not in STORAGE:
         raise ValueError(f"storage must be one of {', '.join(STORAGE)}, got {storage!r}")
@@ -813,19 +1011,23 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
         raise ValueError("run_grid: two units have the same config hash and seeds")
     result = SweepResult(units=units, out_root=out_root)
     write_manifest(units, out_root, spec)
+    baselines = baseline_jobs(units) if baseline else []
+    result.baselines = [b.uid for b in baselines]
+    jobs: list[UnitSpec | BaselineSpec] = [*units, *baselines]
 
     from tqdm.auto import tqdm
 
     say = echo or (tqdm.write if progress else (lambda s: None))
     todo = []
-    for u in units:
-        if unit_finished(u, out_root):
+    for u in jobs:
+        if job_finished(u, out_root):
             result.skipped.append(u.uid)
         else:
             todo.append(u)
     if result.skipped:
-        say(f"sweep: {len(result.skipped)} of {len(units)} unit(s) finished before: skipped")
+        say(f"sweep: {len(result.skipped)} of {len(jobs)} job(s) finished before: skipped")
     if not todo:
+        write_views(units, baselines, out_root)
         result.wall_s = time.time() - t_start
         return result
 
@@ -843,10 +1045,10 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
         task = ray.remote(_unit_task)
         say(f"sweep: {len(todo)} unit(s) to run on Ray ({result.workers:g} CPUs, {cluster_gpus:g} GPUs), "
             f"storage {storage}, out {out_root}")
-        pending: dict[Any, UnitSpec] = {}
+        pending: dict[Any, UnitSpec | BaselineSpec] = {}
         for u in todo:
             gpus = 0.0
-            if cluster_gpus > 0:
+            if cluster_gpus > 0 and isinstance(u, UnitSpec):
                 gpus = 1.0 if u.num_gpus == "auto" else float(u.num_gpus)
             u_run = dataclasses.replace(u, num_gpus=gpus)
             if u.num_cpus > result.workers:
@@ -858,7 +1060,7 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
         epochs: dict[str, int] = {}
         starts: dict[str, float] = {}
         shown = [""]
-        bar = tqdm(total=len(units), initial=len(result.skipped), unit="unit", desc="sweep", dynamic_ncols=True,
+        bar = tqdm(total=len(jobs), initial=len(result.skipped), unit="unit", desc="sweep", dynamic_ncols=True,
                    disable=not progress)
 
         def show_events() -> None:
@@ -872,7 +1074,7 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
                     say(f"  started  {by_id[uid].label()} on {ev.get('host')}{again}")
                 elif ev.get("kind") == "epoch":
                     epochs[uid] = int(ev.get("epoch", 0))
-            running = [f"{by_id[k].dirname}:{v}/{by_id[k].epochs}" for k, v in epochs.items() if k in by_id
+            running = [f"{by_id[k].name}:{v}/{by_id[k].epochs}" for k, v in epochs.items() if k in by_id
                        and k not in result.completed and k not in result.failed]
             text = " ".join(running[:4]) + (" ..." if len(running) > 4 else "")
             if text != shown[0]:
@@ -903,6 +1105,10 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
                             f"{'' if out.get('shared') else ' (gathered)'}{_final_text(u, out_root)}")
                     bar.update(1)
             show_events()
+            views = write_views(units, baselines, out_root)
+            if views:
+                say(f"sweep: one folder per grid point for exotherm report: {out_root / VIEWS_DIR}/"
+                    f"{{{','.join(v.name for v in views)}}}")
         except KeyboardInterrupt:
             for ref in pending:
                 ray.cancel(ref, force=True)
@@ -917,7 +1123,9 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
     return result
 
 
-def _final_text(u: UnitSpec, root: Path) -> str:
+def _final_text(u: UnitSpec | BaselineSpec, root: Path) -> str:
+    if isinstance(u, BaselineSpec):
+        return ""
     try:
         rec = json.loads(u.record_path(root).read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError):
