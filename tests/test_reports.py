@@ -212,3 +212,25 @@ def test_cli_report(study_dir, tmp_path, capsys):
     assert "no training runs" in capsys.readouterr().err and not (tmp_path / "r2").exists()
     assert main(["report", str(study_dir), "-o", str(tmp_path / "r3"), "--reps", "0"]) == 2
     assert not (tmp_path / "r3").exists()
+
+
+def test_variants_of_one_algorithm_are_told_apart_and_hard_links_count_once(tmp_path):
+    root = tmp_path / "runs"
+    make_study(root, algos={"PPOLag": [0.5, 0.6]})
+    other = tmp_path / "other"
+    make_study(other, algos={"PPOLag": [0.5]}, task={"termination_penalty": 100.0})
+    (root / "penalty" / "PPOLag").mkdir(parents=True)
+    (other / "PPOLag" / "seed-0").rename(root / "penalty" / "PPOLag" / "seed-0")
+    view = root / "views" / "PPOLag" / "seed-1"  # a hard-linked copy, as a sweep's per-variant views
+    view.mkdir(parents=True)
+    for f in (root / "PPOLag" / "seed-1").iterdir():
+        (view / f.name).hardlink_to(f)
+    study = load_study(root)
+    a, b = "PPOLag [termination_penalty=0.0]", "PPOLag [termination_penalty=100.0]"
+    assert sorted(r.algo for r in study.train) == [a, a, b]
+    assert study.train_algos == [a, b]
+    t4 = tables.table4(study).to_markdown()
+    assert "| PPO-Lag [termination_penalty=100.0] |" in t4 and "| PPO-Lag [termination_penalty=0.0] |" in t4
+    assert figures.color(a) != figures.color(b)
+    assert len(load_study(root / "PPOLag").train) == 2  # one configuration: no label
+    assert load_study(root / "PPOLag").train_algos == ["PPOLag"]

@@ -12,16 +12,18 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from exotherm.reports.study import EP_COST, EP_LEN, EP_RET, ORDER, STEPS, Study, display_name
+from exotherm.reports.study import EP_COST, EP_LEN, EP_RET, ORDER, STEPS, Study, base_algo, display_name
 
 SMOOTH_WINDOW = 100
 TC_SIGMA = 3.0
+_EXTRA = ("#17becf", "#bcbd22", "#7f7f7f", "#aec7e8", "#ffbb78", "#98df8a", "#ff9896", "#c5b0d5", "#c49c94")
 _PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#555555")
 
 RC = {
@@ -41,7 +43,12 @@ def _plt():
 
 
 def color(algo: str) -> str:
-    return _PALETTE[ORDER.index(algo)] if algo in ORDER else _PALETTE[hash(algo) % (len(_PALETTE) - 1)]
+    """The algorithm's colour (fixed per algorithm; variants of one algorithm get other palette colours)."""
+    base = base_algo(algo)
+    if algo == base and algo in ORDER:
+        return _PALETTE[ORDER.index(algo)]
+    digest = int(hashlib.sha256(algo.encode()).hexdigest(), 16)
+    return _EXTRA[digest % len(_EXTRA)]
 
 
 def save_figure(fig, out_dir: str | Path, stem: str, dpi: int = 200) -> list[Path]:

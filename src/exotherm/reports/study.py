@@ -7,9 +7,11 @@ by :mod:`exotherm.experiments.evaluate` (training runs and the PI baseline).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 
@@ -23,13 +25,20 @@ DEFAULT_COST_LIMIT = 80.0  # Section 2.6.5
 EP_RET, EP_COST, EP_LEN, STEPS = "Metrics/EpRet", "Metrics/EpCost", "Metrics/EpLen", "TotalEnvSteps"
 
 
+def base_algo(label: str) -> str:
+    """``"PPOLag [cost_limit=40.0]"`` -> ``"PPOLag"`` (the algorithm of a variant label)."""
+    return label.split(" [", 1)[0]
+
+
 def display_name(algo: str) -> str:
-    return DISPLAY.get(algo, algo)
+    base = base_algo(algo)
+    return DISPLAY.get(base, base) + algo[len(base):]
 
 
 def sort_algos(algos) -> list[str]:
     algos = list(dict.fromkeys(algos))
-    return sorted(algos, key=lambda a: (ORDER.index(a) if a in ORDER else len(ORDER) - 0.5, a))
+    return sorted(algos, key=lambda a: (ORDER.index(base_algo(a)) if base_algo(a) in ORDER else len(ORDER) - 0.5,
+                                        base_algo(a), a))
 
 
 @dataclass
@@ -100,6 +109,36 @@ def _read_json(path: Path) -> dict:
         return {}
 
 
+#: config keys that differ between the seeds of one configuration (ignored when telling variants apart)
+_SEED_KEYS = ("seed", "train_cfgs.seeds", "logger_cfgs.")
+
+
+def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(d, dict):
+        return {prefix[:-1]: d}
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out.update(_flatten(v, f"{prefix}{k}."))
+    return out
+
+
+def variant_labels(configs: dict[Any, dict]) -> dict[Any, str]:
+    """For the runs of one algorithm, ``" [key=value, ...]"`` naming the config keys that differ
+    between them (``""`` for all when they share one configuration, seeds aside)."""
+    flat = {i: {k: v for k, v in _flatten(c).items() if not k.startswith(_SEED_KEYS)} for i, c in configs.items()}
+    keys = sorted({k for f in flat.values() for k in f})
+    varying = [k for k in keys if len({json.dumps(f.get(k), sort_keys=True, default=str) for f in flat.values()}) > 1]
+    if not varying:
+        return {i: "" for i in configs}
+    return {i: " [" + ", ".join(f"{k.rsplit('.', 1)[-1]}={f.get(k)}" for k in varying) + "]"
+            for i, f in flat.items()}
+
+
+def _file_id(path: Path) -> tuple[int, int]:
+    st = path.stat()
+    return st.st_dev, st.st_ino
+
+
 def read_progress(path: Path) -> pd.DataFrame:
     try:
         df = pd.read_csv(path)
@@ -114,28 +153,50 @@ def load_study(root: str | Path) -> Study:
     if not root.is_dir():
         raise ValueError(f"{root}: not a directory")
     study = Study(root=root)
+    resolved: dict[Path, dict] = {}  # configs with every env field filled in, to compare runs
+    seen: set[tuple[int, int]] = set()  # hard-linked copies (e.g. a sweep's per-variant views) count once
     for prog in sorted(root.rglob(ev.PROGRESS_FILE)):
         run = prog.parent
-        if ev.EVAL_DIR in run.relative_to(root).parts:
+        if ev.EVAL_DIR in run.relative_to(root).parts or _file_id(prog) in seen:
             continue
+        seen.add(_file_id(prog))
         info = ev.read_run(run)
+        resolved[run] = {**info.config, "env_cfgs": {"task": dataclasses.asdict(info.task),
+                                                      "model": dataclasses.asdict(info.model)}}
         study.train.append(TrainRun(path=run, algo=info.algo, seed=info.seed, progress=read_progress(prog),
                                     config=info.config, meta=_read_json(run / "meta.json"),
                                     cost_limit=info.cost_limit))
-    frames = []
+    frames: dict[Path, pd.DataFrame] = {}
     for eps in sorted(root.rglob(f"{ev.EVAL_DIR}/{ev.EPISODES_FILE}")):
+        if _file_id(eps) in seen:
+            continue
+        seen.add(_file_id(eps))
         folder = eps.parent.parent
         meta = ev.read_eval_meta(folder) or {}
         df = pd.read_parquet(eps)
         algo = str(meta.get("algo", df["algo"].iloc[0] if len(df) else folder.name))
         study.evals.append(EvalRun(path=folder, algo=algo, seed=int(meta.get("seed", 0)), meta=meta,
                                    baseline=meta.get("kind") == "baseline"))
-        frames.append(df)
+        frames[folder] = df
+    # runs of one algorithm with different configurations (seeds aside) are told apart by a label
+    for algo in {r.algo for r in study.train} | {e.algo for e in study.evals}:
+        cfgs = {r.path: resolved[r.path] for r in study.train if r.algo == algo}
+        cfgs.update({e.path: resolved.get(e.path, {"env_cfgs": {"task": e.meta.get("task"),
+                                                                  "model": e.meta.get("model")}})
+                     for e in study.evals if e.algo == algo})
+        labels = variant_labels(cfgs)
+        for r in study.train:
+            if r.algo == algo and labels[r.path]:
+                r.algo = algo + labels[r.path]
+        for e in study.evals:
+            if e.algo == algo and labels[e.path]:
+                e.algo = algo + labels[e.path]
+                frames[e.path] = frames[e.path].assign(algo=e.algo)
     if not study.train and not study.evals:
         raise ValueError(f"{root}: no training runs ({ev.PROGRESS_FILE}) or evaluations "
                          f"({ev.EVAL_DIR}/{ev.EPISODES_FILE}) at or below it")
     if frames:
-        study.episodes = pd.concat(frames, ignore_index=True)
+        study.episodes = pd.concat(list(frames.values()), ignore_index=True)
         seeds = study.episodes["eval_seed"].unique()
         if len(seeds) > 1:
             raise ValueError(f"{root}: evaluations with different eval seeds {sorted(seeds.tolist())} are not paired; "
