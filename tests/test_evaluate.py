@@ -261,3 +261,16 @@ def test_cli_defaults_match_the_module():
 
     args = build_parser().parse_args(["evaluate", "x"])
     assert (args.episodes, args.eval_seed) == (ev.DEFAULT_EPISODES, ev.DEFAULT_EVAL_SEED)
+
+
+def test_run_discovery_counts_hard_linked_copies_once(tmp_path):
+    run = make_run(tmp_path / "runs", "PPO", 0, 0.3)
+    view = tmp_path / "runs" / "variants" / "a" / "PPO" / "seed-0"
+    view.mkdir(parents=True)
+    for f in run.iterdir():
+        (view / f.name).hardlink_to(f)
+    nested = make_run(tmp_path / "runs" / "more", "PCPO", 2, 0.3)
+    assert ev.find_run_dirs([tmp_path / "runs"]) == [nested, run]
+    assert ev.find_run_dirs([run, tmp_path / "runs"]) == [run, nested]
+    info = ev.read_run(nested)
+    assert (info.algo, info.seed, info.cost_limit) == ("PCPO", 2, 80.0)

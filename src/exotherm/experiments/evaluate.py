@@ -242,6 +242,7 @@ class JaxPolicy:
     params: Any
     stack_key: Any = None
     fingerprint: str = ""
+    epoch: int | None = None  # training epochs behind the policy, if known
 
 
 _APPLY_CACHE: dict[tuple[str, bool], Callable] = {}
@@ -276,7 +277,8 @@ def load_jax_policy(run_dir: str | Path) -> JaxPolicy:
         h.update(np.ascontiguousarray(arrays[k]).tobytes())
     shapes = tuple(tuple(layer["w"].shape) for layer in layers)
     return JaxPolicy(apply=_APPLY_CACHE[key], params={"mean": layers, "norm": norm},
-                     stack_key=(key, shapes), fingerprint=h.hexdigest()[:16])
+                     stack_key=(key, shapes), fingerprint=h.hexdigest()[:16],
+                     epoch=int(arrays["epoch"]) if "epoch" in arrays else None)
 
 
 def save_policy_npz(path: str | Path, layers: Sequence[dict], activation: str = "tanh",
@@ -323,6 +325,7 @@ class RunInfo:
 def find_run_dirs(paths: Iterable[str | Path]) -> list[Path]:
     """Every run folder (a folder holding ``progress.csv``) at or below each path; error if a path has none."""
     out: list[Path] = []
+    seen: set[tuple[int, int]] = set()
     for p in paths:
         p = Path(p)
         if not p.exists():
@@ -334,7 +337,11 @@ def find_run_dirs(paths: Iterable[str | Path]) -> list[Path]:
             found = sorted({p, *found})
         if not found:
             raise ValueError(f"{p}: no run folders (folders with {PROGRESS_FILE}) at or below it")
-        out.extend(f for f in found if f not in out)
+        for f in found:
+            st = (f / PROGRESS_FILE).stat()
+            if f not in out and (st.st_dev, st.st_ino) not in seen:  # hard-linked copies (sweep views) once
+                seen.add((st.st_dev, st.st_ino))
+                out.append(f)
     return out
 
 
@@ -590,8 +597,11 @@ class EvalSummary:
     def summary(self) -> str:
         lines = [f"evaluated {len(self.runs)} run(s), skipped {len(self.skipped)} already evaluated"]
         if not self.episodes.empty:
-            g = self.episodes.groupby("algo", sort=False)
-            for algo, df in g:
+            from exotherm.reports.study import sort_algos
+
+            g = dict(list(self.episodes.groupby("algo", sort=False)))
+            for algo in sort_algos(g):
+                df = g[algo]
                 lines.append(f"  {algo:10s} seeds {df.seed.nunique():2d} x {df.episode.nunique()} episodes: "
                              f"median return {df['return'].median():10.1f}  median cost {df.cost.median():8.1f}  "
                              f"violations {df.violations.mean():6.2f}  |dTc| {df.mean_abs_dTc.mean():6.2f} K")
@@ -670,6 +680,8 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
         for j, i in enumerate(todo):
             frames.append(write_eval(runs[i], per_seed[j], scen, task, infos[i].model, infos[i].algo, infos[i].seed,
                                      {"policy": policies[i].fingerprint, "run": str(runs[i]),
+                                      "policy_epoch": policies[i].epoch,
+                                      "training_finished": (runs[i] / "done.json").exists(),
                                       "rollout_wall_s_group": t_roll, "group_seeds": len(todo)}))
             summary.runs.append(runs[i])
             bar.update(1)

@@ -155,9 +155,13 @@ def load_study(root: str | Path) -> Study:
     study = Study(root=root)
     resolved: dict[Path, dict] = {}  # configs with every env field filled in, to compare runs
     seen: set[tuple[int, int]] = set()  # hard-linked copies (e.g. a sweep's per-variant views) count once
+    copies: set[Path] = set()
     for prog in sorted(root.rglob(ev.PROGRESS_FILE)):
         run = prog.parent
-        if ev.EVAL_DIR in run.relative_to(root).parts or _file_id(prog) in seen:
+        if ev.EVAL_DIR in run.relative_to(root).parts:
+            continue
+        if _file_id(prog) in seen:
+            copies.add(run)
             continue
         seen.add(_file_id(prog))
         info = ev.read_run(run)
@@ -168,10 +172,10 @@ def load_study(root: str | Path) -> Study:
                                     cost_limit=info.cost_limit))
     frames: dict[Path, pd.DataFrame] = {}
     for eps in sorted(root.rglob(f"{ev.EVAL_DIR}/{ev.EPISODES_FILE}")):
-        if _file_id(eps) in seen:
+        folder = eps.parent.parent
+        if _file_id(eps) in seen or folder in copies:  # ... and so do their evaluations
             continue
         seen.add(_file_id(eps))
-        folder = eps.parent.parent
         meta = ev.read_eval_meta(folder) or {}
         df = pd.read_parquet(eps)
         algo = str(meta.get("algo", df["algo"].iloc[0] if len(df) else folder.name))
