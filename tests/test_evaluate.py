@@ -270,7 +270,7 @@ def test_run_discovery_counts_hard_linked_copies_once(tmp_path):
     for f in run.iterdir():
         (view / f.name).hardlink_to(f)
     nested = make_run(tmp_path / "runs" / "more", "PCPO", 2, 0.3)
-    assert ev.find_run_dirs([tmp_path / "runs"]) == [nested, run]
+    assert ev.find_run_dirs([tmp_path / "runs"]) == [run, nested]  # sorted paths; the copy left out
     assert ev.find_run_dirs([run, tmp_path / "runs"]) == [run, nested]
     info = ev.read_run(nested)
     assert (info.algo, info.seed, info.cost_limit) == ("PCPO", 2, 80.0)
