@@ -274,3 +274,16 @@ def test_run_discovery_counts_hard_linked_copies_once(tmp_path):
     assert ev.find_run_dirs([run, tmp_path / "runs"]) == [run, nested]
     info = ev.read_run(nested)
     assert (info.algo, info.seed, info.cost_limit) == ("PCPO", 2, 80.0)
+
+
+def test_policy_and_task_observation_sizes_must_agree(tmp_path, capsys):
+    run = make_run(tmp_path / "runs", "PPO", 0, 0.3, task={"observe_previous_action": False})
+    assert main(["evaluate", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert str(run) in err and "3 observation entries" in err and not (run / "eval").exists()
+
+
+def test_baseline_goes_beside_a_single_run_folder(tmp_path):
+    run = make_run(tmp_path / "runs", "PPO", 0, 0.3)
+    s = ev.evaluate_runs([run], episodes=2, progress=False)
+    assert s.baseline == [run.parent / ev.BASELINE_DIR]

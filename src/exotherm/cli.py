@@ -42,7 +42,8 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per seed (default: %(default)s)")
     p.add_argument("--eval-seed", type=int, default=DEFAULT_EVAL_SEED,
                    help="seed of the common scenario set (default: %(default)s)")
-    p.add_argument("--out", default=None, help="folder for the PI baseline's evaluation (default: the first RUN_DIR)")
+    p.add_argument("--out", default=None, help="folder that receives PI-baseline/, the PI controller's evaluation "
+                   "(default: the first RUN_DIR, or its parent if it is a run folder itself)")
     p.add_argument("--force", action="store_true", help="re-evaluate runs already evaluated with these settings")
     p.set_defaults(func=_run_evaluate)
 

@@ -243,6 +243,7 @@ class JaxPolicy:
     stack_key: Any = None
     fingerprint: str = ""
     epoch: int | None = None  # training epochs behind the policy, if known
+    obs_dim: int | None = None  # observation size the policy expects, if known
 
 
 _APPLY_CACHE: dict[tuple[str, bool], Callable] = {}
@@ -278,7 +279,7 @@ def load_jax_policy(run_dir: str | Path) -> JaxPolicy:
     shapes = tuple(tuple(layer["w"].shape) for layer in layers)
     return JaxPolicy(apply=_APPLY_CACHE[key], params={"mean": layers, "norm": norm},
                      stack_key=(key, shapes), fingerprint=h.hexdigest()[:16],
-                     epoch=int(arrays["epoch"]) if "epoch" in arrays else None)
+                     epoch=int(arrays["epoch"]) if "epoch" in arrays else None, obs_dim=int(shapes[0][0]))
 
 
 def save_policy_npz(path: str | Path, layers: Sequence[dict], activation: str = "tanh",
@@ -638,9 +639,16 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     if not paths:
         raise ValueError("give at least one run folder or folder of run folders")
     runs = find_run_dirs(paths)
-    out = Path(out) if out is not None else Path(paths[0])
+    if out is None:  # beside the runs: the folder given, or above it when it is a run folder itself
+        first = Path(paths[0])
+        out = first.parent if (first / PROGRESS_FILE).exists() else first
+    out = Path(out)
     infos = [read_run(r) for r in runs]
     policies = [policy_loader(r) for r in runs]
+    for run, info, pol in zip(runs, infos, policies, strict=True):
+        if pol.obs_dim is not None and pol.obs_dim != info.task.obs_dim:
+            raise ValueError(f"{run}: the policy takes {pol.obs_dim} observation entries but the run's task "
+                             f"gives {info.task.obs_dim} (observe_previous_action={info.task.observe_previous_action})")
     groups: dict[Any, list[int]] = {}
     for i, (info, pol) in enumerate(zip(infos, policies, strict=True)):
         groups.setdefault(_group_key(info, pol), []).append(i)
