@@ -43,7 +43,7 @@ class CSTRParams:
                 f"CSTRParams.Tc_min ({self.Tc_min}) must be < Tc_max ({self.Tc_max})"
             )
 
-    def replace(self, **changes: float) -> "CSTRParams":
+    def replace(self, **changes: float) -> CSTRParams:
         """A copy with some fields changed (validated again)."""
         unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
         if unknown:
