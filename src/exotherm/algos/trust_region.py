@@ -222,12 +222,15 @@ def cpo_line_search(evaluate: Callable[[Array], Evaluation], theta_old: Array, d
     the last valid candidate (OmniSafe's ``Train/KL`` store).
     """
 
+    # A valid candidate with a non-finite KL leaves frac unchanged, so every later iteration
+    # would evaluate the same candidate with the same outcome: stop there ("stuck"), which
+    # returns exactly what running the remaining iterations would.
     def cond(carry):
-        i, _, accepted, _ = carry
-        return (i < total_steps) & ~accepted
+        i, _, accepted, stuck, _ = carry
+        return (i < total_steps) & ~accepted & ~stuck
 
     def body(carry):
-        i, frac, _, kl_last = carry
+        i, frac, _, _, kl_last = carry
         ev = evaluate(theta_old + frac * direction)
         kl_finite = jnp.isfinite(ev.kl)
         reward_worse = (optim_case > 1) & ((loss_r_before - ev.loss_r) < 0)
@@ -237,10 +240,11 @@ def cpo_line_search(evaluate: Callable[[Array], Evaluation], theta_old: Array, d
         shrink = ~accept & (~ev.valid | kl_finite)
         frac = jnp.where(shrink, frac * decay, frac)
         kl_last = jnp.where(ev.valid, ev.kl, kl_last)
-        return i + 1, frac, accept, kl_last
+        return i + 1, frac, accept, ev.valid & ~kl_finite, kl_last
 
     f32 = jnp.float32
-    i, frac, accepted, kl = jax.lax.while_loop(cond, body, (jnp.int32(0), f32(1.0), jnp.asarray(False), f32(0.0)))
+    init = (jnp.int32(0), f32(1.0), jnp.asarray(False), jnp.asarray(False), f32(0.0))
+    i, frac, accepted, _, kl = jax.lax.while_loop(cond, body, init)
     step = jnp.where(accepted, frac * direction, jnp.zeros_like(direction))
     return step, jnp.where(accepted, i, 0).astype(jnp.int32), kl
 
