@@ -56,6 +56,8 @@ def spec(**changes):
     ({"seeds_per_unit": 0}, "seeds_per_unit must be an integer >= 1"),
     ({"storage": "nfs"}, "storage must be one of"),
     ({"set": {"train_cfgs.seeds": [0]}}, "seeds are given by the spec's 'seeds' key"),
+    ({"niceness": 25}, "niceness must be an integer in 0..19"),
+    ({"num_cpus": 0}, "num_cpus must be a number > 0"),
 ])
 def test_spec_errors_name_the_key(bad, needle):
     with pytest.raises(ValueError) as e:

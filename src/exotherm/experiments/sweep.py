@@ -25,6 +25,7 @@ A spec (YAML)::
     max_retries: 3                    # retries of a unit whose worker dies
     storage: auto                     # auto | shared | gather (see below)
     compile_cache: true               # JAX's persistent compilation cache on each node
+    niceness: null                    # the workers' nice level (null: Ray's default, 15)
 
 The grid is the Cartesian product of ``grid`` and ``env`` for every algorithm.  A key
 applies to the algorithms that have it (``lagrange_cfgs.cost_limit`` exists for PPOLag,
@@ -87,7 +88,7 @@ from typing import Any
 from exotherm.experiments import run_dir as rd
 
 SPEC_KEYS = ("name", "algorithms", "seeds", "seeds_per_unit", "total_steps", "set", "grid", "env", "evaluate",
-             "num_cpus", "num_gpus", "max_retries", "storage", "compile_cache",
+             "num_cpus", "num_gpus", "max_retries", "storage", "compile_cache", "niceness",
              "_test_fault_kill_after_epochs")
 STORAGE = ("auto", "shared", "gather")
 EVAL_KEYS = ("episodes", "eval_seed", "horizon")
@@ -120,6 +121,7 @@ class SweepSpec:
     max_retries: int = 3
     storage: str = "auto"
     compile_cache: bool = True
+    niceness: int | None = None
     name: str = "sweep"
     test_fault_kill_after_epochs: int | None = None
     raw: Mapping[str, Any] = dataclasses.field(default_factory=dict)
@@ -408,6 +410,10 @@ def load_spec(source: str | os.PathLike | Mapping[str, Any]) -> SweepSpec:
     compile_cache = data.get("compile_cache", True)
     if not isinstance(compile_cache, bool):
         raise _err(f"compile_cache must be true or false, got {compile_cache!r}")
+    niceness = data.get("niceness")
+    if niceness is not None and (isinstance(niceness, bool) or not isinstance(niceness, int)
+                                 or not 0 <= niceness <= 19):
+        raise _err(f"niceness must be an integer in 0..19 or null, got {niceness!r}")
     name = data.get("name", "sweep")
     if not isinstance(name, str) or not name:
         raise _err(f"name must be a non-empty string, got {name!r}")
@@ -418,7 +424,8 @@ def load_spec(source: str | os.PathLike | Mapping[str, Any]) -> SweepSpec:
     spec = SweepSpec(algorithms=algos, seeds=seeds, seeds_per_unit=int(spu), total_steps=total_steps,
                      set={k: _parsed(v) for k, v in fixed.items()}, grid=tuple(axes), evaluate=evaluate,
                      num_cpus=num_cpus, num_gpus=num_gpus, max_retries=int(max_retries), storage=storage,
-                     compile_cache=compile_cache, name=name, test_fault_kill_after_epochs=fault, raw=data)
+                     compile_cache=compile_cache, niceness=niceness, name=name,
+                     test_fault_kill_after_epochs=fault, raw=data)
     plan_units(spec)  # every unit's config resolves: bad values fail here, before anything starts
     return spec
 
@@ -605,7 +612,7 @@ def run_unit(spec: UnitSpec, out_root: str | os.PathLike,
     rd.atomic_write_text(attempts_file, lines + f"{time.time():.3f},{host},{os.getpid()}\n")
     if report is not None:
         report({"kind": "start", "host": host, "attempt": attempts})
-    t0 = time.time()
+    t0, cpu0 = time.time(), time.process_time()
     runs = spec.run_dirs(root)
     watcher = _EpochWatcher(runs, report) if report is not None else None
     if watcher is not None:
@@ -639,7 +646,8 @@ def run_unit(spec: UnitSpec, out_root: str | os.PathLike,
     rd.atomic_write_json(record, {
         "unit": spec.uid, "algo": spec.algo, "seeds": list(spec.seeds), "config_hash": spec.config_hash,
         "labels": dict(spec.labels), "host": host, "pid": os.getpid(), "attempts": attempts,
-        "train_wall_s": t_train, "wall_s": time.time() - t0, "evaluated": evaluated,
+        "train_wall_s": t_train, "wall_s": time.time() - t0, "cpu_s": time.process_time() - cpu0,
+        "evaluated": evaluated,
         "evaluate": _eval_kwargs(spec) if evaluated else None, "final": final, "finished_at": time.time(),
     })
     return unit_root
@@ -986,7 +994,7 @@ def _connect(address: str | None, num_cpus: int | None, quiet: bool) -> bool:
 def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: str | None = None,
              num_cpus: int | None = None, storage: str = "auto", max_retries: int = 3, progress: bool = True,
              spec: SweepSpec | None = None, echo: Callable[[str], None] | None = None,
-             baseline: bool = True) -> SweepResult:
+             baseline: bool = True, niceness: int | None = None) -> SweepResult:
     """Run ``units`` as Ray tasks; results under ``out_root``.  Finished units are skipped.
 
     Connects to the Ray instance already initialised in this process, else to ``address``
@@ -999,6 +1007,8 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
     evaluation settings) of the evaluated units, as a job of its own
     (``<out>/PI-baseline-<hash>``).  At the end, when the grid has several points,
     ``<out>/variants/<point>/`` gathers each point's runs for ``exotherm report``.
+    ``niceness`` sets the workers' nice level (Ray's default is 15: on a machine shared with
+    other work, Ray's workers then only get the CPU time nobody else wants).
     """
     if storage not in STORAGE:
         raise ValueError(f"storage must be one of {', '.join(STORAGE)}, got {storage!r}")
@@ -1053,8 +1063,11 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
             u_run = dataclasses.replace(u, num_gpus=gpus)
             if u.num_cpus > result.workers:
                 raise ValueError(f"a unit requests {u.num_cpus:g} CPUs; the Ray cluster has {result.workers:g}")
+            opts: dict[str, Any] = {}
+            if niceness is not None:
+                opts["runtime_env"] = {"env_vars": {"RAY_worker_niceness": str(int(niceness))}}
             ref = task.options(num_cpus=u.num_cpus, num_gpus=gpus, max_retries=max_retries, retry_exceptions=False,
-                               name=u.uid).remote(u_run, str(out_root), storage, token, driver_host, board)
+                               name=u.uid, **opts).remote(u_run, str(out_root), storage, token, driver_host, board)
             pending[ref] = u
         by_id = {u.uid: u for u in todo}
         epochs: dict[str, int] = {}
@@ -1147,7 +1160,7 @@ def sweep(spec_source: str | os.PathLike | Mapping[str, Any], out: str | os.Path
     spec = load_spec(spec_source)
     units = plan_units(spec)
     return run_grid(units, out, address=address, num_cpus=num_cpus, storage=spec.storage,
-                    max_retries=spec.max_retries, progress=progress, spec=spec)
+                    max_retries=spec.max_retries, progress=progress, spec=spec, niceness=spec.niceness)
 
 
 def describe(units: Iterable[UnitSpec]) -> str:

@@ -44,6 +44,7 @@ def _run_sweep(args: argparse.Namespace) -> int:
         print(f"{len(units)} unit(s)")
         return 0
     result = run_grid(units, args.out, address=args.address, num_cpus=args.num_cpus, storage=spec.storage,
-                      max_retries=spec.max_retries, progress=not args.no_progress, spec=spec)
+                      max_retries=spec.max_retries, progress=not args.no_progress, spec=spec,
+                      niceness=spec.niceness)
     print(result.summary())
     return 1 if result.failed else 0

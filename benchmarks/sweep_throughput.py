@@ -1,0 +1,149 @@
+"""Sweep throughput on a local Ray instance with 1 and 2 workers (CPUs), for docs/scaling.md.
+
+    .venv/bin/python benchmarks/sweep_throughput.py [--workers 1 2] [--repeats 2] [--out docs/results/scaling]
+
+The sweep: PPOLag at Table 3 settings (steps_per_epoch 5000, 40 update passes, minibatch 128)
+for ``--epochs`` epochs, ``--seeds`` seeds in units of ``--seeds-per-unit`` (vmapped), a
+cost-limit grid of ``--cost-limits``, each unit followed by the 100-episode evaluation, plus
+the PI baseline job.  A warm-up sweep first fills JAX's persistent compilation cache, so the
+timed sweeps measure training + evaluation + Ray's scheduling and worker start-up, not XLA
+compilation (a cold sweep adds ~30 s of compilation per distinct config and worker).  Each
+timed sweep starts a fresh Ray instance with ``num_cpus`` = workers (units request 1 CPU)
+and writes into a fresh output root; Ray's own start-up is not counted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+
+def spec(args: argparse.Namespace) -> dict:
+    return {
+        "name": "throughput",
+        "algorithms": ["PPOLag"],
+        "seeds": list(range(args.seeds)),
+        "seeds_per_unit": args.seeds_per_unit,
+        "total_steps": 5000 * args.epochs,
+        "set": {"logger_cfgs.save_model_freq": args.epochs},
+        "grid": {"cost_limit": list(args.cost_limits)},
+        "evaluate": {"episodes": 100},
+        "num_cpus": 1,
+        "niceness": args.niceness,
+    }
+
+
+def run_once(args: argparse.Namespace, workers: int, out: Path, cache: Path) -> dict:
+    import ray
+
+    from exotherm.experiments import sweep as sw
+
+    s = sw.load_spec(spec(args))
+    units = sw.plan_units(s)
+    ray.init(address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"JAX_COMPILATION_CACHE_DIR": str(cache)}})
+    try:
+        load0 = os.getloadavg()
+        t0 = time.perf_counter()
+        r = sw.run_grid(units, out, storage="shared", progress=False, spec=s, niceness=s.niceness)
+        wall = time.perf_counter() - t0
+        load1 = os.getloadavg()
+    finally:
+        ray.shutdown()
+    if r.failed:
+        raise RuntimeError(f"units failed: {r.failed}")
+    steps = sum(len(u.seeds) * u.epochs * 5000 for u in units)
+    recs = [json.loads(u.record_path(r.out_root).read_text()) for u in units]
+    cpu = sum(x["cpu_s"] for x in recs)
+    return {"unit_wall_s_mean": sum(x["wall_s"] for x in recs) / len(recs),
+            "unit_train_wall_s_mean": sum(x["train_wall_s"] for x in recs) / len(recs),
+            "units_cpu_s": cpu, "cores_used": cpu / wall,
+            "workers": workers, "wall_s": wall, "units": len(units), "jobs": len(units) + len(r.baselines),
+            "env_steps": steps, "env_steps_per_s": steps / wall, "units_per_min": 60 * len(units) / wall,
+            "loadavg_before": load0, "loadavg_after": load1}
+
+
+def plot(results: list[dict], path: Path, note: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    ws = sorted({r["workers"] for r in results})
+    mean = [np.mean([r["env_steps_per_s"] for r in results if r["workers"] == w]) for w in ws]
+    fig, ax = plt.subplots(figsize=(4.6, 3.2), dpi=120)
+    for r in results:
+        ax.plot(r["workers"], r["env_steps_per_s"] / 1e3, "o", color="tab:blue", alpha=0.5, ms=5)
+    ax.plot(ws, np.array(mean) / 1e3, "-", color="tab:blue", label="measured (mean of repeats)")
+    ax.plot(ws, np.array(ws) / ws[0] * mean[0] / 1e3, "--", color="grey", label="linear from 1 worker")
+    ax.set_xticks(ws)
+    ax.set_xlabel("Ray workers (CPUs of the local instance)")
+    ax.set_ylabel("sweep throughput [k env-steps/s]")
+    ax.set_ylim(bottom=0)
+    ax.set_title("exotherm sweep, PPOLag units (train + eval)", fontsize=9)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.text(0.01, 0.01, note, fontsize=6, color="dimgrey")
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--epochs", type=int, default=4)
+    p.add_argument("--seeds", type=int, default=2)
+    p.add_argument("--seeds-per-unit", type=int, default=1)
+    p.add_argument("--cost-limits", type=float, nargs="+", default=[40, 80, 120])
+    p.add_argument("--out", default="docs/results/scaling")
+    p.add_argument("--niceness", type=int, default=0,
+                   help="the Ray workers' nice level (Ray's default is 15; 0 = as exotherm train)")
+    p.add_argument("--cache", default=None, help="JAX compilation cache folder to keep (default: a temporary one)")
+    args = p.parse_args()
+
+    tmp = Path(tempfile.mkdtemp(prefix="exotherm-sweep-bench-"))
+    cache = Path(args.cache) if args.cache else tmp / "jax-cache"
+    try:
+        t0 = time.perf_counter()
+        warm = run_once(args, max(args.workers), tmp / "warmup", cache)
+        print(f"warm-up (cold compile cache, {warm['workers']} workers): {time.perf_counter() - t0:.1f} s")
+        results = []
+        for rep in range(args.repeats):
+            for w in args.workers:
+                out = tmp / f"w{w}-r{rep}"
+                r = run_once(args, w, out, cache)
+                shutil.rmtree(out, ignore_errors=True)
+                results.append(r)
+                print(f"workers {w} repeat {rep}: {r['wall_s']:.1f} s for {r['units']} units "
+                      f"({r['env_steps']} env steps): {r['env_steps_per_s']:,.0f} env-steps/s, "
+                      f"{r['units_per_min']:.2f} units/min; unit {r['unit_wall_s_mean']:.1f} s (train "
+                      f"{r['unit_train_wall_s_mean']:.1f} s), cores used {r['cores_used']:.2f}; "
+                      f"load avg {r['loadavg_before'][0]:.1f}"
+                      f" -> {r['loadavg_after'][0]:.1f}")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    out = Path(args.out)
+    info = {"machine": f"{os.cpu_count()} cores, {platform.platform()}, Python {platform.python_version()}",
+            "spec": spec(args), "warmup_cold_s": warm["wall_s"], "results": results,
+            "note": "other developers' processes were running on the same 2 cores (see load averages)"}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "sweep_throughput.json").write_text(json.dumps(info, indent=2) + "\n")
+    loads = [r["loadavg_before"][0] for r in results]
+    note = (f"{os.cpu_count()} cores shared with other processes (1-min load avg {min(loads):.1f}-{max(loads):.1f} "
+            f"before each run); compile cache warm; {results[0]['units']} units x {args.seeds_per_unit} seed(s); "
+            f"workers at nice {args.niceness}")
+    plot(results, out / "sweep_throughput.png", note)
+    print(f"wrote {out / 'sweep_throughput.json'} and {out / 'sweep_throughput.png'}")
+
+
+if __name__ == "__main__":
+    main()
