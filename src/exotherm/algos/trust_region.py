@@ -255,9 +255,19 @@ def cpo_line_search(evaluate: Callable[[Array], Evaluation], theta_old: Array, d
 def second_order_update(key: Array, state: common.AlgoState, batch: common.Batch, cfg: Any,
                         method: str) -> tuple[common.AlgoState, dict]:
     """One epoch of CPO (``method="cpo"``) or PCPO (``method="pcpo"``): actor step, then critics."""
+    new_actor, actor_metrics = actor_step(state.params.actor, batch, cfg, method)
+    state = state._replace(params=state.params._replace(actor=new_actor))
+    state, critic_metrics = common.critic_update(key, state, batch, cfg)
+    metrics = {"Loss/Loss_pi": actor_metrics.pop("Loss/Loss_pi")}
+    metrics.update(critic_metrics)
+    metrics.update(actor_metrics)
+    return state, metrics
+
+
+def actor_step(actor: Any, batch: common.Batch, cfg: Any, method: str) -> tuple[Any, dict]:
+    """OmniSafe's ``CPO._update_actor`` / ``PCPO._update_actor`` on the whole batch: (new actor, metrics)."""
     a = cfg.algo_cfgs
     act_fn = cfg.model_cfgs.actor.activation
-    actor = state.params.actor
     theta_old, unravel = ravel_pytree(actor)
     obs, act, logp_old = batch.obs, batch.act, batch.logp
 
@@ -323,12 +333,9 @@ def second_order_update(key: Array, state: common.AlgoState, batch: common.Batch
 
     ratio, mean, std = ratio_of(theta_new)
     loss_pi = -jnp.mean(ratio * batch.adv_r) + jnp.mean(ratio * batch.adv_c)
-    state = state._replace(params=state.params._replace(actor=new_actor))
-    state, critic_metrics = common.critic_update(key, state, batch, cfg)
 
     f32 = jnp.float32
     metrics = {"Loss/Loss_pi": loss_pi}
-    metrics.update(critic_metrics)
     metrics.update({
         "Train/Entropy": jnp.mean(nets.gaussian_entropy(std)),
         "Train/PolicyRatio": jnp.mean(ratio),
@@ -350,4 +357,4 @@ def second_order_update(key: Array, state: common.AlgoState, batch: common.Batch
         "Misc/s": quad.s,
     })
     metrics.update({k: jnp.asarray(v, f32) for k, v in info.items()})
-    return state, {k: jnp.asarray(v, f32) for k, v in metrics.items()}
+    return new_actor, {k: jnp.asarray(v, f32) for k, v in metrics.items()}
