@@ -13,6 +13,7 @@ import datetime as _dt
 import html
 import json
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -89,8 +90,13 @@ def _fmt_s(x: float | None) -> str:
 
 
 def build_report(runs_dir: str | Path, out_dir: str | Path, reps: int = stats.DEFAULT_REPS,
-                 progress: bool = True) -> ReportResult:
-    """Tables, figures and ``report.html`` of every run and evaluation below ``runs_dir``."""
+                 progress: bool = True, stage_times: Sequence[tuple[str, float | None, str]] = ()) -> ReportResult:
+    """Tables, figures and ``report.html`` of every run and evaluation below ``runs_dir``.
+
+    ``stage_times``: ``(stage, wall seconds, note)`` rows of the pipeline that produced the
+    runs (``exotherm reproduce`` passes its train/evaluate/report stages), shown with the
+    measured wall times.
+    """
     from tqdm.auto import tqdm
 
     t0 = time.perf_counter()
@@ -155,6 +161,11 @@ def build_report(runs_dir: str | Path, out_dir: str | Path, reps: int = stats.DE
                  + "</tbody></table><p class='note'>Training: the last Time/Total of progress.csv (seeds trained "
                  "together share it). Evaluation: the jitted rollout of all seeds of an algorithm together, "
                  "compilation included.</p>")
+    if stage_times:  # hook for exotherm reproduce: the wall time of each stage of the pipeline
+        parts.append("<h3>Pipeline stages</h3><table><thead><tr><th>Stage</th><th>Wall time [s]</th><th>Note</th>"
+                     "</tr></thead><tbody>" + "".join(
+                         f"<tr><td>{html.escape(str(k))}</td><td>{_fmt_s(v)}</td><td>{html.escape(str(n))}</td></tr>"
+                         for k, v, n in stage_times) + "</tbody></table>")
     # configs, seeds and versions
     parts.append("<h2>Configurations</h2>")
     for a in study.train_algos:
