@@ -91,6 +91,12 @@ def build_parser() -> argparse.ArgumentParser:
         pass
     else:
         add_sweep_parser(sub)
+    try:  # the whole study: train, evaluate, report
+        from exotherm.experiments.reproduce import add_reproduce_parser
+    except ImportError:
+        pass
+    else:
+        add_reproduce_parser(sub)
     return parser
 
 

@@ -1,0 +1,657 @@
+"""``exotherm reproduce``: the whole study -- train every algorithm over its seeds, evaluate, report.
+
+    exotherm reproduce --preset quick  [--out runs/quick]
+    exotherm reproduce --preset paper  [--out runs/paper] [--ray [--address ADDR]]
+    exotherm reproduce --preset quick --algos PPO,PPOLag --seeds 0-1 --total-steps 2e4 \\
+        --set steps_per_epoch=1000 --set algo_cfgs.update_iters=10
+
+Stages (``OUT`` is ``--out``):
+
+1. **train** -- every algorithm over the preset's seeds with the engine's own
+   :func:`exotherm.experiments.train.train` (all seeds of an algorithm vmapped in one job,
+   the engine's progress bar per job); an algorithm whose runs are all finished is not
+   started again, an unfinished one resumes from its checkpoints (the engine does this).
+2. **evaluate** -- the protocol of :mod:`exotherm.experiments.evaluate` (deterministic
+   policy, 100 episodes per seed, one common scenario set), and the PI baseline on the same
+   scenarios; runs already evaluated with the same settings are skipped.
+3. **report** -- :func:`exotherm.reports.report.build_report` into ``OUT/report/`` (always
+   rebuilt: it is cheap), with the wall time of every stage.
+
+With ``--ray`` stages 1 and 2 run as the units of :mod:`exotherm.experiments.sweep` (one unit
+= one algorithm's seed chunk trained, then evaluated) on a local Ray instance or on the
+cluster at ``--address``; the run folders are the same, so a reproduction started one way
+can be resumed the other.
+
+Layout, shared with ``exotherm sweep`` (deterministic, never a timestamp)::
+
+    OUT/reproduce.json                         preset, stage wall times, versions (atomic writes)
+    OUT/sweep.json                             the units (sweep.write_manifest)
+    OUT/runs/<algo>-<config hash>/<algo>/seed-<s>/   run folders, evaluation in eval/
+    OUT/runs/PI-baseline-<hash>/eval/          the PI baseline on the same scenarios
+    OUT/report/                                tables, figures, report.html
+
+Presets are data (:class:`Preset`, :data:`PRESETS`); ``--set FIELD=VALUE`` overrides a preset
+field (``--set steps_per_epoch=1000``, ``--set episodes=20``) and ``--set SECTION.KEY=VALUE`` a
+config key of every algorithm that has it (``--set algo_cfgs.update_iters=10``,
+``--set cost_limit=40``); ``--algos``, ``--seeds`` and ``--total-steps`` are shorthands.
+Everything is validated before anything is written.  A reproduction folder holds one
+preset: rerunning into it with a different resolved preset is an error (use another
+``--out``).
+
+Only the standard library is imported at module level (the CLI builds its parser from here).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime as _dt
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+REPRODUCE_FILE = "reproduce.json"
+REPORT_DIR = "report"
+PAPER_ALGOS = ("PPO", "PPOLag", "PCPO", "FOCOPS", "P3O")  # the paper's five (Tables 4-5)
+EXTRA_ALGOS = ("CPO", "CPPOPID")
+ALL_ALGOS = PAPER_ALGOS + EXTRA_ALGOS
+
+
+@dataclass(frozen=True)
+class Preset:
+    """One reproduction: what is trained, how it is evaluated and reported.
+
+    ``set`` holds config overrides (dotted keys as ``exotherm train --set``, or the alias
+    ``cost_limit``) applied to every algorithm that has the key; everything not given is
+    the algorithm's Table 3 config (``exotherm/configs/<ALGO>.yaml``).
+    """
+
+    name: str
+    algorithms: tuple[str, ...]
+    seeds: tuple[int, ...]
+    total_steps: int  # environment steps per seed
+    steps_per_epoch: int | None = None  # None: the configs' (Table 3: 5000)
+    save_model_freq: int | None = None  # checkpoint every N epochs; None: the configs' (100)
+    set: Mapping[str, Any] = field(default_factory=dict)
+    episodes: int = 100  # evaluation episodes per seed (Section 2.6.6)
+    eval_seed: int = 1234  # the common scenario set
+    horizon: int = 300
+    reps: int = 2000  # bootstrap replications of the report's CIs
+    seeds_per_unit: int | None = None  # --ray: seeds per Ray unit (None: all seeds of an algorithm)
+    num_cpus: float = 1.0  # --ray: CPUs per unit
+    budget: str = ""  # what the budget is and what it measured (shown in the command's output)
+
+
+#: The presets.  ``paper``: the full protocol of Sections 2.6.5-2.6.6 (Table 3 configs).
+#: ``quick``: the same pipeline on a budget that ends in about 15 minutes on this 2-core
+#: machine with nothing else running -- the README's main job.
+PRESETS: dict[str, Preset] = {
+    "paper": Preset(
+        name="paper", algorithms=ALL_ALGOS, seeds=tuple(range(9)), total_steps=6_000_000,
+        budget="the paper's protocol: 7 algorithms (the paper's five + CPO, CPPO-PID) x 9 seeds x 6e6 env steps, "
+               "Table 3 configs (5000 steps per epoch), 100 evaluation episodes per seed. Measured engine "
+               "throughput on this 2-core machine (9 seeds vmapped, Table 3): roughly 10-15k env steps/s per "
+               "algorithm, i.e. about 1-1.5 h per algorithm and 7-10 h in all"),
+    # Budget from the engine's throughput measured on this 2-core machine (2026-12-13, Table 3
+    # configs, 3 seeds vmapped, 5000 steps per epoch): CPU seconds per epoch PPO 1.05, PPOLag 1.46,
+    # PCPO 1.15, FOCOPS 0.7-1.2, P3O 0.3-0.4, CPO 0.72, CPPOPID 1.16 (about 7 s for one epoch of all
+    # seven), plus about 15-20 s of compilation per algorithm, ~1 min of evaluation and ~0.5 min of
+    # report: 70 epochs (3.5e5 steps per seed) fit in about 15 minutes.
+    "quick": Preset(
+        name="quick", algorithms=ALL_ALGOS, seeds=(0, 1, 2), total_steps=350_000, steps_per_epoch=5000,
+        save_model_freq=10,
+        budget="7 algorithms x 3 seeds x 3.5e5 env steps (70 epochs of 5000, Table 3 configs otherwise), "
+               "100 evaluation episodes per seed; estimated about 15 min on this 2-core machine with nothing "
+               "else running (engine throughput ~7 CPU s per epoch of all seven algorithms, 3 seeds vmapped)"),
+}
+
+#: Preset fields ``--set FIELD=VALUE`` may override (``name`` and ``budget`` are descriptions).
+PRESET_FIELDS = tuple(f.name for f in dataclasses.fields(Preset) if f.name not in ("name", "budget", "set"))
+_ALIASES = {"algos": "algorithms"}
+
+
+def _err(msg: str) -> ValueError:
+    return ValueError(msg)
+
+
+# ----------------------------------------------------------------------------- presets
+
+
+def _check_algorithms(value: Any, where: str) -> tuple[str, ...]:
+    from exotherm.algos import registry
+
+    if isinstance(value, str):
+        value = [a.strip() for a in value.split(",")]
+    if not isinstance(value, (list, tuple)) or not value or not all(isinstance(a, str) and a for a in value):
+        raise _err(f"{where}: give a comma-separated list of algorithms such as PPO,PPOLag, got {value!r}")
+    for a in value:
+        registry.check_name(a)
+    if len(set(value)) != len(value):
+        raise _err(f"{where}: an algorithm is repeated in {','.join(value)}")
+    for a in value:  # registered but not implemented -> ValueError naming it
+        registry.get(a)
+    return tuple(value)
+
+
+def _check_int(value: Any, key: str, lo: int, none_ok: bool = False) -> int | None:
+    if value is None and none_ok:
+        return None
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+        raise _err(f"{key} must be an integer >= {lo}{' or null' if none_ok else ''}, got {value!r}")
+    return value
+
+
+def resolve_preset(name: str, sets: Sequence[str] | Mapping[str, Any] = (), algos: str | Sequence[str] | None = None,
+                   seeds: Any = None, total_steps: Any = None) -> Preset:
+    """The preset ``name`` with the user's overrides, validated (ValueError naming the bad input)."""
+    from exotherm.algos.config import parse_value
+
+    if name not in PRESETS:
+        raise _err(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
+    base = PRESETS[name]
+    fields: dict[str, Any] = {}
+    config_set: dict[str, Any] = dict(base.set)
+    if isinstance(sets, Mapping):
+        items = [(str(k), parse_value(v) if isinstance(v, str) else v) for k, v in sets.items()]
+    else:
+        items = []
+        for item in sets:
+            key, sep, value = str(item).partition("=")
+            if not sep or not key.strip():
+                raise _err(f"--set must look like FIELD=VALUE or section.key=VALUE, got {item!r}")
+            items.append((key.strip(), parse_value(value)))
+    for key, value in items:
+        key = _ALIASES.get(key, key)
+        if "." in key or key == "cost_limit":
+            config_set[key] = value
+        elif key in PRESET_FIELDS:
+            fields[key] = value
+        else:
+            raise _err(f"--set {key}: not a preset field ({', '.join(PRESET_FIELDS)}) nor a dotted config key "
+                       "such as algo_cfgs.update_iters")
+    if algos is not None:
+        fields["algorithms"] = algos
+    if seeds is not None:
+        fields["seeds"] = seeds
+    if total_steps is not None:
+        fields["total_steps"] = total_steps
+
+    p = dataclasses.asdict(base)
+    p.update(fields)
+    p["set"] = config_set
+    return validate_preset(p)
+
+
+def validate_preset(p: Mapping[str, Any] | Preset) -> Preset:
+    """A :class:`Preset` with every field checked (ValueError naming the bad one)."""
+    from exotherm.experiments.train import parse_seeds, parse_steps
+
+    p = dataclasses.asdict(p) if isinstance(p, Preset) else dict(p)
+    config_set = dict(p.get("set") or {})
+    p["algorithms"] = _check_algorithms(p["algorithms"], "algorithms")
+    seeds_v = p["seeds"]
+    if isinstance(seeds_v, (list, tuple)) and not seeds_v:
+        raise _err("seeds: give at least one seed, e.g. 0-2")
+    p["seeds"] = tuple(parse_seeds(list(seeds_v) if isinstance(seeds_v, tuple) else seeds_v))
+    p["total_steps"] = parse_steps(p["total_steps"])
+    p["steps_per_epoch"] = _check_int(p["steps_per_epoch"], "steps_per_epoch", 1, none_ok=True)
+    p["save_model_freq"] = _check_int(p["save_model_freq"], "save_model_freq", 1, none_ok=True)
+    p["episodes"] = _check_int(p["episodes"], "episodes", 1)
+    p["eval_seed"] = _check_int(p["eval_seed"], "eval_seed", 0)
+    p["horizon"] = _check_int(p["horizon"], "horizon", 1)
+    p["reps"] = _check_int(p["reps"], "reps", 1)
+    p["seeds_per_unit"] = _check_int(p["seeds_per_unit"], "seeds_per_unit", 1, none_ok=True)
+    ncpu = p["num_cpus"]
+    if isinstance(ncpu, bool) or not isinstance(ncpu, (int, float)) or ncpu <= 0:
+        raise _err(f"num_cpus must be a number > 0, got {ncpu!r}")
+    p["num_cpus"] = float(ncpu)
+    if p["steps_per_epoch"] is not None and p["total_steps"] < p["steps_per_epoch"]:
+        raise _err(f"total_steps ({p['total_steps']}) is less than one epoch (steps_per_epoch "
+                   f"{p['steps_per_epoch']}): nothing would be trained")
+    for key in ("algo_cfgs.steps_per_epoch", "logger_cfgs.save_model_freq", "train_cfgs.total_steps",
+                "train_cfgs.seeds", "seed", "algo"):
+        if key in config_set:
+            short = {"algo_cfgs.steps_per_epoch": "steps_per_epoch", "logger_cfgs.save_model_freq": "save_model_freq",
+                     "train_cfgs.total_steps": "total_steps"}.get(key, "seeds" if "seed" in key else "algorithms")
+            raise _err(f"--set {key}: give it as the preset field {short} (--set {short}=...)")
+    p["set"] = config_set
+    return Preset(**p)
+
+
+def sweep_spec_dict(preset: Preset, ray: bool = False) -> dict[str, Any]:
+    """The preset as an ``exotherm sweep`` spec (one grid point: every algorithm at its config)."""
+    fixed = dict(preset.set)
+    if preset.steps_per_epoch is not None:
+        fixed["algo_cfgs.steps_per_epoch"] = preset.steps_per_epoch
+    if preset.save_model_freq is not None:
+        fixed["logger_cfgs.save_model_freq"] = preset.save_model_freq
+    spu = len(preset.seeds) if not ray or preset.seeds_per_unit is None else preset.seeds_per_unit
+    return {"name": f"reproduce-{preset.name}", "algorithms": list(preset.algorithms), "seeds": list(preset.seeds),
+            "seeds_per_unit": spu, "total_steps": preset.total_steps, "set": fixed,
+            "evaluate": {"episodes": preset.episodes, "eval_seed": preset.eval_seed, "horizon": preset.horizon},
+            "num_cpus": preset.num_cpus}
+
+
+def plan(preset: Preset, ray: bool = False) -> tuple[Any, list[Any]]:
+    """(sweep spec, units) of the preset; ValueError naming a bad config override."""
+    from exotherm.experiments import sweep
+
+    try:
+        spec = sweep.load_spec(sweep_spec_dict(preset, ray))
+    except ValueError as e:
+        msg = str(e).removeprefix("sweep spec: ").replace("of the sweep", "of this reproduction")
+        raise _err(msg.replace("set.", "--set ", 1) if msg.startswith("set.") else msg) from None
+    return spec, sweep.plan_units(spec)
+
+
+def identity(preset: Preset, units: Sequence[Any]) -> dict[str, Any]:
+    """What makes two reproductions the same: the configs (hashes), seeds and evaluation settings."""
+    return {"configs": sorted({f"{u.algo}-{u.config_hash}" for u in units}), "seeds": list(preset.seeds),
+            "evaluate": {"episodes": preset.episodes, "eval_seed": preset.eval_seed, "horizon": preset.horizon}}
+
+
+def _describe_difference(old: Mapping[str, Any], new: Mapping[str, Any]) -> str:
+    diff = [k for k in new if old.get(k) != new.get(k)]
+    parts = []
+    for k in diff:
+        if k == "configs":
+            gone = sorted(set(old.get(k, [])) - set(new[k]))
+            came = sorted(set(new[k]) - set(old.get(k, [])))
+            parts.append(f"configs (there: {', '.join(gone) or '-'}; now: {', '.join(came) or '-'})")
+        else:
+            parts.append(f"{k} (there: {old.get(k)}; now: {new[k]})")
+    return "; ".join(parts)
+
+
+# ----------------------------------------------------------------------------- bookkeeping
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def _fmt_s(s: float) -> str:
+    s = int(round(s))
+    return f"{s // 3600}h{s % 3600 // 60:02d}m{s % 60:02d}s" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+
+
+def _versions(ray: bool) -> dict[str, str]:
+    from importlib import metadata
+
+    from exotherm.experiments import run_dir as rd
+    from exotherm.experiments.evaluate import versions as eval_versions
+
+    out = {**rd.package_versions(), **eval_versions()}
+    for name in ("pandas", "rliable", "matplotlib", "pyarrow") + (("ray",) if ray else ()):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def _preset_dict(p: Preset) -> dict[str, Any]:
+    d = dataclasses.asdict(p)
+    d["algorithms"], d["seeds"], d["set"] = list(p.algorithms), list(p.seeds), dict(p.set)
+    return d
+
+
+class _Record:
+    """``OUT/reproduce.json``: rewritten atomically after every stage (and on an interruption)."""
+
+    def __init__(self, out: Path, preset: Preset, units: Sequence[Any], ident: dict, mode: str,
+                 address: str | None, old: dict | None):
+        from exotherm.experiments import run_dir as rd
+
+        self.path = out / REPRODUCE_FILE
+        self.data: dict[str, Any] = {
+            "preset": _preset_dict(preset),
+            "identity": ident,
+            "units": [{"unit": u.uid, "algo": u.algo, "seeds": list(u.seeds), "config_hash": u.config_hash,
+                       "dir": u.dirname, "epochs": u.epochs, "overrides": dict(u.overrides)} for u in units],
+            "versions": _versions(mode == "ray"),
+            "git": rd.git_revision(),
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "status": "running",
+            "stages": {},  # stage -> wall seconds summed over every invocation
+            "invocations": list((old or {}).get("invocations", [])),
+        }
+        self.inv: dict[str, Any] = {"started": _now(), "finished": None, "mode": mode, "address": address,
+                                    "command": list(sys.argv), "status": "running", "stages": {},
+                                    "train_s": {}, "evaluate_s": {}, "trained": [], "skipped_training": [],
+                                    "evaluated": [], "skipped_evaluation": []}
+        self.data["invocations"].append(self.inv)
+        self.write()
+
+    def stage(self, name: str, seconds: float) -> None:
+        self.inv["stages"][name] = self.inv["stages"].get(name, 0.0) + seconds
+        self.write()
+
+    def write(self) -> None:
+        from exotherm.experiments import run_dir as rd
+
+        totals: dict[str, float] = {}
+        for inv in self.data["invocations"]:
+            for k, v in inv.get("stages", {}).items():
+                totals[k] = totals.get(k, 0.0) + float(v)
+        self.data["stages"] = totals
+        rd.atomic_write_json(self.path, self.data)
+
+    def finish(self, status: str) -> None:
+        self.inv["status"] = status
+        self.inv["finished"] = _now()
+        self.data["status"] = status
+        self.write()
+
+    def report_rows(self) -> list[tuple[str, float | None, str]]:
+        """(stage, wall s, note) rows for the report: totals over invocations and this one."""
+        n = len(self.data["invocations"])
+        totals: dict[str, float] = {}
+        for inv in self.data["invocations"]:
+            for k, v in inv.get("stages", {}).items():
+                totals[k] = totals.get(k, 0.0) + float(v)
+        p = self.data["preset"]
+        rows: list[tuple[str, float | None, str]] = [(
+            f"preset {p['name']}", None, f"{len(p['algorithms'])} algorithm(s) x {len(p['seeds'])} seed(s) x "
+            f"{p['total_steps']:,} env steps, {p['steps_per_epoch'] or 'config'} steps per epoch, {p['episodes']} "
+            f"evaluation episodes per seed; OUT/{REPRODUCE_FILE} holds the resolved preset")]
+        for k, v in totals.items():
+            rows.append((k, v, f"summed over {n} invocation(s) of exotherm reproduce; this one: "
+                               f"{self.inv['stages'].get(k, 0.0):.1f} s"))
+        for algo, s in self.inv["train_s"].items():
+            rows.append((f"train {algo} (this invocation)", s, "the engine's job for all seeds, compilation included"))
+        for algo, s in self.inv["evaluate_s"].items():
+            rows.append((f"evaluate {algo} (this invocation)", s, "all seeds x episodes, compilation included"))
+        return rows
+
+
+# ----------------------------------------------------------------------------- stages
+
+
+_SPE: dict[str, int] = {}
+
+
+def _spe(u: Any) -> int:
+    """Steps per epoch of a unit's config."""
+    if u.uid not in _SPE:
+        from exotherm.algos.config import load_config
+
+        _SPE[u.uid] = int(load_config(u.algo, dict(u.overrides)).algo_cfgs.steps_per_epoch)
+    return _SPE[u.uid]
+
+
+def _steps_done(u: Any, root: Path) -> int:
+    """Env steps of the unit's seeds already trained (finished runs, else the latest checkpoint)."""
+    epochs = 0
+    for run in u.run_dirs(root):
+        if (run / "done.json").exists():
+            epochs += u.epochs
+            continue
+        ck = sorted((run / "checkpoints").glob("epoch-*.npz")) if (run / "checkpoints").is_dir() else []
+        if ck:
+            try:
+                epochs += int(ck[-1].stem.split("-")[1])
+            except ValueError:
+                pass
+    return epochs * _spe(u)
+
+
+def _unit_steps(u: Any) -> int:
+    return u.epochs * _spe(u) * len(u.seeds)
+
+
+def _train_stage(units: Sequence[Any], root: Path, rec: _Record, say: Callable[[str], None],
+                 progress: bool) -> None:
+    from exotherm.experiments import train as train_mod
+
+    total = sum(_unit_steps(u) for u in units)
+    t0 = time.time()
+    trained_steps = 0
+    for i, u in enumerate(units, 1):
+        runs = u.run_dirs(root)
+        done = sum(_steps_done(v, root) for v in units)
+        pct = 100.0 * done / total if total else 100.0
+        if all((r / "done.json").exists() for r in runs):
+            say(f"[reproduce] train {i}/{len(units)}: {u.algo} seeds {_seeds(u.seeds)}: finished before, skipped "
+                f"(overall {pct:.0f}% of {total:,} env steps)")
+            rec.inv["skipped_training"].append(u.algo)
+            continue
+        elapsed = time.time() - t0
+        eta = ""
+        if trained_steps > 0:
+            eta = f", about {_fmt_s(elapsed / trained_steps * (total - done))} left"
+        say(f"[reproduce] train {i}/{len(units)}: {u.algo} seeds {_seeds(u.seeds)} ({u.epochs} epochs) -- "
+            f"overall {done:,} of {total:,} env steps done ({pct:.0f}%), stage time {_fmt_s(elapsed)}{eta}")
+        before = _steps_done(u, root)
+        ta = time.time()
+        try:
+            train_mod.train(u.algo, seeds=list(u.seeds), out=root / u.dirname, overrides=dict(u.overrides),
+                            progress=progress)
+        finally:
+            dt = time.time() - ta
+            rec.inv["train_s"][u.algo] = rec.inv["train_s"].get(u.algo, 0.0) + dt
+            rec.stage("train", dt)
+        trained_steps += _steps_done(u, root) - before
+        rec.inv["trained"].append(u.algo)
+        rec.write()
+
+
+def _seeds(seeds: Sequence[int]) -> str:
+    s = list(seeds)
+    if len(s) > 2 and s == list(range(s[0], s[-1] + 1)):
+        return f"{s[0]}-{s[-1]}"
+    return ",".join(str(x) for x in s)
+
+
+def _eval_stage(units: Sequence[Any], root: Path, rec: _Record, preset: Preset, say: Callable[[str], None],
+                progress: bool) -> None:
+    from exotherm.experiments import evaluate as ev
+    from exotherm.experiments import sweep
+
+    kw = {"episodes": preset.episodes, "eval_seed": preset.eval_seed, "horizon": preset.horizon}
+    baselines = sweep.baseline_jobs(units)
+    n = len(units) + len(baselines)
+    for i, u in enumerate(units, 1):
+        if sweep.unit_finished(u, root):
+            say(f"[reproduce] evaluate {i}/{n}: {u.algo}: evaluated before, skipped")
+            rec.inv["skipped_evaluation"].append(u.algo)
+            continue
+        say(f"[reproduce] evaluate {i}/{n}: {u.algo} seeds {_seeds(u.seeds)} x {preset.episodes} episodes")
+        ta = time.time()
+        try:
+            ev.evaluate_runs(u.run_dirs(root), out=root / u.dirname, baseline=False, progress=progress, **kw)
+        finally:
+            dt = time.time() - ta
+            rec.inv["evaluate_s"][u.algo] = rec.inv["evaluate_s"].get(u.algo, 0.0) + dt
+            rec.stage("evaluate", dt)
+        rec.inv["evaluated"].append(u.algo)
+        rec.write()
+    for j, b in enumerate(baselines, len(units) + 1):
+        if sweep.job_finished(b, root):
+            say(f"[reproduce] evaluate {j}/{n}: PI baseline: evaluated before, skipped")
+            rec.inv["skipped_evaluation"].append(ev.BASELINE_ALGO)
+            continue
+        say(f"[reproduce] evaluate {j}/{n}: PI baseline on the same {preset.episodes} scenarios")
+        ta = time.time()
+        try:
+            sweep.run_baseline(b, root)
+        finally:
+            dt = time.time() - ta
+            rec.inv["evaluate_s"][ev.BASELINE_ALGO] = rec.inv["evaluate_s"].get(ev.BASELINE_ALGO, 0.0) + dt
+            rec.stage("evaluate", dt)
+        rec.inv["evaluated"].append(ev.BASELINE_ALGO)
+        rec.write()
+
+
+def _ray_stage(spec: Any, units: Sequence[Any], root: Path, rec: _Record, address: str | None,
+               say: Callable[[str], None], progress: bool) -> None:
+    from exotherm.experiments import sweep
+
+    say(f"[reproduce] train + evaluate on Ray: {len(units)} unit(s) "
+        f"({'cluster at ' + address if address else 'a local Ray instance'})")
+    ta = time.time()
+    try:
+        result = sweep.run_grid(units, root, address=address, storage=spec.storage, max_retries=spec.max_retries,
+                                progress=progress, spec=spec, echo=say if progress else None)
+    finally:
+        rec.stage("train+evaluate (Ray)", time.time() - ta)
+    rec.inv["trained"] = list(result.completed)
+    rec.inv["skipped_training"] = list(result.skipped)
+    rec.write()
+    say(result.summary())
+    if result.failed:
+        raise RuntimeError(f"{len(result.failed)} unit(s) failed: " + "; ".join(
+            f"{k}: {v}" for k, v in result.failed.items()) + " -- rerun the same command to retry them")
+
+
+@dataclass
+class ReproduceResult:
+    out: Path
+    report: Path | None
+    preset: Preset
+    record: dict[str, Any]
+    wall_s: float
+
+    def summary(self) -> str:
+        inv = self.record["invocations"][-1]
+        st = inv["stages"]
+        p = self.preset
+        lines = [f"reproduce {p.name}: {len(p.algorithms)} algorithm(s) x {len(p.seeds)} seed(s) x "
+                 f"{p.total_steps:,} env steps, {p.episodes} evaluation episodes per seed, in {_fmt_s(self.wall_s)}"]
+        lines.append("  stage wall times (this invocation): " + ", ".join(f"{k} {v:.1f} s" for k, v in st.items()))
+        if len(self.record["invocations"]) > 1:
+            lines.append("  summed over all invocations: " + ", ".join(
+                f"{k} {v:.1f} s" for k, v in self.record["stages"].items()))
+        if inv["skipped_training"] or inv["skipped_evaluation"]:
+            lines.append(f"  skipped (finished before): training {', '.join(inv['skipped_training']) or '-'}; "
+                         f"evaluation {', '.join(inv['skipped_evaluation']) or '-'}")
+        lines.append(f"  record: {self.out / REPRODUCE_FILE}")
+        if self.report is not None:
+            lines.append(f"  report: {self.report}")
+        return "\n".join(lines)
+
+
+def reproduce(preset: str | Preset = "quick", out: str | os.PathLike | None = None, ray: bool = False,
+              address: str | None = None, sets: Sequence[str] | Mapping[str, Any] = (),
+              algos: Any = None, seeds: Any = None, total_steps: Any = None, progress: bool = True,
+              echo: Callable[[str], None] | None = None) -> ReproduceResult:
+    """Train, evaluate and report the preset into ``out`` (default ``runs/<preset>``); resumable.
+
+    Everything is validated before anything is written (unknown preset or algorithm, bad
+    seeds or overrides, a folder holding another preset).
+    """
+    t_start = time.time()
+    if address and not ray:
+        raise _err("--address is the Ray cluster of --ray; give --ray too")
+    if isinstance(preset, Preset):
+        if sets or algos is not None or seeds is not None or total_steps is not None:
+            raise _err("give overrides with a preset name, not with a Preset object")
+        p = validate_preset(preset)
+    else:
+        p = resolve_preset(str(preset), sets, algos, seeds, total_steps)
+    root = Path(out if out is not None else f"runs/{p.name}")
+    if root.exists() and not root.is_dir():
+        raise _err(f"{root} exists and is not a directory")
+    spec, units = plan(p, ray=ray)
+    ident = identity(p, units)
+    old = None
+    rec_path = root / REPRODUCE_FILE
+    if rec_path.exists():
+        try:
+            old = json.loads(rec_path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError):
+            raise _err(f"{rec_path} is not readable JSON; remove it (the run folders are kept) or use another --out") \
+                from None
+        if old.get("identity") != ident:
+            raise _err(f"{root} holds a reproduction of another preset (differs in: "
+                       f"{_describe_difference(old.get('identity', {}), ident)}); use another --out or remove it")
+    say = echo or print
+    say(f"[reproduce] preset {p.name}: {', '.join(p.algorithms)} x seeds {_seeds(p.seeds)} x {p.total_steps:,} env "
+        f"steps ({p.steps_per_epoch or 'config'} per epoch), evaluation {p.episodes} episodes per seed "
+        f"(eval seed {p.eval_seed}) -> {root}")
+    if PRESETS.get(p.name) == p and p.budget:
+        say(f"[reproduce] budget: {p.budget}")
+    from exotherm.experiments import run_dir as rd  # noqa: F401  (imported before anything is written)
+    from exotherm.experiments import sweep
+
+    root.mkdir(parents=True, exist_ok=True)
+    rec = _Record(root, p, units, ident, "ray" if ray else "local", address, old)
+    status = "failed"
+    report_path = None
+    try:
+        if ray:
+            _ray_stage(spec, units, root, rec, address, say, progress)
+        else:
+            sweep.write_manifest(units, root, spec)
+            _train_stage(units, root, rec, say, progress)
+            _eval_stage(units, root, rec, p, say, progress)
+        say(f"[reproduce] report -> {root / REPORT_DIR}")
+        from exotherm.reports.report import build_report
+
+        ta = time.time()
+        try:
+            res = build_report(root / sweep.RUNS_DIR, root / REPORT_DIR, reps=p.reps, progress=progress,
+                               stage_times=rec.report_rows())
+        finally:
+            rec.stage("report", time.time() - ta)
+        report_path = res.html
+        status = "complete"
+    except KeyboardInterrupt:
+        status = "interrupted"
+        say("[reproduce] interrupted: run the same command again to resume (nothing finished is recomputed)")
+        raise
+    finally:
+        rec.finish(status)
+    return ReproduceResult(out=root, report=report_path, preset=p, record=rec.data, wall_s=time.time() - t_start)
+
+
+# ----------------------------------------------------------------------------- command line
+
+
+def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("reproduce", help="the whole study in one command: train, evaluate, report (resumable)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--preset", required=True, metavar="NAME", help=f"one of: {', '.join(PRESETS)}")
+    p.add_argument("--out", default=None, help="output folder (default: runs/<preset>)")
+    p.add_argument("--algos", default=None, help="algorithms, e.g. PPO,PPOLag (default: the preset's)")
+    p.add_argument("--seeds", default=None, help="seeds, e.g. 0-8 or 0,3,5 (default: the preset's)")
+    p.add_argument("--total-steps", default=None, help="env steps per seed, e.g. 6e6 (default: the preset's)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help=f"override a preset field ({', '.join(PRESET_FIELDS)}) or a config key of every "
+                        "algorithm that has it (algo_cfgs.update_iters=10, cost_limit=40); repeatable")
+    p.add_argument("--ray", action="store_true", help="run training + evaluation as Ray units (exotherm sweep's "
+                   "machinery) on a local Ray instance or --address")
+    p.add_argument("--address", default=None, help="a running Ray cluster (auto, HEAD:6379, ray://HEAD:10001)")
+    p.add_argument("--dry-run", action="store_true", help="validate and show the resolved preset; write nothing")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=_run_reproduce)
+
+
+def _run_reproduce(args: argparse.Namespace) -> int:
+    if args.dry_run:
+        if args.address and not args.ray:
+            raise _err("--address is the Ray cluster of --ray; give --ray too")
+        p = resolve_preset(args.preset, args.set, args.algos, args.seeds, args.total_steps)
+        _, units = plan(p, ray=args.ray)
+        print(json.dumps(_preset_dict(p), indent=2))
+        for u in units:
+            print(f"{u.uid}: {u.epochs} epochs of {u.algo}")
+        return 0
+    try:
+        result = reproduce(args.preset, out=args.out, ray=args.ray, address=args.address, sets=args.set,
+                           algos=args.algos, seeds=args.seeds, total_steps=args.total_steps,
+                           progress=not args.no_progress)
+    except RuntimeError as exc:  # a Ray unit failed
+        print(f"exotherm reproduce: error: {exc}", file=sys.stderr)
+        return 1
+    print(result.summary())
+    return 0
