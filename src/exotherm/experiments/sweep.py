@@ -985,6 +985,17 @@ def _connect(address: str | None, num_cpus: int | None, quiet: bool) -> bool:
     if address:
         if num_cpus is not None:
             raise ValueError("--num-cpus sizes a local Ray instance; it cannot be given with --address")
+        # Ray >= 2.5x clusters started with token authentication (the default of a local
+        # `ray start` / ray.init) refuse a driver that does not send the token; a driver on
+        # the same machine/user has it in ~/.ray/auth_token but only sends it in token mode.
+        if "RAY_AUTH_MODE" not in os.environ and (Path.home() / ".ray" / "auth_token").exists():
+            os.environ["RAY_AUTH_MODE"] = "token"
+            try:  # Ray reads its config when imported: refresh it (what Ray does for a new local cluster)
+                from ray._raylet import Config
+
+                Config.initialize("")
+            except Exception:  # another Ray version: RAY_AUTH_MODE=token in the environment does it
+                pass
         ray.init(address=address, **kw)
     else:
         ray.init(address="local", num_cpus=num_cpus, **kw)
