@@ -1,6 +1,6 @@
 # exotherm: two commands do everything on a fresh machine.
 #   make test   - create .venv from the lock, run ruff and pytest
-#   make quick  - create .venv, run the main job
+#   make quick  - create .venv, run the main job (exotherm reproduce --preset quick)
 PYTHON ?= python3.11
 VENV ?= .venv
 LOCK := requirements/lock-py311.txt
@@ -57,7 +57,10 @@ test-omnisafe: $(VENVOMNI)/.installed
 simulate: $(STAMP)
 	$(VENV)/bin/exotherm simulate --out runs/simulate
 
-quick: simulate
+# The main job: the whole study on a ~15-minute budget (train 7 algorithms x 3 seeds, evaluate,
+# report to runs/quick/report/); rerun to resume after an interruption.
+quick: $(STAMP)
+	$(VENV)/bin/exotherm reproduce --preset quick --out runs/quick
 
 bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/env_throughput.py
