@@ -569,3 +569,37 @@ def test_p3o_total_loss_is_ppo_clip_plus_penalty():
     clip = np.clip(ratio, 0.85, 1.15)
     want = -np.minimum(ratio * adv_r, clip * adv_r).mean() + 20.0 * max(0.0, (ratio * adv_c).mean() + 1.0)
     assert float(loss) == pytest.approx(want, rel=1e-5)
+
+
+def test_second_order_actor_step_vmaps_per_seed():
+    """Seeds are a vmap axis: the data-dependent while loops (CG, line search) must give each
+    seed exactly its own result."""
+    from exotherm.algos import common
+    from exotherm.algos import networks as nets
+
+    cfg = load_config("PCPO")
+    n = 200
+    actor = nets.init_actor_critic(jax.random.PRNGKey(0), cfg.model_cfgs, 3, 1).actor
+    ks = jax.random.split(jax.random.PRNGKey(1), 4)
+    obs = jax.random.normal(ks[0], (n, 3))
+    mean, std = nets.actor_dist(actor, obs)
+    act = mean + std * jax.random.normal(ks[1], (n, 1))
+
+    def batch(jc, k):
+        adv_c = jax.random.normal(k, (n,))
+        z = jnp.zeros(n)
+        return common.Batch(obs, act, nets.gaussian_log_prob(mean, std, act), jax.random.normal(ks[2], (n,)),
+                            adv_c - adv_c.mean(), z, z, z, jnp.float32(0), jnp.float32(jc), jnp.float32(300),
+                            jnp.int32(0))
+
+    b1, b2 = batch(60.0, ks[3]), batch(2000.0, ks[2])
+    step = jax.jit(lambda a, b: tr.actor_step(a, b, cfg, "pcpo"))
+    both = jax.jit(jax.vmap(lambda a, b: tr.actor_step(a, b, cfg, "pcpo")))
+    stacked = jax.tree_util.tree_map(lambda x, y: jnp.stack([x, y]), b1, b2)
+    actors = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), actor)
+    new_v, m_v = both(actors, stacked)
+    for i, b in enumerate((b1, b2)):
+        new_i, m_i = step(actor, b)
+        assert float(m_v["Misc/AcceptanceStep"][i]) == float(m_i["Misc/AcceptanceStep"])
+        for x, y in zip(jax.tree_util.tree_leaves(new_v), jax.tree_util.tree_leaves(new_i), strict=True):
+            np.testing.assert_allclose(x[i], y, rtol=1e-5, atol=1e-6)
