@@ -207,3 +207,56 @@ def test_unknown_algorithm_and_bad_files(tmp_path):
     # a partial file merges over the defaults
     p.write_text("algo_cfgs:\n  clip: 0.3\n")
     assert load_config("PPO", path=p).algo_cfgs.clip == 0.3
+
+
+OMNI_CONFIGS = REPO / ".venv-omnisafe" / "lib" / "python3.10" / "site-packages" / "omnisafe" / "configs" / "on-policy"
+TABLE3 = {
+    "train_cfgs.total_steps", "algo_cfgs.steps_per_epoch", "algo_cfgs.batch_size", "algo_cfgs.gamma",
+    "algo_cfgs.cost_gamma", "algo_cfgs.lam", "algo_cfgs.lam_c", "algo_cfgs.clip", "algo_cfgs.reward_normalize",
+    "algo_cfgs.cost_normalize", "algo_cfgs.obs_normalize", "model_cfgs.actor.hidden_sizes",
+    "model_cfgs.critic.hidden_sizes", "model_cfgs.actor.activation", "model_cfgs.critic.activation",
+    "algo_cfgs.cost_limit", "lagrange_cfgs.cost_limit",
+}
+LEFT_OUT = {"train_cfgs.torch_threads", "train_cfgs.parallel", "logger_cfgs.use_wandb", "logger_cfgs.wandb_project"}
+ADDED = {"algo", "train_cfgs.seeds", "lagrange_cfgs.lagrangian_upper_bound"}
+DELIBERATE = {
+    "logger_cfgs.window_lens": (100, 50),  # OmniSafe's code uses window_length=50
+    "algo_cfgs.fvp_obs": ("None", None),  # the string 'None' in OmniSafe's YAML, unused
+    "logger_cfgs.log_dir": ("./runs", "./runs"),
+}
+
+
+def _flat(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and key != "env_cfgs":
+            out.update(_flat(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+@pytest.mark.skipif(not OMNI_CONFIGS.exists(), reason="needs OmniSafe 0.5.0's YAMLs from .venv-omnisafe")
+@pytest.mark.parametrize("algo", ALGORITHMS)
+def test_defaults_equal_omnisafe_yaml(algo):
+    """Every key not set by Table 3 has OmniSafe 0.5.0's value for this algorithm."""
+    omni = _flat(yaml.safe_load((OMNI_CONFIGS / f"{algo}.yaml").read_text())["defaults"])
+    # the PyPI wheel of 0.5.0 has `env_cfgs: {}` in PPOLag.yaml (the git tag does not); no values
+    assert omni.pop("env_cfgs", {}) == {}
+    ours = _flat(to_dict(load_config(algo)))
+    ours.pop("env_cfgs")
+    assert set(omni) - set(ours) == LEFT_OUT, set(omni) - set(ours)
+    extra = set(ours) - set(omni)
+    assert extra <= ADDED, extra
+    for key, value in omni.items():
+        if key in LEFT_OUT or key in TABLE3:
+            continue
+        if key in DELIBERATE:
+            assert (value, ours[key]) == DELIBERATE[key], key
+            continue
+        mine = ours[key]
+        if isinstance(value, list):
+            mine = list(mine)
+        assert mine == value and type(mine) is type(value) or (isinstance(value, int) and mine == value), (
+            key, value, mine)
