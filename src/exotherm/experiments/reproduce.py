@@ -44,6 +44,7 @@ Only the standard library is imported at module level (the CLI builds its parser
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import datetime as _dt
 import json
@@ -51,7 +52,7 @@ import os
 import platform
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -274,6 +275,12 @@ def _describe_difference(old: Mapping[str, Any], new: Mapping[str, Any]) -> str:
 # ----------------------------------------------------------------------------- bookkeeping
 
 
+def _cpu_s() -> float:
+    """CPU seconds of this process and its finished children (user + system)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
 
@@ -326,25 +333,44 @@ class _Record:
             "invocations": list((old or {}).get("invocations", [])),
         }
         self.inv: dict[str, Any] = {"started": _now(), "finished": None, "mode": mode, "address": address,
-                                    "command": list(sys.argv), "status": "running", "stages": {},
+                                    "command": list(sys.argv), "status": "running", "stages": {}, "cpu_s": {},
+                                    "load_average_at_start": list(os.getloadavg()) if hasattr(os, "getloadavg")
+                                    else None,
                                     "train_s": {}, "evaluate_s": {}, "trained": [], "skipped_training": [],
                                     "evaluated": [], "skipped_evaluation": []}
         self.data["invocations"].append(self.inv)
         self.write()
 
-    def stage(self, name: str, seconds: float) -> None:
-        self.inv["stages"][name] = self.inv["stages"].get(name, 0.0) + seconds
-        self.write()
+    @contextlib.contextmanager
+    def timed(self, stage: str, per: str | None = None, key: str | None = None) -> Iterator[None]:
+        """Add the wall (and this process's CPU) time of the block to ``stage`` (and ``per[key]``)."""
+        w, c = time.time(), _cpu_s()
+        try:
+            yield
+        finally:
+            dw, dc = time.time() - w, _cpu_s() - c
+            st = self.inv["stages"]
+            st[stage] = st.get(stage, 0.0) + dw
+            self.inv["cpu_s"][stage] = self.inv["cpu_s"].get(stage, 0.0) + dc
+            if per is not None:
+                self.inv[per][key] = self.inv[per].get(key, 0.0) + dw
+            self.write()
 
     def write(self) -> None:
         from exotherm.experiments import run_dir as rd
 
+        self.data["stages"] = self._sum("stages")
+        self.data["cpu_s"] = self._sum("cpu_s")
+        self.data["per_algorithm_s"] = {"train": self._sum("train_s"), "evaluate": self._sum("evaluate_s")}
+        rd.atomic_write_json(self.path, self.data)
+
+    def _sum(self, key: str) -> dict[str, float]:
+        """``invocation[key]`` (a name -> seconds dict) summed over every invocation."""
         totals: dict[str, float] = {}
         for inv in self.data["invocations"]:
-            for k, v in inv.get("stages", {}).items():
+            for k, v in (inv.get(key) or {}).items():
                 totals[k] = totals.get(k, 0.0) + float(v)
-        self.data["stages"] = totals
-        rd.atomic_write_json(self.path, self.data)
+        return totals
 
     def finish(self, status: str) -> None:
         self.inv["status"] = status
@@ -355,10 +381,7 @@ class _Record:
     def report_rows(self) -> list[tuple[str, float | None, str]]:
         """(stage, wall s, note) rows for the report: totals over invocations and this one."""
         n = len(self.data["invocations"])
-        totals: dict[str, float] = {}
-        for inv in self.data["invocations"]:
-            for k, v in inv.get("stages", {}).items():
-                totals[k] = totals.get(k, 0.0) + float(v)
+        totals = self._sum("stages")
         p = self.data["preset"]
         rows: list[tuple[str, float | None, str]] = [(
             f"preset {p['name']}", None, f"{len(p['algorithms'])} algorithm(s) x {len(p['seeds'])} seed(s) x "
@@ -366,11 +389,12 @@ class _Record:
             f"evaluation episodes per seed; OUT/{REPRODUCE_FILE} holds the resolved preset")]
         for k, v in totals.items():
             rows.append((k, v, f"summed over {n} invocation(s) of exotherm reproduce; this one: "
-                               f"{self.inv['stages'].get(k, 0.0):.1f} s"))
-        for algo, s in self.inv["train_s"].items():
-            rows.append((f"train {algo} (this invocation)", s, "the engine's job for all seeds, compilation included"))
-        for algo, s in self.inv["evaluate_s"].items():
-            rows.append((f"evaluate {algo} (this invocation)", s, "all seeds x episodes, compilation included"))
+                               f"{self.inv['stages'].get(k, 0.0):.1f} s wall, "
+                               f"{self.inv['cpu_s'].get(k, 0.0):.1f} s CPU of the driver process"))
+        for algo, s in self._sum("train_s").items():
+            rows.append((f"train {algo}", s, "the engine's job for all seeds (vmapped), compilation included"))
+        for algo, s in self._sum("evaluate_s").items():
+            rows.append((f"evaluate {algo}", s, "all seeds x episodes, compilation included"))
         return rows
 
 
@@ -432,14 +456,9 @@ def _train_stage(units: Sequence[Any], root: Path, rec: _Record, say: Callable[[
         say(f"[reproduce] train {i}/{len(units)}: {u.algo} seeds {_seeds(u.seeds)} ({u.epochs} epochs) -- "
             f"overall {done:,} of {total:,} env steps done ({pct:.0f}%), stage time {_fmt_s(elapsed)}{eta}")
         before = _steps_done(u, root)
-        ta = time.time()
-        try:
+        with rec.timed("train", "train_s", u.algo):
             train_mod.train(u.algo, seeds=list(u.seeds), out=root / u.dirname, overrides=dict(u.overrides),
                             progress=progress)
-        finally:
-            dt = time.time() - ta
-            rec.inv["train_s"][u.algo] = rec.inv["train_s"].get(u.algo, 0.0) + dt
-            rec.stage("train", dt)
         trained_steps += _steps_done(u, root) - before
         rec.inv["trained"].append(u.algo)
         rec.write()
@@ -466,13 +485,8 @@ def _eval_stage(units: Sequence[Any], root: Path, rec: _Record, preset: Preset, 
             rec.inv["skipped_evaluation"].append(u.algo)
             continue
         say(f"[reproduce] evaluate {i}/{n}: {u.algo} seeds {_seeds(u.seeds)} x {preset.episodes} episodes")
-        ta = time.time()
-        try:
+        with rec.timed("evaluate", "evaluate_s", u.algo):
             ev.evaluate_runs(u.run_dirs(root), out=root / u.dirname, baseline=False, progress=progress, **kw)
-        finally:
-            dt = time.time() - ta
-            rec.inv["evaluate_s"][u.algo] = rec.inv["evaluate_s"].get(u.algo, 0.0) + dt
-            rec.stage("evaluate", dt)
         rec.inv["evaluated"].append(u.algo)
         rec.write()
     for j, b in enumerate(baselines, len(units) + 1):
@@ -481,13 +495,8 @@ def _eval_stage(units: Sequence[Any], root: Path, rec: _Record, preset: Preset, 
             rec.inv["skipped_evaluation"].append(ev.BASELINE_ALGO)
             continue
         say(f"[reproduce] evaluate {j}/{n}: PI baseline on the same {preset.episodes} scenarios")
-        ta = time.time()
-        try:
+        with rec.timed("evaluate", "evaluate_s", ev.BASELINE_ALGO):
             sweep.run_baseline(b, root)
-        finally:
-            dt = time.time() - ta
-            rec.inv["evaluate_s"][ev.BASELINE_ALGO] = rec.inv["evaluate_s"].get(ev.BASELINE_ALGO, 0.0) + dt
-            rec.stage("evaluate", dt)
         rec.inv["evaluated"].append(ev.BASELINE_ALGO)
         rec.write()
 
@@ -498,12 +507,9 @@ def _ray_stage(spec: Any, units: Sequence[Any], root: Path, rec: _Record, addres
 
     say(f"[reproduce] train + evaluate on Ray: {len(units)} unit(s) "
         f"({'cluster at ' + address if address else 'a local Ray instance'})")
-    ta = time.time()
-    try:
+    with rec.timed("train+evaluate (Ray)"):
         result = sweep.run_grid(units, root, address=address, storage=spec.storage, max_retries=spec.max_retries,
                                 progress=progress, spec=spec, echo=say if progress else None)
-    finally:
-        rec.stage("train+evaluate (Ray)", time.time() - ta)
     rec.inv["trained"] = list(result.completed)
     rec.inv["skipped_training"] = list(result.skipped)
     rec.write()
@@ -527,7 +533,12 @@ class ReproduceResult:
         p = self.preset
         lines = [f"reproduce {p.name}: {len(p.algorithms)} algorithm(s) x {len(p.seeds)} seed(s) x "
                  f"{p.total_steps:,} env steps, {p.episodes} evaluation episodes per seed, in {_fmt_s(self.wall_s)}"]
-        lines.append("  stage wall times (this invocation): " + ", ".join(f"{k} {v:.1f} s" for k, v in st.items()))
+        cpu = inv.get("cpu_s", {})
+        lines.append("  stage wall times (this invocation): " + ", ".join(
+            f"{k} {v:.1f} s (CPU {cpu.get(k, 0.0):.1f} s)" for k, v in st.items()))
+        load = inv.get("load_average_at_start")
+        if load:
+            lines.append(f"  load average at start: {load[0]:.2f} on {os.cpu_count()} CPUs")
         if len(self.record["invocations"]) > 1:
             lines.append("  summed over all invocations: " + ", ".join(
                 f"{k} {v:.1f} s" for k, v in self.record["stages"].items()))
@@ -597,12 +608,9 @@ def reproduce(preset: str | Preset = "quick", out: str | os.PathLike | None = No
         say(f"[reproduce] report -> {root / REPORT_DIR}")
         from exotherm.reports.report import build_report
 
-        ta = time.time()
-        try:
+        with rec.timed("report"):
             res = build_report(root / sweep.RUNS_DIR, root / REPORT_DIR, reps=p.reps, progress=progress,
                                stage_times=rec.report_rows())
-        finally:
-            rec.stage("report", time.time() - ta)
         report_path = res.html
         status = "complete"
     except KeyboardInterrupt:
