@@ -194,6 +194,14 @@ def test_a_folder_of_another_preset_is_refused(first):
     assert (out / rp.REPRODUCE_FILE).read_text() == text
 
 
+def test_foreign_run_folders_are_refused(tmp_path):
+    out = tmp_path / "r"
+    (out / "runs" / "PPO-0123456789ab" / "PPO" / "seed-0").mkdir(parents=True)
+    with pytest.raises(ValueError, match=r"holds run folders that are not this preset's \(PPO-0123456789ab\)"):
+        _run(out)
+    assert not (out / rp.REPRODUCE_FILE).exists()
+
+
 def test_cli_errors_and_dry_run(tmp_path, capsys):
     from exotherm.cli import main
 

@@ -519,6 +519,17 @@ def _ray_stage(spec: Any, units: Sequence[Any], root: Path, rec: _Record, addres
             f"{k}: {v}" for k, v in result.failed.items()) + " -- rerun the same command to retry them")
 
 
+def _foreign_folders(root: Path, units: Sequence[Any]) -> list[str]:
+    """Config folders under ``root/runs`` that belong to none of ``units`` (nor their PI baselines)."""
+    from exotherm.experiments import sweep
+
+    runs = root / sweep.RUNS_DIR
+    if not runs.is_dir():
+        return []
+    mine = {u.name for u in units} | {b.name for b in sweep.baseline_jobs(units)}
+    return sorted(p.name for p in runs.iterdir() if p.is_dir() and p.name not in mine)
+
+
 @dataclass
 class ReproduceResult:
     out: Path
@@ -591,9 +602,12 @@ def reproduce(preset: str | Preset = "quick", out: str | os.PathLike | None = No
         f"(eval seed {p.eval_seed}) -> {root}")
     if PRESETS.get(p.name) == p and p.budget:
         say(f"[reproduce] budget: {p.budget}")
-    from exotherm.experiments import run_dir as rd  # noqa: F401  (imported before anything is written)
     from exotherm.experiments import sweep
 
+    foreign = _foreign_folders(root, units)
+    if foreign:
+        raise _err(f"{root / sweep.RUNS_DIR} holds run folders that are not this preset's ({', '.join(foreign)}); "
+                   "use another --out or remove them")
     root.mkdir(parents=True, exist_ok=True)
     rec = _Record(root, p, units, ident, "ray" if ray else "local", address, old)
     status = "failed"
