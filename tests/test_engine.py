@@ -168,3 +168,37 @@ def test_cli_train(tmp_path, capsys):
     assert main(argv) == 0
     assert (out / "PPOLag" / "seed-1" / "done.json").exists()
     assert str(out / "PPOLag" / "seed-0") in capsys.readouterr().out
+
+
+def test_fused_update_equals_generic_update():
+    """The stacked actor+critics fast path of minibatch_update computes the same update."""
+    import jax.numpy as jnp
+
+    from exotherm.algos import common, ppo_lag
+    from exotherm.experiments.train import resolve_config
+
+    cfg = resolve_config("PPOLag", [0], None, {"algo_cfgs.steps_per_epoch": 700})
+    st = ppo_lag.init(jax.random.PRNGKey(0), cfg, 3, 1)
+    ks = jax.random.split(jax.random.PRNGKey(1), 9)
+    n = 700  # 5 full minibatches + one of 60 rows
+    batch = common.Batch(jax.random.normal(ks[0], (n, 3)), jax.random.normal(ks[1], (n, 1)),
+                         jax.random.normal(ks[2], (n,)) - 1.4, *(jax.random.normal(ks[3 + i], (n,)) for i in range(5)),
+                         jnp.float32(150.0), jnp.float32(150.0), jnp.float32(150.0), jnp.int32(3))
+
+    def generic(actor, mb, ctx):  # a plain ActorLoss: no fusion
+        return ppo_lag._actor_loss(actor, mb, ctx, "tanh")
+
+    def run(loss):
+        f = jax.jit(lambda s: common.minibatch_update(jax.random.PRNGKey(2), s, batch, cfg, loss,
+                                                      ctx=(cfg, jnp.float32(0.3))))
+        return f(st)
+
+    s1, m1 = run(ppo_lag._actor_loss)
+    s2, m2 = run(generic)
+    assert jax.tree_util.tree_structure(s1) == jax.tree_util.tree_structure(s2)
+    for x, y in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(s2), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+    assert m1.keys() == m2.keys()
+    for k in m1:
+        np.testing.assert_allclose(float(m1[k]), float(m2[k]), rtol=1e-5, atol=1e-6, err_msg=k)
+    assert float(m1["Train/StopIter"]) >= 1

@@ -18,8 +18,11 @@ def init(key: Any, cfg: Any, obs_dim: int, act_dim: int) -> common.AlgoState:
     return common.init_state(key, cfg, obs_dim, act_dim)
 
 
-def _actor_loss(actor: Any, mb: common.Minibatch, cfg: Any):
-    return common.clip_surrogate_loss(actor, mb, mb.adv_r, cfg)
+def _loss_from_dist(mean: Any, std: Any, mb: common.Minibatch, cfg: Any):
+    return common.clip_surrogate_from_dist(mean, std, mb, mb.adv_r, cfg)
+
+
+_actor_loss = common.DistLoss(_loss_from_dist)
 
 
 def update(key: Any, state: common.AlgoState, batch: common.Batch, cfg: Any):

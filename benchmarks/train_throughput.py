@@ -1,0 +1,70 @@
+"""Training throughput (rollout + update, Table 3 settings) per algorithm, 1 seed and 9 seeds vmapped.
+
+    .venv/bin/python benchmarks/train_throughput.py [--algos PPO,PPOLag] [--epochs 3] [--seeds 1,9]
+
+For each algorithm: env-steps/s of whole epochs (after a compile-and-warm-up epoch), and
+the wall time implied for the paper's protocol (5 algorithms x 9 seeds x 6e6 steps) if
+every algorithm ran at this algorithm's 9-seed speed in one process.  KL early stopping
+makes the cost per epoch data-dependent; the measured epochs are from the start of
+training, so the number of update passes is reported too (Train/StopIter).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import jax
+import numpy as np
+
+from exotherm.algos import registry
+from exotherm.algos.engine import Engine
+from exotherm.experiments.train import resolve_config
+
+PROTOCOL_STEPS = 5 * 9 * 6e6
+
+
+def measure(algo: str, n_seeds: int, epochs: int, overrides: dict) -> dict:
+    cfg = resolve_config(algo, list(range(n_seeds)), None, overrides)
+    eng = Engine(cfg)
+    t = time.perf_counter()
+    carry = eng.init(list(range(n_seeds)))
+    carry, m = eng.epoch(carry)
+    jax.block_until_ready(m)
+    compile_s = time.perf_counter() - t
+    times, stops = [], []
+    for _ in range(epochs):
+        t = time.perf_counter()
+        carry, m = eng.epoch(carry)
+        m = jax.device_get(m)
+        times.append(time.perf_counter() - t)
+        stops.append(float(np.mean(m["Train/StopIter"])) if "Train/StopIter" in m else float("nan"))
+    spe = cfg.algo_cfgs.steps_per_epoch
+    sps = n_seeds * spe * len(times) / sum(times)
+    return {"algo": algo, "seeds": n_seeds, "steps_per_s": sps, "epoch_s": float(np.mean(times)),
+            "first_epoch_s": compile_s, "stop_iter": float(np.mean(stops))}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--algos", default=",".join(registry.available()))
+    ap.add_argument("--seeds", default="1,9")
+    ap.add_argument("--epochs", type=int, default=3, help="timed epochs after the first")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
+    args = ap.parse_args()
+    overrides = dict(s.split("=", 1) for s in args.set)
+    print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} CPUs; Table 3 settings"
+          + (f", overrides {overrides}" if overrides else ""))
+    print(f"{'algo':8s} {'seeds':>5s} {'steps/s':>9s} {'epoch s':>8s} {'1st epoch s':>11s} {'passes':>6s} "
+          f"{'protocol h':>10s}")
+    for algo in args.algos.split(","):
+        for n in (int(s) for s in args.seeds.split(",")):
+            r = measure(algo, n, args.epochs, overrides)
+            hours = PROTOCOL_STEPS / r["steps_per_s"] / 3600
+            print(f"{algo:8s} {n:5d} {r['steps_per_s']:9,.0f} {r['epoch_s']:8.2f} {r['first_epoch_s']:11.1f} "
+                  f"{r['stop_iter']:6.1f} {hours:10.2f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
