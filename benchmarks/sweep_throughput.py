@@ -70,6 +70,7 @@ def run_once(args: argparse.Namespace, workers: int, out: Path, cache: Path) -> 
 
 
 def plot(results: list[dict], path: Path, note: str) -> None:
+    """(a) sweep throughput vs workers, with the linear ideal; (b) the CPU the sweep's units got."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -77,23 +78,41 @@ def plot(results: list[dict], path: Path, note: str) -> None:
     import numpy as np
 
     ws = sorted({r["workers"] for r in results})
-    mean = [np.mean([r["env_steps_per_s"] for r in results if r["workers"] == w]) for w in ws]
-    fig, ax = plt.subplots(figsize=(4.6, 3.2), dpi=120)
+
+    def mean(key: str) -> np.ndarray:
+        return np.array([np.mean([r[key] for r in results if r["workers"] == w]) for w in ws])
+
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(7.2, 3.1), dpi=120)
+    thr = mean("env_steps_per_s") / 1e3
     for r in results:
-        ax.plot(r["workers"], r["env_steps_per_s"] / 1e3, "o", color="tab:blue", alpha=0.5, ms=5)
-    ax.plot(ws, np.array(mean) / 1e3, "-", color="tab:blue", label="measured (mean of repeats)")
-    ax.plot(ws, np.array(ws) / ws[0] * mean[0] / 1e3, "--", color="grey", label="linear from 1 worker")
-    ax.set_xticks(ws)
-    ax.set_xlabel("Ray workers (CPUs of the local instance)")
-    ax.set_ylabel("sweep throughput [k env-steps/s]")
-    ax.set_ylim(bottom=0)
-    ax.set_title("exotherm sweep, PPOLag units (train + eval)", fontsize=9)
-    ax.legend(fontsize=7, loc="upper left")
+        ax.plot(r["workers"], r["env_steps_per_s"] / 1e3, "o", color="tab:blue", alpha=0.45, ms=5)
+        bx.plot(r["workers"], r["cores_used"], "o", color="tab:orange", alpha=0.45, ms=5)
+    ax.plot(ws, thr, "-", color="tab:blue", label="measured (mean of repeats)")
+    ax.plot(ws, np.array(ws) / ws[0] * thr[0], "--", color="grey", label="linear from 1 worker")
+    ax.set_title("(a) sweep throughput (train + eval)", fontsize=9)
+    ax.set_ylabel("k env-steps/s")
+    bx.plot(ws, mean("cores_used"), "-", color="tab:orange", label="CPU time of the units / wall time")
+    bx.plot(ws, ws, "--", color="grey", label="cores requested")
+    bx.set_title("(b) cores the sweep's units got", fontsize=9)
+    bx.set_ylabel("cores")
+    for a in (ax, bx):
+        a.set_xticks(ws)
+        a.set_xlabel("Ray workers (CPUs of the local instance)")
+        a.set_ylim(bottom=0)
+        a.legend(fontsize=7, loc="upper left")
     fig.text(0.01, 0.01, note, fontsize=6, color="dimgrey")
     fig.tight_layout(rect=(0, 0.05, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     plt.close(fig)
+
+
+def _note(info: dict) -> str:
+    results = info["results"]
+    loads = [r["loadavg_before"][0] for r in results]
+    return (f"{info['machine_short']} shared with other processes (1-min load avg {min(loads):.1f}-{max(loads):.1f} "
+            f"before each run); compile cache warm; {results[0]['units']} units x {info['seeds_per_unit']} seed x "
+            f"{info['unit_env_steps']} env steps; workers at nice {info['niceness']}")
 
 
 def main() -> None:
@@ -133,15 +152,13 @@ def main() -> None:
         shutil.rmtree(tmp, ignore_errors=True)
     out = Path(args.out)
     info = {"machine": f"{os.cpu_count()} cores, {platform.platform()}, Python {platform.python_version()}",
-            "spec": spec(args), "warmup_cold_s": warm["wall_s"], "results": results,
-            "note": "other developers' processes were running on the same 2 cores (see load averages)"}
+            "machine_short": f"{os.cpu_count()} cores", "spec": spec(args), "seeds_per_unit": args.seeds_per_unit,
+            "unit_env_steps": 5000 * args.epochs * args.seeds_per_unit, "niceness": args.niceness,
+            "warmup_cold_s": warm["wall_s"], "results": results,
+            "note": "other developers' processes were running on the same cores (see the load averages)"}
     out.mkdir(parents=True, exist_ok=True)
     (out / "sweep_throughput.json").write_text(json.dumps(info, indent=2) + "\n")
-    loads = [r["loadavg_before"][0] for r in results]
-    note = (f"{os.cpu_count()} cores shared with other processes (1-min load avg {min(loads):.1f}-{max(loads):.1f} "
-            f"before each run); compile cache warm; {results[0]['units']} units x {args.seeds_per_unit} seed(s); "
-            f"workers at nice {args.niceness}")
-    plot(results, out / "sweep_throughput.png", note)
+    plot(results, out / "sweep_throughput.png", _note(info))
     print(f"wrote {out / 'sweep_throughput.json'} and {out / 'sweep_throughput.png'}")
 
 
