@@ -209,6 +209,7 @@ def test_fisher_vector_product_is_kl_hessian_plus_damping():
 
     cfg = load_config("CPO", {"model_cfgs.actor.hidden_sizes": "[4]"})
     actor = nets.init_actor_critic(jax.random.PRNGKey(0), cfg.model_cfgs, 3, 2).actor
+    actor["log_std"] = jnp.array([-0.4, 0.3], jnp.float32)
     theta0, unravel = ravel_pytree(actor)
     obs = jax.random.normal(jax.random.PRNGKey(1), (20, 3))
     m0, s0 = nets.actor_dist(actor, obs)
@@ -222,8 +223,12 @@ def test_fisher_vector_product_is_kl_hessian_plus_damping():
     H = jax.jit(jax.hessian(kl))(theta0)
     np.testing.assert_allclose(fv, H @ v + 0.1 * v, rtol=1e-4, atol=1e-6)
     # the KL Hessian at theta_old is the Fisher matrix: J^T diag(1/sigma^2) J / (N A) for the mean
-    # plus 2 / A on each log-std (here for the mean part: a positive semi-definite matrix)
+    # plus 2 / A on each log-std, which make_gaussian_fvp (used by the updates) computes directly
     assert np.all(np.linalg.eigvalsh(np.asarray(H, np.float64)) > -1e-6)
+    mask = ravel_pytree(jax.tree_util.tree_map(jnp.zeros_like, actor) | {"log_std": jnp.ones(2)})[0]
+    gn = jax.jit(lambda t, u: tr.make_gaussian_fvp(lambda th: nets.actor_dist(unravel(th), obs)[0], s0, mask, t,
+                                                   0.1)(u))(theta0, v)
+    np.testing.assert_allclose(gn, H @ v + 0.1 * v, rtol=1e-4, atol=1e-6)
 
 
 # ----------------------------------------------------------------------------- CPO / PCPO steps

@@ -93,6 +93,30 @@ def make_fvp(kl_fn: Callable[[Array], Array], theta: Array, damping: float) -> C
     return lambda v: hvp(v) + damping * v
 
 
+def make_gaussian_fvp(mean_fn: Callable[[Array], Array], std: Array, log_std_mask: Array, theta: Array,
+                      damping: float) -> Callable[[Array], Array]:
+    """The same product for a Gaussian policy with a state-independent std, in closed form.
+
+    At theta_old the Hessian of ``mean over (N, A) of KL(pi_old || pi_theta)`` is the Fisher
+    matrix ``J^T diag(1 / sigma^2) J / (N A)`` on the mean network (the terms with second
+    derivatives of the network vanish because dKL/dmu = 0 there), ``2 / A`` on each log-std
+    and 0 across.  ``mean_fn(theta) -> (N, A)``; ``log_std_mask`` is 1 on the log-std entries
+    of the flat parameter vector.  One forward (J v) and one backward (J^T u) pass per
+    product instead of the double backward of :func:`make_fvp`; same numbers up to rounding.
+    """
+    mu, jvp = jax.linearize(mean_fn, theta)
+    vjp = jax.linear_transpose(jvp, theta)
+    n_el = mu.size
+    act_dim = mu.shape[-1]
+    inv_var = 1.0 / (std * std)
+
+    def fvp(v):
+        (jtu,) = vjp(jvp(v) * inv_var / n_el)
+        return jtu + (2.0 / act_dim) * log_std_mask * v + damping * v
+
+    return fvp
+
+
 # ----------------------------------------------------------------------------- step directions
 
 
@@ -288,15 +312,13 @@ def actor_step(actor: Any, batch: common.Batch, cfg: Any, method: str) -> tuple[
     g = -grad_r
     loss_c_before, b = jax.value_and_grad(loss_c_fn)(theta_old)
 
+    # Fisher-vector products of NaturalPG._fvp: the Hessian of the mean KL(pi_old || pi_theta)
+    # over obs[::fvp_sample_freq] at theta_old, in closed form (make_gaussian_fvp; the test
+    # suite checks it against the autodiff Hessian of make_fvp)
     fvp_obs = obs[:: a.fvp_sample_freq]
-    p_mean_f, p_std_f = jax.lax.stop_gradient(dist(theta_old, fvp_obs))
-
-    def kl_fvp(theta):
-        mean, std = dist(theta, fvp_obs)
-        return jnp.mean(gaussian_kl_per_dim(p_mean_f, jnp.broadcast_to(p_std_f, mean.shape), mean,
-                                            jnp.broadcast_to(std, mean.shape)))
-
-    fvp = make_fvp(kl_fvp, theta_old, a.cg_damping)
+    mask = ravel_pytree(jax.tree_util.tree_map(jnp.zeros_like, actor) | {"log_std": jnp.ones_like(actor["log_std"])})[0]
+    fvp = make_gaussian_fvp(lambda t: dist(t, fvp_obs)[0], jnp.exp(actor["log_std"]), mask, theta_old,
+                            a.cg_damping)
     quad = quadratic(g, b, fvp, a.cg_iters)
     jc = batch.ep_cost
     c = (jc - cfg.cost_limit).astype(jnp.float32)
