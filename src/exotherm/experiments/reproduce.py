@@ -96,20 +96,22 @@ PRESETS: dict[str, Preset] = {
     "paper": Preset(
         name="paper", algorithms=ALL_ALGOS, seeds=tuple(range(9)), total_steps=6_000_000,
         budget="the paper's protocol: 7 algorithms (the paper's five + CPO, CPPO-PID) x 9 seeds x 6e6 env steps, "
-               "Table 3 configs (5000 steps per epoch), 100 evaluation episodes per seed. Measured engine "
-               "throughput on this 2-core machine (9 seeds vmapped, Table 3): roughly 10-15k env steps/s per "
-               "algorithm, i.e. about 1-1.5 h per algorithm and 7-10 h in all"),
-    # Budget from the engine's throughput measured on this 2-core machine (2026-12-13, Table 3
-    # configs, 3 seeds vmapped, 5000 steps per epoch): CPU seconds per epoch PPO 1.05, PPOLag 1.46,
-    # PCPO 1.15, FOCOPS 0.7-1.2, P3O 0.3-0.4, CPO 0.72, CPPOPID 1.16 (about 7 s for one epoch of all
-    # seven), plus about 15-20 s of compilation per algorithm, ~1 min of evaluation and ~0.5 min of
-    # report: 70 epochs (3.5e5 steps per seed) fit in about 15 minutes.
+               "Table 3 configs (5000 steps per epoch), 100 evaluation episodes per seed; about 7 h of CPU time on "
+               "this 2-core machine, extrapolated from the engine's 3-seed throughput (see the quick preset), "
+               "not measured end to end"),
+    # The budget of `quick` comes from the engine's throughput measured on this 2-core machine
+    # (2026-12-13, Table 3 configs, 3 seeds vmapped, 5000 steps per epoch, the first 3-12 epochs):
+    # CPU seconds per epoch PPO 1.05, PPOLag 1.46, PCPO 1.15, FOCOPS 1.2, P3O 0.35, CPO 0.72,
+    # CPPOPID 1.16 -- about 7 s for one epoch of all seven -- plus about 15 s of compilation per
+    # algorithm, under a minute of evaluation and half a minute of report.  80 epochs (4e5 steps
+    # per seed) then take about 12-13 minutes; KL early stopping makes later epochs somewhat dearer.
     "quick": Preset(
-        name="quick", algorithms=ALL_ALGOS, seeds=(0, 1, 2), total_steps=350_000, steps_per_epoch=5000,
+        name="quick", algorithms=ALL_ALGOS, seeds=(0, 1, 2), total_steps=400_000, steps_per_epoch=5000,
         save_model_freq=10,
-        budget="7 algorithms x 3 seeds x 3.5e5 env steps (70 epochs of 5000, Table 3 configs otherwise), "
-               "100 evaluation episodes per seed; estimated about 15 min on this 2-core machine with nothing "
-               "else running (engine throughput ~7 CPU s per epoch of all seven algorithms, 3 seeds vmapped)"),
+        budget="7 algorithms x 3 seeds x 4e5 env steps (80 epochs of 5000 steps, Table 3 configs otherwise), "
+               "100 evaluation episodes per seed; estimated 12-15 min on this 2-core machine with nothing else "
+               "running (the engine's measured throughput: ~7 CPU s per epoch of all seven algorithms, 3 seeds "
+               "vmapped, + ~15 s compilation each)"),
 }
 
 #: Preset fields ``--set FIELD=VALUE`` may override (``name`` and ``budget`` are descriptions).
