@@ -134,7 +134,7 @@ def main() -> None:
     try:
         t0 = time.perf_counter()
         warm = run_once(args, max(args.workers), tmp / "warmup", cache)
-        print(f"warm-up (cold compile cache, {warm['workers']} workers): {time.perf_counter() - t0:.1f} s")
+        print(f"warm-up (fills the compile cache, {warm['workers']} workers): {time.perf_counter() - t0:.1f} s")
         results = []
         for rep in range(args.repeats):
             for w in args.workers:
@@ -154,7 +154,7 @@ def main() -> None:
     info = {"machine": f"{os.cpu_count()} cores, {platform.platform()}, Python {platform.python_version()}",
             "machine_short": f"{os.cpu_count()} cores", "spec": spec(args), "seeds_per_unit": args.seeds_per_unit,
             "unit_env_steps": 5000 * args.epochs * args.seeds_per_unit, "niceness": args.niceness,
-            "warmup_cold_s": warm["wall_s"], "results": results,
+            "warmup_s": warm["wall_s"], "results": results,
             "note": "other developers' processes were running on the same cores (see the load averages)"}
     out.mkdir(parents=True, exist_ok=True)
     (out / "sweep_throughput.json").write_text(json.dumps(info, indent=2) + "\n")
