@@ -244,6 +244,7 @@ def test_killed_worker_is_retried_and_results_match(clean, faulted):
     attempts = (r.out_root / u.dirname / sw.UNITS_DIR / f"{u.chunk}.attempts").read_text().splitlines()
     assert len(attempts) == 3  # header + two attempts
     assert json.loads(u.record_path(r.out_root).read_text())["attempts"] == 2
+    assert r.attempts[u.uid] == 2  # the driver saw both starts (its status line says "retried")
     # identical to the unkilled run of the same config in the clean sweep
     (twin,) = [v for v in clean.units if v.config_hash == u.config_hash]
     for a, b in zip(u.run_dirs(r.out_root), twin.run_dirs(clean.out_root), strict=True):

@@ -592,7 +592,7 @@ class _EpochWatcher(threading.Thread):
 
 def run_unit(spec: UnitSpec, out_root: str | os.PathLike,
              report: Callable[[dict], None] | None = None) -> Path:
-    """Train (or resume) one unit under ``out_root`` and evaluate it; return ``<out_root>/<algo>-<hash>``.
+    """Train (or resume) one unit under ``out_root`` and evaluate it; return ``<out_root>/runs/<algo>-<hash>``.
 
     Nothing finished is recomputed: :func:`~exotherm.experiments.train.train` skips finished
     seeds and resumes the others from their checkpoints; evaluation skips runs already
@@ -1091,10 +1091,15 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
             for ev in ray.get(board.take.remote()):
                 uid = ev.get("unit")
                 if ev.get("kind") == "start":
+                    attempt = int(ev.get("attempt", 1))
+                    if uid in starts:  # a second start in this sweep: Ray retried the task
+                        again = f" (attempt {attempt}: retried after its worker died, resuming from its checkpoint)"
+                    elif attempt > 1:
+                        again = f" (attempt {attempt}: resuming an earlier sweep's unit)"
+                    else:
+                        again = ""
                     starts[uid] = time.time()
-                    result.attempts[uid] = int(ev.get("attempt", 1))
-                    again = f" (attempt {ev['attempt']}, retried after its worker died)" if ev.get("attempt", 1) > 1 \
-                        else ""
+                    result.attempts[uid] = attempt
                     say(f"  started  {by_id[uid].label()} on {ev.get('host')}{again}")
                 elif ev.get("kind") == "epoch":
                     epochs[uid] = int(ev.get("epoch", 0))
