@@ -608,3 +608,36 @@ def test_second_order_actor_step_vmaps_per_seed():
         assert float(m_v["Misc/AcceptanceStep"][i]) == float(m_i["Misc/AcceptanceStep"])
         for x, y in zip(jax.tree_util.tree_leaves(new_v), jax.tree_util.tree_leaves(new_i), strict=True):
             np.testing.assert_allclose(x[i], y, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("algo", ["FOCOPS", "P3O", "CPPOPID"])
+def test_first_order_updates_fused_equal_generic(algo):
+    """The engine's stacked actor+critics fast path (DistLoss) computes the same update."""
+    import importlib
+
+    from exotherm.algos import common
+
+    mod = importlib.import_module({"FOCOPS": "exotherm.algos.focops", "P3O": "exotherm.algos.p3o",
+                                   "CPPOPID": "exotherm.algos.cppo_pid"}[algo])
+    cfg = load_config(algo, {"algo_cfgs.steps_per_epoch": "300", "algo_cfgs.update_iters": "3",
+                             "algo_cfgs.kl_early_stop": "false"})
+    st = mod.init(jax.random.PRNGKey(0), cfg, 3, 1)
+    ks = jax.random.split(jax.random.PRNGKey(1), 9)
+    n = 300  # 2 full minibatches + one of 44 rows
+    batch = common.Batch(jax.random.normal(ks[0], (n, 3)), jax.random.normal(ks[1], (n, 1)),
+                         jax.random.normal(ks[2], (n,)) - 1.4, *(jax.random.normal(ks[3 + i], (n,)) for i in range(5)),
+                         jnp.float32(150.0), jnp.float32(150.0), jnp.float32(150.0), jnp.int32(3))
+    ctx = {"FOCOPS": (cfg, jnp.float32(0.4), st.params.actor), "P3O": (cfg, jnp.float32(79.0)),
+           "CPPOPID": (cfg, jnp.float32(0.3))}[algo]
+
+    def generic(actor, mb, c):  # a plain ActorLoss: no fusion
+        return mod._actor_loss(actor, mb, c, "tanh")
+
+    def run(loss):
+        return jax.jit(lambda s: common.minibatch_update(jax.random.PRNGKey(2), s, batch, cfg, loss, ctx=ctx))(st)
+
+    (s1, m1), (s2, m2) = run(mod._actor_loss), run(generic)
+    for x, y in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(s2), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+    for k in m1:
+        np.testing.assert_allclose(m1[k], m2[k], rtol=1e-5, atol=1e-6, err_msg=k)

@@ -20,9 +20,13 @@ def init(key: Any, cfg: Any, obs_dim: int, act_dim: int) -> common.AlgoState:
     return common.init_state(key, cfg, obs_dim, act_dim, extra=lg.pid_init(cfg.lagrange_cfgs))
 
 
-def _actor_loss(actor: Any, mb: common.Minibatch, ctx: tuple):
+def _loss_from_dist(mean: Any, std: Any, mb: common.Minibatch, ctx: tuple):
     cfg, lam = ctx
-    return common.clip_surrogate_loss(actor, mb, lg.penalised_advantage(mb.adv_r, mb.adv_c, lam), cfg)
+    return common.clip_surrogate_from_dist(mean, std, mb, lg.penalised_advantage(mb.adv_r, mb.adv_c, lam), cfg)
+
+
+# a DistLoss: the engine runs actor and critics as one stacked network (same update, faster)
+_actor_loss = common.DistLoss(_loss_from_dist)
 
 
 def update(key: Any, state: common.AlgoState, batch: common.Batch, cfg: Any):

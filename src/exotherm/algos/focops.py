@@ -56,16 +56,18 @@ def focops_loss(mean: Any, std: Any, old_mean: Any, old_std: Any, act: Any, logp
     return loss - entropy_coef * entropy, entropy, common.wmean(ratio, weight)
 
 
-def _actor_loss(actor: Any, mb: common.Minibatch, ctx: tuple):
+def _loss_from_dist(mean: Any, std: Any, mb: common.Minibatch, ctx: tuple):
     cfg, nu, old_actor = ctx
-    act_fn = cfg.model_cfgs.actor.activation
-    mean, std = nets.actor_dist(actor, mb.obs, act_fn)
-    old_mean, old_std = jax.lax.stop_gradient(nets.actor_dist(old_actor, mb.obs, act_fn))
+    old_mean, old_std = jax.lax.stop_gradient(nets.actor_dist(old_actor, mb.obs, cfg.model_cfgs.actor.activation))
     adv = lg.penalised_advantage(mb.adv_r, mb.adv_c, nu)
     a = cfg.algo_cfgs
     loss, entropy, ratio = focops_loss(mean, std, old_mean, old_std, mb.act, mb.logp, adv, mb.weight,
                                        a.focops_lam, a.focops_eta, a.entropy_coef)
     return loss, {"entropy": entropy, "ratio": ratio}
+
+
+# a DistLoss: the engine runs actor and critics as one stacked network (same update, faster)
+_actor_loss = common.DistLoss(_loss_from_dist)
 
 
 def update(key: Any, state: common.AlgoState, batch: common.Batch, cfg: Any):

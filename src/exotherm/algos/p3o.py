@@ -17,6 +17,7 @@ from typing import Any
 import jax.numpy as jnp
 
 from exotherm.algos import common
+from exotherm.algos import networks as nets
 
 NAME = "P3O"
 
@@ -35,13 +36,16 @@ def p3o_cost_loss(ratio: Any, adv_c: Any, weight: Any, jc: Any, cost_limit: floa
     return jnp.where(jnp.isfinite(jc), pen, 0.0)
 
 
-def _actor_loss(actor: Any, mb: common.Minibatch, ctx: tuple):
+def _loss_from_dist(mean: Any, std: Any, mb: common.Minibatch, ctx: tuple):
     cfg, jc = ctx
-    loss_r, aux = common.clip_surrogate_loss(actor, mb, mb.adv_r, cfg)
-    logp, _, _ = common.log_prob(actor, mb.obs, mb.act, cfg)
-    ratio = jnp.exp(logp - mb.logp)
+    loss_r, aux = common.clip_surrogate_from_dist(mean, std, mb, mb.adv_r, cfg)
+    ratio = jnp.exp(nets.gaussian_log_prob(mean, std, mb.act) - mb.logp)
     loss_c = p3o_cost_loss(ratio, mb.adv_c, mb.weight, jc, cfg.cost_limit, cfg.algo_cfgs.kappa)
     return loss_r + loss_c, aux
+
+
+# a DistLoss: the engine runs actor and critics as one stacked network (same update, faster)
+_actor_loss = common.DistLoss(_loss_from_dist)
 
 
 def update(key: Any, state: common.AlgoState, batch: common.Batch, cfg: Any):
