@@ -271,7 +271,17 @@ def test_stopped_sweep_resumes_from_checkpoints(clean, tmp_path):
         assert read_progress(run / "progress.csv")[1][0] == first_rows[run.name]
 
 
-def test_rerun_skips_everything(clean, faulted):
+def test_rerun_skips_everything(clean, faulted, tmp_path, capsys):
+    import yaml
+
+    from exotherm.cli import main
+
+    before = {p: p.stat().st_mtime_ns for p in clean.out_root.rglob("*") if p.is_file()}
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(spec()))
+    assert main(["sweep", str(path), "--out", str(clean.out_root)]) == 0  # the command line, same sweep
+    assert "0 run, 4 skipped (finished before), 0 failed" in capsys.readouterr().out
+    assert {p: p.stat().st_mtime_ns for p in clean.out_root.rglob("*") if p.is_file()} == before
     for prev, d in ((clean, spec()), (faulted, None)):
         before = {p: p.stat().st_mtime_ns for p in prev.out_root.rglob("*") if p.is_file()}
         if d is None:

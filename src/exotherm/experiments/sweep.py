@@ -951,7 +951,7 @@ def write_manifest(units: Sequence[UnitSpec], out_root: Path, spec: SweepSpec | 
     sweeps = [s for s in old.get("sweeps", []) if isinstance(s, dict)]
     if spec is not None:
         sweeps = [s for s in sweeps if s.get("name") != spec.name] + [
-            {"name": spec.name, "spec": json.loads(json.dumps(dict(spec.raw), default=str))}]
+            {"name": spec.name, "spec": json.loads(json.dumps(dict(spec.raw), default=str, sort_keys=True))}]
     _write_if_changed(path, {"sweeps": sweeps, "units": list(entries.values())})
     done = set()
     for u in units:
