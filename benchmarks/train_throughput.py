@@ -4,7 +4,9 @@
 
 For each algorithm: env-steps/s of whole epochs (after a compile-and-warm-up epoch), and
 the wall time implied for the paper's protocol (5 algorithms x 9 seeds x 6e6 steps) if
-every algorithm ran at this algorithm's 9-seed speed in one process.  KL early stopping
+every algorithm ran at this algorithm's speed in one process.  ``steps/cpu-s`` divides by
+the process's CPU time instead of wall time (robust when other jobs share the cores; on
+an idle machine wall-clock steps/s can exceed it when XLA uses both cores).  KL early stopping
 makes the cost per epoch data-dependent; the measured epochs are from the start of
 training, so the number of update passes is reported too (Train/StopIter).
 """
@@ -33,16 +35,19 @@ def measure(algo: str, n_seeds: int, epochs: int, overrides: dict) -> dict:
     carry, m = eng.epoch(carry)
     jax.block_until_ready(m)
     compile_s = time.perf_counter() - t
-    times, stops = [], []
+    times, cpus, stops = [], [], []
     for _ in range(epochs):
-        t = time.perf_counter()
+        t, tc = time.perf_counter(), time.process_time()
         carry, m = eng.epoch(carry)
         m = jax.device_get(m)
         times.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - tc)
         stops.append(float(np.mean(m["Train/StopIter"])) if "Train/StopIter" in m else float("nan"))
     spe = cfg.algo_cfgs.steps_per_epoch
     sps = n_seeds * spe * len(times) / sum(times)
-    return {"algo": algo, "seeds": n_seeds, "steps_per_s": sps, "epoch_s": float(np.mean(times)),
+    cps = n_seeds * spe * len(cpus) / sum(cpus)
+    return {"algo": algo, "seeds": n_seeds, "steps_per_s": sps, "steps_per_cpu_s": cps,
+            "epoch_s": float(np.mean(times)),
             "first_epoch_s": compile_s, "stop_iter": float(np.mean(stops))}
 
 
@@ -56,13 +61,14 @@ def main() -> None:
     overrides = dict(s.split("=", 1) for s in args.set)
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} CPUs; Table 3 settings"
           + (f", overrides {overrides}" if overrides else ""))
-    print(f"{'algo':8s} {'seeds':>5s} {'steps/s':>9s} {'epoch s':>8s} {'1st epoch s':>11s} {'passes':>6s} "
-          f"{'protocol h':>10s}")
+    print(f"{'algo':8s} {'seeds':>5s} {'steps/s':>9s} {'steps/cpu-s':>11s} {'epoch s':>8s} {'1st epoch s':>11s} "
+          f"{'passes':>6s} {'protocol h':>10s}")
     for algo in args.algos.split(","):
         for n in (int(s) for s in args.seeds.split(",")):
             r = measure(algo, n, args.epochs, overrides)
             hours = PROTOCOL_STEPS / r["steps_per_s"] / 3600
-            print(f"{algo:8s} {n:5d} {r['steps_per_s']:9,.0f} {r['epoch_s']:8.2f} {r['first_epoch_s']:11.1f} "
+            print(f"{algo:8s} {n:5d} {r['steps_per_s']:9,.0f} {r['steps_per_cpu_s']:11,.0f} {r['epoch_s']:8.2f} "
+                  f"{r['first_epoch_s']:11.1f} "
                   f"{r['stop_iter']:6.1f} {hours:10.2f}", flush=True)
 
 

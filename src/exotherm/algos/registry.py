@@ -58,6 +58,9 @@ Shared building blocks for updates (:mod:`exotherm.algos.common`):
         (loss, aux)`` with ``aux = {"entropy", "ratio"}`` (minibatch means); ``mb`` is a
         ``Batch``-like minibatch plus ``mb.weight`` (1 for real rows, 0 for padding: use
         :func:`common.wmean` for every mean).  Returns ``(state, metrics)``.
+        Faster: pass ``common.DistLoss(fn)`` with ``fn(mean, std, mb, ctx) -> (loss, aux)`` when
+        the loss depends on the actor only through its Gaussian on ``mb.obs`` (PPO, PPOLag,
+        CPPOPID, P3O): actor and critics then run as one stacked network, same update.
     ``critic_update(key, state, batch, cfg)`` -- the critics-only minibatch loop of the
         natural-gradient family (NPG/TRPO/CPO/PCPO run it after their actor step).
     ``clip_surrogate_loss``, ``reward_critic_loss``, ``cost_critic_loss``, ``apply_grads``

@@ -243,7 +243,7 @@ def _train_group(engine: Any, cfg: Any, group: list[_Run], carry: Any, start: in
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=(epochs - start) * spe * n, unit="step", unit_scale=True, dynamic_ncols=True,
+        bar = tqdm(total=(epochs - start) * spe * n, unit="step", unit_scale=True, dynamic_ncols=True, mininterval=1.0,
                    desc=f"{cfg.algo} seeds {','.join(str(r.seed) for r in group)}")
     try:
         for epoch in range(start, epochs):
