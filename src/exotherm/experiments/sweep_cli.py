@@ -43,8 +43,11 @@ def _run_sweep(args: argparse.Namespace) -> int:
         print(describe(units))
         print(f"{len(units)} unit(s)")
         return 0
-    result = run_grid(units, args.out, address=args.address, num_cpus=args.num_cpus, storage=spec.storage,
-                      max_retries=spec.max_retries, progress=not args.no_progress, spec=spec,
-                      niceness=spec.niceness)
+    try:
+        result = run_grid(units, args.out, address=args.address, num_cpus=args.num_cpus, storage=spec.storage,
+                          max_retries=spec.max_retries, progress=not args.no_progress, spec=spec,
+                          niceness=spec.niceness)
+    except KeyboardInterrupt:  # run_grid has cancelled the units and said how to resume
+        return 130
     print(result.summary())
     return 1 if result.failed else 0
