@@ -988,7 +988,9 @@ def _connect(address: str | None, num_cpus: int | None, quiet: bool) -> bool:
         # Ray >= 2.5x clusters started with token authentication (the default of a local
         # `ray start` / ray.init) refuse a driver that does not send the token; a driver on
         # the same machine/user has it in ~/.ray/auth_token but only sends it in token mode.
-        if "RAY_AUTH_MODE" not in os.environ and (Path.home() / ".ray" / "auth_token").exists():
+        has_token = (Path.home() / ".ray" / "auth_token").exists() or bool(
+            os.environ.get("RAY_AUTH_TOKEN") or os.environ.get("RAY_AUTH_TOKEN_PATH"))
+        if "RAY_AUTH_MODE" not in os.environ and has_token:
             os.environ["RAY_AUTH_MODE"] = "token"
             try:  # Ray reads its config when imported: refresh it (what Ray does for a new local cluster)
                 from ray._raylet import Config
