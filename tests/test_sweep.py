@@ -107,6 +107,13 @@ def test_cost_limit_alias_finds_the_section():
     assert len(units) == 3
 
 
+def test_example_spec_in_the_docs():
+    path = Path(__file__).resolve().parents[1] / "docs" / "examples" / "sweep_cost_limits.yaml"
+    units = sw.plan_units(sw.load_spec(path))
+    assert len(units) == 96  # (PPO once per penalty + 5 algorithms x 3 cost limits) x 2 penalties x 3 chunks
+    assert {u.seeds for u in units} == {(0, 1, 2), (3, 4, 5), (6, 7, 8)}
+
+
 def test_gathered_files_stay_under_the_root(tmp_path):
     assert sw.write_unit_files({"a/b.txt": b"x"}, tmp_path) == 1
     assert (tmp_path / "a" / "b.txt").read_bytes() == b"x"
