@@ -240,7 +240,7 @@ def test_one_report_folder_per_grid_point(clean):
         assert sorted(st.episodes["algo"].unique()) == ["PI", "PPO", "PPOLag"]
 
 
-def test_killed_worker_is_retried_and_results_match(clean, faulted):
+def test_killed_worker_is_retried_and_results_match(clean, faulted, ray_local, monkeypatch):
     r = faulted
     assert not r.failed, r.failed
     (u,) = r.units
@@ -252,6 +252,15 @@ def test_killed_worker_is_retried_and_results_match(clean, faulted):
     assert len(attempts) == 3  # header + two attempts
     assert json.loads(u.record_path(r.out_root).read_text())["attempts"] == 2
     assert r.attempts[u.uid] == 2  # the driver saw both starts (its status line says "retried")
+    # the retry resumed from the epoch-1 checkpoint in the node's scratch, it did not train epoch 1 again
+    import socket
+
+    monkeypatch.setenv(sw.SCRATCH_ENV, str(ray_local))  # as the workers had it
+    scratch = sw.scratch_root(r.out_root, socket.gethostname()) / u.dirname
+    retry_t = float(attempts[2].split(",")[0])
+    assert len(list(scratch.glob(f"{u.algo}/seed-*"))) == 2
+    for run in scratch.glob(f"{u.algo}/seed-*"):
+        assert (run / "checkpoints" / "epoch-000001.npz").stat().st_mtime < retry_t
     # identical to the unkilled run of the same config in the clean sweep
     (twin,) = [v for v in clean.units if v.config_hash == u.config_hash]
     for a, b in zip(u.run_dirs(r.out_root), twin.run_dirs(clean.out_root), strict=True):
