@@ -121,3 +121,9 @@ def test_bad_input_before_anything_runs(stub: Path, tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="torch_threads"):
         train_omnisafe("PCPO", seeds=[0], out=tmp_path / "r", torch_threads=0, progress=False)
     assert _calls(stub) == []
+
+
+def test_cli_default_seeds_are_the_configs(stub: Path, tmp_path: Path) -> None:
+    assert main(["train", "--backend", "omnisafe", "--algo", "P3O", "--total-steps", "5000", "--no-progress",
+                 "--out", str(tmp_path / "r"), "--set", "train_cfgs.seeds=[4, 2]"]) == 0
+    assert sorted(p.name for p in (tmp_path / "r" / "P3O").iterdir()) == ["seed-2", "seed-4"]

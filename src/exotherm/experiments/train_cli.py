@@ -57,10 +57,14 @@ def _run_train(args: argparse.Namespace) -> int:
 
 
 def _run_train_omnisafe(args: argparse.Namespace) -> int:
-    from exotherm.experiments.omnisafe_backend import DEFAULT_OUT, resolve_config, train_omnisafe
+    from exotherm.experiments.omnisafe_backend import DEFAULT_OUT, train_omnisafe
 
     if args.seeds is None:
-        seeds = list(resolve_config(args.algo, [0], args.total_steps, args.set).train_cfgs.seeds)
+        from exotherm.algos import registry
+        from exotherm.algos.config import load_config
+
+        registry.check_name(args.algo)
+        seeds = list(load_config(args.algo, args.set).train_cfgs.seeds)
     else:
         seeds = args.seeds
     try:
