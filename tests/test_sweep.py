@@ -114,6 +114,24 @@ def test_example_spec_in_the_docs():
     assert {u.seeds for u in units} == {(0, 1, 2), (3, 4, 5), (6, 7, 8)}
 
 
+def test_task_options_request_gpus_only_where_the_cluster_has_them():
+    units = sw.plan_units(sw.load_spec(spec()))
+    (b,) = sw.baseline_jobs(units)
+    u = units[0]
+    cpu = sw.task_options(u, cluster_gpus=0, max_retries=3)
+    assert (cpu["num_cpus"], cpu["num_gpus"], cpu["max_retries"], cpu["retry_exceptions"]) == (1.0, 0.0, 3, False)
+    assert "runtime_env" not in cpu
+    gpu = sw.task_options(u, cluster_gpus=2, max_retries=3, niceness=0)
+    assert gpu["num_gpus"] == 1.0
+    assert gpu["runtime_env"]["env_vars"] == {"RAY_worker_niceness": "0", "XLA_PYTHON_CLIENT_PREALLOCATE": "false"}
+    frac = sw.task_options(sw.plan_units(sw.load_spec(spec(num_gpus=0.25)))[0], cluster_gpus=1, max_retries=0)
+    assert frac["num_gpus"] == 0.25
+    none = sw.task_options(sw.plan_units(sw.load_spec(spec(num_gpus=0)))[0], cluster_gpus=1, max_retries=0)
+    assert none["num_gpus"] == 0.0 and none["runtime_env"]["env_vars"] == {"JAX_PLATFORMS": "cpu"}
+    base = sw.task_options(b, cluster_gpus=4, max_retries=1)
+    assert base["num_gpus"] == 0.0 and base["runtime_env"]["env_vars"] == {"JAX_PLATFORMS": "cpu"}
+
+
 def test_gathered_files_stay_under_the_root(tmp_path):
     assert sw.write_unit_files({"a/b.txt": b"x"}, tmp_path) == 1
     assert (tmp_path / "a" / "b.txt").read_bytes() == b"x"

@@ -172,10 +172,6 @@ class UnitSpec:
         lab = " ".join(f"{k}={v}" for k, v in self.labels.items())
         return f"{self.uid}" + (f" [{lab}]" if lab else "")
 
-    def wants_gpu(self) -> bool:
-        """True once the driver has given the unit a GPU (``num_gpus`` resolved to a number > 0)."""
-        return isinstance(self.num_gpus, (int, float)) and self.num_gpus > 0
-
     def run_dirs(self, root: str | os.PathLike) -> list[Path]:
         return [rd.run_path(Path(root) / self.dirname, self.algo, s) for s in self.seeds]
 
@@ -690,9 +686,6 @@ class BaselineSpec:
     def label(self) -> str:
         return f"{self.name} (PI baseline on {', '.join(self.variants) or 'the default env'})"
 
-    def wants_gpu(self) -> bool:
-        return False
-
 
 def baseline_jobs(units: Sequence[UnitSpec]) -> list[BaselineSpec]:
     """One PI-baseline evaluation per distinct (env, evaluation settings) of the evaluated units."""
@@ -857,9 +850,6 @@ def _use_compile_cache() -> None:
 def _unit_task(spec: UnitSpec, out_root: str, storage: str, token: str, driver_host: str,
                board: Any = None) -> dict[str, Any]:
     """The body of a unit's Ray task: decide the storage, run the unit, gather its files if needed."""
-    if not spec.wants_gpu():
-        os.environ.setdefault("JAX_PLATFORMS", "cpu")
-    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     shared = storage == "shared"
     if storage == "auto":
         try:
@@ -975,6 +965,33 @@ def _write_if_changed(path: Path, obj: Any) -> None:
     rd.atomic_write_text(path, text)
 
 
+def task_options(job: UnitSpec | BaselineSpec, cluster_gpus: float, max_retries: int,
+                 niceness: int | None = None) -> dict[str, Any]:
+    """The Ray options of a job: CPUs, GPUs (only where the cluster has GPUs), retries, its env.
+
+    ``num_gpus: auto`` becomes 1 GPU on a cluster that reports GPUs and 0 elsewhere; the
+    PI baseline never takes one.  Env vars go through the task's ``runtime_env`` (Ray merges
+    them with the job's and keeps a separate worker process per env), so a CPU-only job on a
+    GPU cluster gets ``JAX_PLATFORMS=cpu`` and a GPU unit ``XLA_PYTHON_CLIENT_PREALLOCATE=false``
+    (units with a fractional ``num_gpus`` share a device).
+    """
+    gpus = 0.0
+    if cluster_gpus > 0 and isinstance(job, UnitSpec):
+        gpus = 1.0 if job.num_gpus == "auto" else float(job.num_gpus)
+    env_vars = {}
+    if niceness is not None:
+        env_vars["RAY_worker_niceness"] = str(int(niceness))
+    if cluster_gpus > 0 and gpus == 0:
+        env_vars["JAX_PLATFORMS"] = "cpu"
+    elif gpus > 0:
+        env_vars["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
+    opts: dict[str, Any] = {"num_cpus": job.num_cpus, "num_gpus": gpus, "max_retries": int(max_retries),
+                            "retry_exceptions": False, "name": job.uid}
+    if env_vars:
+        opts["runtime_env"] = {"env_vars": env_vars}
+    return opts
+
+
 def _connect(address: str | None, num_cpus: int | None, quiet: bool) -> bool:
     """Connect to Ray (a new local instance unless ``address``); True if this call started it."""
     import ray
@@ -1070,17 +1087,11 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
             f"storage {storage}, out {out_root}")
         pending: dict[Any, UnitSpec | BaselineSpec] = {}
         for u in todo:
-            gpus = 0.0
-            if cluster_gpus > 0 and isinstance(u, UnitSpec):
-                gpus = 1.0 if u.num_gpus == "auto" else float(u.num_gpus)
-            u_run = dataclasses.replace(u, num_gpus=gpus)
             if u.num_cpus > result.workers:
                 raise ValueError(f"a unit requests {u.num_cpus:g} CPUs; the Ray cluster has {result.workers:g}")
-            opts: dict[str, Any] = {}
-            if niceness is not None:
-                opts["runtime_env"] = {"env_vars": {"RAY_worker_niceness": str(int(niceness))}}
-            ref = task.options(num_cpus=u.num_cpus, num_gpus=gpus, max_retries=max_retries, retry_exceptions=False,
-                               name=u.uid, **opts).remote(u_run, str(out_root), storage, token, driver_host, board)
+            opts = task_options(u, cluster_gpus, max_retries, niceness)
+            u_run = dataclasses.replace(u, num_gpus=opts["num_gpus"])
+            ref = task.options(**opts).remote(u_run, str(out_root), storage, token, driver_host, board)
             pending[ref] = u
         by_id = {u.uid: u for u in todo}
         epochs: dict[str, int] = {}
