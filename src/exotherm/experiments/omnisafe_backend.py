@@ -141,7 +141,7 @@ def train_omnisafe(algo: str, seeds: Any = (0,), out: str | Path = DEFAULT_OUT, 
     failures: list[str] = []
 
     def start(seed: int, path: Path) -> None:
-        log = open(path / "omnisafe.log", "w", encoding="utf-8")  # noqa: SIM115 - closed in reap()
+        log = open(path / "omnisafe.log", "w", encoding="utf-8")  # closed in reap()
         cmd = [str(py), "-m", "exotherm.omnisafe.train", "--run-dir", str(path.resolve()),
                "--torch-threads", str(torch_threads)] + ([] if progress else ["--quiet"])
         env = dict(os.environ, OMP_NUM_THREADS=str(torch_threads), MKL_NUM_THREADS=str(torch_threads),
