@@ -161,7 +161,7 @@ def test_cli_bad_input_writes_nothing(tmp_path, capsys, args, needle):
 
 def test_cli_train(tmp_path, capsys):
     out = tmp_path / "cli"
-    argv = ["train", "--algo", "PPOLag", "--seeds", "0,1", "--total-steps", "6e2", "--out", str(out),
+    argv = ["train", "--algo", "PPOLag", "--seeds", "0,1", "--total-steps", "1.5e3", "--out", str(out),
             "--no-progress"]
     for k, v in SMALL.items():
         argv += ["--set", f"{k}={v}"]

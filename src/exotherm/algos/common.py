@@ -304,7 +304,8 @@ def minibatch_update(key: Array, state: AlgoState, batch: Batch, cfg: Any, actor
     Returns the new state and the metrics ``Loss/Loss_pi``, ``Loss/Loss_reward_critic``,
     ``Loss/Loss_cost_critic`` (if ``use_cost``), ``Train/Entropy``, ``Train/PolicyRatio``
     (+ ``/Min``, ``/Max``, ``/Std`` over minibatches), ``Train/KL``, ``Train/StopIter``,
-    ``Value/Adv`` (mean adv_r of the last minibatch, as OmniSafe logs it).
+    ``Train/PolicyStd`` (mean over minibatches of the std before each step, as OmniSafe's
+    ``_loss_pi`` logs it), ``Value/Adv`` (mean adv_r of the last minibatch, as OmniSafe logs it).
     """
     a = cfg.algo_cfgs
     n = batch.obs.shape[0]
@@ -338,7 +339,8 @@ def minibatch_update(key: Array, state: AlgoState, batch: Batch, cfg: Any, actor
         st = st._replace(params=nets.ActorCriticParams(actor, rc, cc),
                          opt=OptStates(actor_opt, rc_opt, cc_opt))
         ratio = aux["ratio"]
-        stats = jnp.stack([loss_pi, loss_r, loss_c, aux["entropy"], ratio, ratio * ratio])
+        std = jnp.mean(jnp.exp(p.actor["log_std"]))  # OmniSafe logs actor.std in _loss_pi
+        stats = jnp.stack([loss_pi, loss_r, loss_c, aux["entropy"], ratio, ratio * ratio, std])
         return st, (stats, ratio, wmean(mb.adv_r, mb.weight))
 
     K = 3 if use_cost else 2
@@ -373,9 +375,10 @@ def minibatch_update(key: Array, state: AlgoState, batch: Batch, cfg: Any, actor
         nu = jax.tree_util.tree_map(lambda t: t[2], moves, is_leaf=is_t)
         uls, mu_ls, nu_ls = _adam_direction(gls[None], f.mu_ls[None], f.nu_ls[None], count[:1])
         W = jax.tree_util.tree_map(lambda w, u: w - lrs.reshape((-1,) + (1,) * (w.ndim - 1)) * u, f.W, uW)
+        std = jnp.mean(jnp.exp(f.log_std))  # before the step, as OmniSafe's _loss_pi logs it
         f = _Fused(W, f.log_std - lr_actor * uls[0], mu, nu, mu_ls[0], nu_ls[0], count)
         ratio = aux["ratio"]
-        stats = jnp.stack([loss_pi, loss_r, loss_c, aux["entropy"], ratio, ratio * ratio])
+        stats = jnp.stack([loss_pi, loss_r, loss_c, aux["entropy"], ratio, ratio * ratio, std])
         return f, (stats, ratio, wmean(mb.adv_r, mb.weight))
 
     if fused:
@@ -403,7 +406,7 @@ def minibatch_update(key: Array, state: AlgoState, batch: Batch, cfg: Any, actor
         return (i < a.update_iters) & ~stop
 
     f32 = jnp.float32
-    init = (jnp.int32(0), jnp.asarray(False), rep, jnp.zeros((6,), f32), f32(jnp.inf), f32(-jnp.inf),
+    init = (jnp.int32(0), jnp.asarray(False), rep, jnp.zeros((7,), f32), f32(jnp.inf), f32(-jnp.inf),
             f32(0.0), f32(0.0))
     iters, _, rep, acc, rmin, rmax, kl, adv_last = jax.lax.while_loop(cond, one_pass, init)
     state = _from_fused(rep, state, use_cost) if fused else rep
@@ -422,6 +425,7 @@ def minibatch_update(key: Array, state: AlgoState, batch: Batch, cfg: Any, actor
         "Train/PolicyRatio/Std": jnp.sqrt(jnp.maximum(m[5] - m[4] ** 2, 0.0)),
         "Train/KL": kl,
         "Train/StopIter": iters.astype(f32),
+        "Train/PolicyStd": m[6],
         "Value/Adv": adv_last,
     })
     return state, metrics

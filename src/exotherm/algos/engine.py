@@ -132,6 +132,7 @@ class Engine:
             "Metrics/EpLen": ep_len,
             "Train/Epoch": carry.epoch.astype(jnp.float32),
             "Train/LR": common.logged_lr(cfg, carry.epoch),
+            # std after the update; an algorithm may return OmniSafe's per-minibatch mean instead
             "Train/PolicyStd": jnp.mean(jnp.exp(algo_state.params.actor["log_std"])),
             "TotalEnvSteps": ((carry.epoch + 1) * a.steps_per_epoch).astype(jnp.float32),
             "Value/reward": jnp.mean(v_r),

@@ -44,7 +44,8 @@ progress.csv column names, e.g. ``Loss/Loss_pi``, ``Loss/Loss_reward_critic``,
 ``Train/PolicyRatio`` (+ ``/Min``, ``/Max``, ``/Std``), ``Value/Adv``,
 ``Metrics/LagrangeMultiplier`` (+ ``/Min``, ``/Max``, ``/Std``).  The key set must not depend
 on data (it is static under jit).  The engine adds ``Metrics/EpRet|EpCost|EpLen``,
-``Train/Epoch``, ``Train/LR``, ``Train/PolicyStd``, ``TotalEnvSteps``, ``Value/reward``,
+``Train/Epoch``, ``Train/LR``, ``Train/PolicyStd`` (std after the update, unless the update returns
+its own), ``TotalEnvSteps``, ``Value/reward``,
 ``Value/cost``, ``Time/*`` and a ``<key>/Delta`` column for every ``Loss/*`` key (OmniSafe's
 ``delta=True``).
 
