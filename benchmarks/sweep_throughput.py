@@ -47,7 +47,7 @@ def run_once(args: argparse.Namespace, workers: int, out: Path, cache: Path) -> 
     s = sw.load_spec(spec(args))
     units = sw.plan_units(s)
     ray.init(address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False,
-             runtime_env={"env_vars": {"JAX_COMPILATION_CACHE_DIR": str(cache)}})
+             runtime_env={"env_vars": {"JAX_COMPILATION_CACHE_DIR": str(cache), **args.worker_env}})
     try:
         load0 = os.getloadavg()
         t0 = time.perf_counter()
@@ -69,42 +69,57 @@ def run_once(args: argparse.Namespace, workers: int, out: Path, cache: Path) -> 
             "loadavg_before": load0, "loadavg_after": load1}
 
 
-def plot(results: list[dict], path: Path, note: str) -> None:
-    """(a) sweep throughput vs workers, with the linear ideal; (b) the CPU the sweep's units got."""
+def plot(sessions: list[tuple[str, list[dict]]], path: Path, note: str) -> None:
+    """(a) sweep throughput vs workers, with the linear ideal; (b) the CPU the sweep's units got.
+
+    ``sessions``: (label, results) of one benchmark run each, drawn in their own colour.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    ws = sorted({r["workers"] for r in results})
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(7.6, 3.3), dpi=120)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    ws_all: set[int] = set()
+    for k, (label, results) in enumerate(sessions):
+        c = colors[k % len(colors)]
+        ws = sorted({r["workers"] for r in results})
+        ws_all |= set(ws)
 
-    def mean(key: str) -> np.ndarray:
-        return np.array([np.mean([r[key] for r in results if r["workers"] == w]) for w in ws])
+        def mean(key: str, results=results, ws=ws) -> np.ndarray:
+            return np.array([np.mean([r[key] for r in results if r["workers"] == w]) for w in ws])
 
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(7.2, 3.1), dpi=120)
-    thr = mean("env_steps_per_s") / 1e3
-    for r in results:
-        ax.plot(r["workers"], r["env_steps_per_s"] / 1e3, "o", color="tab:blue", alpha=0.45, ms=5)
-        bx.plot(r["workers"], r["cores_used"], "o", color="tab:orange", alpha=0.45, ms=5)
-    ax.plot(ws, thr, "-", color="tab:blue", label="measured (mean of repeats)")
-    ax.plot(ws, np.array(ws) / ws[0] * thr[0], "--", color="grey", label="linear from 1 worker")
-    ax.set_title("(a) sweep throughput (train + eval)", fontsize=9)
-    ax.set_ylabel("k env-steps/s")
-    bx.plot(ws, mean("cores_used"), "-", color="tab:orange", label="CPU time of the units / wall time")
+        for r in results:
+            ax.plot(r["workers"], r["env_steps_per_s"] / 1e3, "o", color=c, alpha=0.4, ms=4)
+            bx.plot(r["workers"], r["cores_used"], "o", color=c, alpha=0.4, ms=4)
+        thr = mean("env_steps_per_s") / 1e3
+        ax.plot(ws, thr, "-", color=c, label=label)
+        ax.plot(ws, np.array(ws) / ws[0] * thr[0], ":", color=c, alpha=0.6)
+        bx.plot(ws, mean("cores_used"), "-", color=c, label=label)
+    ws = sorted(ws_all)
     bx.plot(ws, ws, "--", color="grey", label="cores requested")
-    bx.set_title("(b) cores the sweep's units got", fontsize=9)
+    ax.set_title("(a) sweep throughput (train + eval); dotted: linear", fontsize=8)
+    ax.set_ylabel("k env-steps/s")
+    bx.set_title("(b) cores the units got (their CPU time / wall time)", fontsize=8)
     bx.set_ylabel("cores")
     for a in (ax, bx):
         a.set_xticks(ws)
         a.set_xlabel("Ray workers (CPUs of the local instance)")
         a.set_ylim(bottom=0)
-        a.legend(fontsize=7, loc="upper left")
+        a.legend(fontsize=6, loc="upper left")
     fig.text(0.01, 0.01, note, fontsize=6, color="dimgrey")
     fig.tight_layout(rect=(0, 0.05, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     plt.close(fig)
+
+
+def session_label(info: dict, k: int) -> str:
+    loads = [r["loadavg_before"][0] for r in info["results"]]
+    xla = ", XLA 1 thread" if info.get("worker_env", {}).get("XLA_FLAGS") else ""
+    return f"session {k}: load {min(loads):.1f}-{max(loads):.1f}{xla}"
 
 
 def _note(info: dict) -> str:
@@ -127,7 +142,18 @@ def main() -> None:
     p.add_argument("--niceness", type=int, default=0,
                    help="the Ray workers' nice level (Ray's default is 15; 0 = as exotherm train)")
     p.add_argument("--cache", default=None, help="JAX compilation cache folder to keep (default: a temporary one)")
+    p.add_argument("--xla-single-thread", action="store_true",
+                   help="run XLA single-threaded in the workers (XLA_FLAGS=--xla_cpu_multi_thread_eigen=false "
+                        "intra_op_parallelism_threads=1)")
+    p.add_argument("--plot-sessions", nargs="+", default=None, metavar="JSON",
+                   help="only draw the figure of these earlier runs (their sweep_throughput.json) into --out")
     args = p.parse_args()
+    if args.plot_sessions:
+        plot_sessions(args.plot_sessions, Path(args.out) / "sweep_throughput.png")
+        return
+    args.worker_env = {}
+    if args.xla_single_thread:
+        args.worker_env["XLA_FLAGS"] = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
     tmp = Path(tempfile.mkdtemp(prefix="exotherm-sweep-bench-"))
     cache = Path(args.cache) if args.cache else tmp / "jax-cache"
@@ -154,12 +180,24 @@ def main() -> None:
     info = {"machine": f"{os.cpu_count()} cores, {platform.platform()}, Python {platform.python_version()}",
             "machine_short": f"{os.cpu_count()} cores", "spec": spec(args), "seeds_per_unit": args.seeds_per_unit,
             "unit_env_steps": 5000 * args.epochs * args.seeds_per_unit, "niceness": args.niceness,
+            "worker_env": args.worker_env,
             "warmup_s": warm["wall_s"], "results": results,
             "note": "other developers' processes were running on the same cores (see the load averages)"}
     out.mkdir(parents=True, exist_ok=True)
     (out / "sweep_throughput.json").write_text(json.dumps(info, indent=2) + "\n")
-    plot(results, out / "sweep_throughput.png", _note(info))
+    plot([(session_label(info, 1), results)], out / "sweep_throughput.png", _note(info))
     print(f"wrote {out / 'sweep_throughput.json'} and {out / 'sweep_throughput.png'}")
+
+
+def plot_sessions(paths: list[str], out: Path) -> None:
+    """One figure of several benchmark runs (their sweep_throughput.json files)."""
+    infos = [json.loads(Path(p).read_text()) for p in paths]
+    sessions = [(session_label(info, k), info["results"]) for k, info in enumerate(infos, 1)]
+    first = infos[0]
+    note = (f"2 cores shared with other developers' jobs (1-min load avg before each run in the legend); compile "
+            f"cache warm; {first['results'][0]['units']} units x 1 seed x 50000 env steps; workers at nice 0")
+    plot(sessions, out, note)
+    print(f"wrote {out}")
 
 
 if __name__ == "__main__":
