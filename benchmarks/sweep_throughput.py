@@ -134,10 +134,10 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     p.add_argument("--repeats", type=int, default=2)
-    p.add_argument("--epochs", type=int, default=4)
+    p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--seeds", type=int, default=2)
     p.add_argument("--seeds-per-unit", type=int, default=1)
-    p.add_argument("--cost-limits", type=float, nargs="+", default=[40, 80, 120])
+    p.add_argument("--cost-limits", type=float, nargs="+", default=[40, 80])
     p.add_argument("--out", default="docs/results/scaling")
     p.add_argument("--niceness", type=int, default=0,
                    help="the Ray workers' nice level (Ray's default is 15; 0 = as exotherm train)")
