@@ -95,11 +95,7 @@ def meta(algo: str, seed: int, seeds: list[int], extra: dict[str, Any] | None = 
 
 
 def _fmt(v: Any) -> str:
-    if isinstance(v, float):
-        if v.is_integer() and abs(v) < 2**53:
-            return repr(v)
-        return repr(v)
-    return str(v)
+    return repr(v) if isinstance(v, float) else str(v)  # repr: shortest string that reads back exactly
 
 
 def write_progress(path: str | os.PathLike, columns: list[str], rows: list[dict[str, Any]]) -> None:
