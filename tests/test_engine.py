@@ -21,7 +21,7 @@ from exotherm.experiments.train import parse_seeds, train
 SMALL = {
     "algo_cfgs.steps_per_epoch": 300,
     "logger_cfgs.save_model_freq": 2,
-    "logger_cfgs.use_tensorboard": False,
+    "logger_cfgs.use_tensorboard": True,
 }
 STEPS = 1500
 SEEDS = [0, 1]
@@ -84,6 +84,18 @@ def test_run_folder_contents(runs):
     # OmniSafe's linear decay of the actor's lr, logged after the scheduler step
     np.testing.assert_allclose([r["Train/LR"] for r in rows], [3e-4 * (1 - (e + 1) / 5) for e in range(5)],
                                rtol=1e-6, atol=1e-12)
+
+
+def test_tensorboard_events_mirror_progress(runs):
+    from exotherm.experiments.tensorboard import EVENT_FILE, read_events
+
+    for ra, rb in zip(runs["a"], runs["b"], strict=True):
+        _, rows = read_progress(ra / "progress.csv")
+        ev_a, ev_b = read_events(ra / EVENT_FILE), read_events(rb / EVENT_FILE)  # CRCs checked
+        assert [s for s, _ in ev_a] == [r["TotalEnvSteps"] for r in rows] == [s for s, _ in ev_b]
+        for (_, sa), (_, sb), row in zip(ev_a, ev_b, rows, strict=True):
+            assert sa["Metrics/EpRet"] == np.float32(row["Metrics/EpRet"])
+            assert {k: v for k, v in sa.items() if k not in TIME} == {k: v for k, v in sb.items() if k not in TIME}
 
 
 def test_same_seed_same_progress(runs):

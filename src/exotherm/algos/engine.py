@@ -81,7 +81,10 @@ class Engine:
 
         # the seeds are not part of one epoch's computation: drop them from the static
         # config so that jobs over different seeds share compiled functions
-        cfg = dataclasses.replace(cfg, seed=0, train_cfgs=dataclasses.replace(cfg.train_cfgs, seeds=()))
+        # (nor are the logger's file settings; window_lens is)
+        cfg = dataclasses.replace(
+            cfg, seed=0, train_cfgs=dataclasses.replace(cfg.train_cfgs, seeds=()),
+            logger_cfgs=dataclasses.replace(cfg.logger_cfgs, save_model_freq=1, use_tensorboard=False, log_dir=""))
         self.cfg = cfg
         check_supported(cfg)
         self.algo = registry.get(cfg.algo)

@@ -7,6 +7,7 @@ Layout of ``<out>/<algo>/seed-<seed>/``::
     progress.csv     one row per finished epoch, OmniSafe's column names
     checkpoints/     epoch-<N>.npz: the full training state after N epochs (last two kept)
     policy.npz       actor + observation normaliser of the latest checkpoint (load_policy)
+    tb/              TensorBoard event file (logger_cfgs.use_tensorboard), mirrors progress.csv
     done.json        written last: the run is finished and is not trained again
 """
 

@@ -236,6 +236,11 @@ def _train_group(engine: Any, cfg: Any, group: list[_Run], carry: Any, start: in
     freq = max(int(cfg.logger_cfgs.save_model_freq), 1)
     epochs = engine.epochs
     columns: list[str] | None = None
+    writers = None
+    if cfg.logger_cfgs.use_tensorboard:
+        from exotherm.experiments.tensorboard import EventWriter
+
+        writers = [EventWriter(r.path) for r in group]
     t_prev = [r.rows[-1].get("Time/Total", 0.0) if r.rows else 0.0 for r in group]
     t0 = time.time()
     last_csv = 0.0
@@ -267,8 +272,11 @@ def _train_group(engine: Any, cfg: Any, group: list[_Run], carry: Any, start: in
                     one = jax.tree_util.tree_map(lambda x, i=i: np.asarray(x[i]), host)
                     _write_checkpoint(r, epoch + 1, one, cfg)
             if save or time.time() - last_csv >= csv_every_s:
-                for r in group:
+                for i, r in enumerate(group):
                     rd.write_progress(r.path / "progress.csv", columns, r.rows)
+                    if writers is not None:
+                        writers[i].set_rows(r.rows)
+                        writers[i].write()
                 last_csv = time.time()
             if done:
                 for i, r in enumerate(group):
