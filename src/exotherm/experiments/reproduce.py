@@ -105,13 +105,15 @@ PRESETS: dict[str, Preset] = {
     # CPPOPID 1.16 -- about 7 s for one epoch of all seven -- plus about 15 s of compilation per
     # algorithm, under a minute of evaluation and half a minute of report.  80 epochs (4e5 steps
     # per seed) then take about 12-13 minutes; KL early stopping makes later epochs somewhat dearer.
+    # Measured end to end (2026-12-13, commit fbebef0 + working tree): 14 min 13 s wall with a load
+    # average of 9 from other jobs (train 815 s, evaluate 8.5 s, report 25.5 s), 10 min of CPU time
+    # of the process -- about 10-12 minutes on this machine with nothing else running.
     "quick": Preset(
         name="quick", algorithms=ALL_ALGOS, seeds=(0, 1, 2), total_steps=400_000, steps_per_epoch=5000,
         save_model_freq=10,
         budget="7 algorithms x 3 seeds x 4e5 env steps (80 epochs of 5000 steps, Table 3 configs otherwise), "
-               "100 evaluation episodes per seed; estimated 12-15 min on this 2-core machine with nothing else "
-               "running (the engine's measured throughput: ~7 CPU s per epoch of all seven algorithms, 3 seeds "
-               "vmapped, + ~15 s compilation each)"),
+               "100 evaluation episodes per seed; measured 14 min 13 s on this 2-core machine under a load "
+               "average of 9 from other jobs (10 CPU-minutes; about 10-12 min with nothing else running)"),
 }
 
 #: Preset fields ``--set FIELD=VALUE`` may override (``name`` and ``budget`` are descriptions).
