@@ -4,8 +4,19 @@
 
 Prints steps/s for one Gymnasium env in a Python loop (the baseline), the NumPy
 vector env at 1k and 10k reactors, and the JAX env (jit + lax.scan + vmap) at
-1k and 10k reactors, each under random actions and under a stabilising PI
-controller, with the ratio to the baseline measured in this same process.
+1k and 10k reactors, with the ratio to the baseline measured in this same process,
+in three scenarios:
+
+* ``task, random``: the training task as specified (random initial states, the
+  disturbance, early termination and auto-reset) under random actions;
+* ``task, pi``: the same under the PI controller (which cannot prevent the initial
+  ignition from high C_A(0), so ignitions keep happening);
+* ``regulated, pi``: reactors started at the steady state at T_sp, no disturbance,
+  held there by the PI controller: throughput at regulation.
+
+An ignition front needs ~100 integrator steps where regulation needs one, and a
+batch advances in lockstep, so in the first two scenarios every batch step pays
+for its slowest reactor (see docs/model.md, Integration).
 """
 
 from __future__ import annotations
@@ -23,14 +34,25 @@ from exotherm.control import PIController
 from exotherm.envs.cstr_env import UnstableCSTREnv
 from exotherm.envs.jax_env import CSTRJaxEnv, EnvParams
 from exotherm.envs.vector_env import CSTRVectorEnv
+from exotherm.model import CSTRParams, steady_state
 from exotherm.task import TaskConfig
 
 
-def bench_gym(task: TaskConfig, policy: str, steps: int) -> float:
+def _x0(task: TaskConfig, regulated: bool):
+    """Pinned initial state (the steady state at T_sp) for the regulated scenario, else None."""
+    if not regulated:
+        return None
+    ca, _ = steady_state(task.setpoint_T, CSTRParams())
+    return (ca, task.setpoint_T)
+
+
+def bench_gym(task: TaskConfig, policy: str, steps: int, regulated: bool = False) -> float:
     env = UnstableCSTREnv(task=task)
     pi = PIController.tuned(env.params, task.setpoint_T, task.dt)
     rng = np.random.default_rng(0)
-    obs, _ = env.reset(seed=0)
+    x0 = _x0(task, regulated)
+    opts = {"initial_state": x0} if x0 else None
+    obs, _ = env.reset(seed=0, options=opts)
     integral = 0.0
     t0 = time.perf_counter()
     for _ in range(steps):
@@ -41,16 +63,17 @@ def bench_gym(task: TaskConfig, policy: str, steps: int) -> float:
             a = np.array([u])
         obs, _, term, trunc, _ = env.step(a)
         if term or trunc:
-            obs, _ = env.reset()
+            obs, _ = env.reset(options=opts)
             integral = 0.0
     return steps / (time.perf_counter() - t0)
 
 
-def bench_numpy_vector(task: TaskConfig, policy: str, n: int, steps: int) -> float:
+def bench_numpy_vector(task: TaskConfig, policy: str, n: int, steps: int, regulated: bool = False) -> float:
     env = CSTRVectorEnv(n, task=task)
     pi = PIController.tuned(env.params, task.setpoint_T, task.dt)
     rng = np.random.default_rng(0)
-    obs, _ = env.reset(seed=0)
+    x0 = _x0(task, regulated)
+    obs, _ = env.reset(seed=0, options={"initial_state": x0} if x0 else None)
     integral = pi.initial_integral((n,))
     t0 = time.perf_counter()
     for _ in range(steps):
@@ -64,7 +87,7 @@ def bench_numpy_vector(task: TaskConfig, policy: str, n: int, steps: int) -> flo
     return n * steps / (time.perf_counter() - t0)
 
 
-def bench_jax(task: TaskConfig, policy: str, n: int, steps: int) -> float:
+def bench_jax(task: TaskConfig, policy: str, n: int, steps: int, regulated: bool = False) -> float:
     env = CSTRJaxEnv()
     params = EnvParams(task=task)
     pi = PIController.tuned(params.model, task.setpoint_T, task.dt)
@@ -85,7 +108,11 @@ def bench_jax(task: TaskConfig, policy: str, n: int, steps: int) -> float:
     @jax.jit
     def rollout(key):
         k0, k1 = jax.random.split(key)
-        obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k0, n), params)
+        x0 = _x0(task, regulated)
+        if x0 is None:
+            obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k0, n), params)
+        else:
+            obs, state = jax.vmap(lambda k: env.reset_to(k, params, x0[0], x0[1], 10**6))(jax.random.split(k0, n))
         carry = (obs, state, jnp.zeros(n, dtype=obs.dtype))
         _, rs = jax.lax.scan(one_step, carry, jax.random.split(k1, steps))
         return rs.sum()
@@ -105,17 +132,19 @@ def main() -> None:
     task = TaskConfig(integrator=args.integrator)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"jax {jax.__version__} on {jax.devices()[0].platform}, numpy {np.__version__}")
-    print(f"integrator: {args.integrator}, train mode (early termination, auto-reset)\n")
-    print(f"{'path':<34}{'policy':<10}{'steps/s':>14}{'us/step':>10}{'x baseline':>12}")
-    for policy in ("random", "pi"):
-        base = bench_gym(task, policy, args.gym_steps)
+    print(f"integrator: {args.integrator}\n")
+    print(f"{'path':<34}{'scenario':<16}{'steps/s':>14}{'us/step':>10}{'x baseline':>12}")
+    scenarios = [("task, random", task, "random", False), ("task, pi", task, "pi", False),
+                 ("regulated, pi", task.replace(mode="eval", disturbance_magnitude=0.0), "pi", True)]
+    for label, t, policy, reg in scenarios:
+        base = bench_gym(t, policy, args.gym_steps, reg)
         rows = [("gymnasium env, python loop", base)]
         for n in (1_000, 10_000):
-            rows.append((f"numpy vector env, {n} reactors", bench_numpy_vector(task, policy, n, args.steps)))
+            rows.append((f"numpy vector env, {n} reactors", bench_numpy_vector(t, policy, n, args.steps, reg)))
         for n in (1_000, 10_000):
-            rows.append((f"jax env, {n} reactors", bench_jax(task, policy, n, args.steps)))
+            rows.append((f"jax env, {n} reactors", bench_jax(t, policy, n, args.steps, reg)))
         for name, sps in rows:
-            print(f"{name:<34}{policy:<10}{sps:>14,.0f}{1e6 / sps:>10.3f}{sps / base:>12.1f}")
+            print(f"{name:<34}{label:<16}{sps:>14,.0f}{1e6 / sps:>10.3f}{sps / base:>12.1f}", flush=True)
 
 
 if __name__ == "__main__":
