@@ -64,17 +64,9 @@ def omnisafe_python() -> Path:
 def resolve_config(algo: str, seeds: list[int], total_steps: Any = None,
                    overrides: Mapping[str, Any] | list[str] | None = None) -> Any:
     """The validated job config (as the JAX engine's, but without needing the JAX algorithm)."""
-    from exotherm.algos import registry
-    from exotherm.algos.config import load_config, parse_overrides
-    from exotherm.experiments.train import parse_steps
+    from exotherm.experiments import train
 
-    registry.check_name(algo)
-    ov = parse_overrides(overrides)
-    if total_steps is not None:
-        ov["train_cfgs.total_steps"] = parse_steps(total_steps)
-    cfg = load_config(algo, ov)
-    return dataclasses.replace(cfg, seed=int(seeds[0]),
-                               train_cfgs=dataclasses.replace(cfg.train_cfgs, seeds=tuple(seeds)))
+    return train.resolve_config(algo, seeds, total_steps, overrides, engine=False)
 
 
 def _same_config(old: str, mine: str) -> bool:

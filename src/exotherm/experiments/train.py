@@ -77,8 +77,12 @@ def parse_steps(value: Any) -> int:
 
 
 def resolve_config(algo: str, seeds: list[int], total_steps: Any = None,
-                   overrides: Mapping[str, Any] | list[str] | None = None) -> Any:
-    """The validated job config (raises ValueError naming the bad input)."""
+                   overrides: Mapping[str, Any] | list[str] | None = None, engine: bool = True) -> Any:
+    """The validated job config (raises ValueError naming the bad input).
+
+    ``engine=False`` skips the JAX engine's own checks (the algorithm module and the
+    settings it supports), for a config that another backend (OmniSafe) runs.
+    """
     from exotherm.algos import registry
     from exotherm.algos.config import load_config, parse_overrides
 
@@ -87,10 +91,11 @@ def resolve_config(algo: str, seeds: list[int], total_steps: Any = None,
     if total_steps is not None:
         ov["train_cfgs.total_steps"] = parse_steps(total_steps)
     cfg = load_config(algo, ov)
-    registry.get(algo)  # registered but not implemented -> ValueError
-    from exotherm.algos.engine import check_supported
+    if engine:
+        registry.get(algo)  # registered but not implemented -> ValueError
+        from exotherm.algos.engine import check_supported
 
-    check_supported(cfg)
+        check_supported(cfg)
     return dataclasses.replace(cfg, seed=int(seeds[0]),
                                train_cfgs=dataclasses.replace(cfg.train_cfgs, seeds=tuple(seeds)))
 

@@ -31,7 +31,6 @@ import io
 import shutil
 import sys
 import time
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -47,15 +46,8 @@ INT_COLUMNS = ("Train/Epoch", "Train/StopIter", "TotalEnvSteps")
 
 
 def versions() -> dict[str, str]:
-    import platform
-
-    out = {"python": platform.python_version()}
-    for name in PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
+    """Package versions of the OmniSafe side (Python 3.10 venv)."""
+    return rd.package_versions(PACKAGES)
 
 
 def read_omnisafe_progress(path: Path) -> tuple[list[str], list[dict[str, Any]]]:
