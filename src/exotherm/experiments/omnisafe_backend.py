@@ -69,17 +69,9 @@ def resolve_config(algo: str, seeds: list[int], total_steps: Any = None,
     return train.resolve_config(algo, seeds, total_steps, overrides, engine=False)
 
 
-def _same_config(old: str, mine: str) -> bool:
-    import yaml
-
-    a, b = yaml.safe_load(old), yaml.safe_load(mine)
-    for d in (a, b):
-        d.get("train_cfgs", {}).pop("seeds", None)
-    return a == b
-
-
 def _prepare(cfg: Any, seeds: list[int], out: Path) -> tuple[list[tuple[int, Path]], list[Path]]:
     from exotherm.algos.config import dump_yaml
+    from exotherm.experiments import train
 
     todo, finished = [], []
     for s in seeds:
@@ -92,7 +84,7 @@ def _prepare(cfg: Any, seeds: list[int], out: Path) -> tuple[list[tuple[int, Pat
                 raise ValueError(f"run folder {path} holds a {backend} run; give the OmniSafe backend another --out "
                                  f"(default {DEFAULT_OUT})")
         cfg_file = path / "config.yaml"
-        if cfg_file.exists() and not _same_config(cfg_file.read_text(encoding="utf-8"), mine):
+        if cfg_file.exists() and not train.same_config(cfg_file.read_text(encoding="utf-8"), mine):
             raise ValueError(f"run folder {path} holds a different config; use another --out or remove it to "
                              "start over")
         if (path / "done.json").exists():

@@ -120,7 +120,7 @@ def _prepare(cfg: Any, seeds: list[int], out: Path) -> tuple[list[_Run], list[Pa
         cfg_file = path / "config.yaml"
         if cfg_file.exists():
             old = cfg_file.read_text(encoding="utf-8")
-            if _strip_seeds(old) != _strip_seeds(mine):
+            if not same_config(old, mine):
                 raise ValueError(f"run folder {path} holds a different config; use another --out or "
                                  "remove it to start over")
         if (path / "done.json").exists():
@@ -137,6 +137,11 @@ def _strip_seeds(yaml_text: str) -> str:
     d = yaml.safe_load(yaml_text)
     d.get("train_cfgs", {}).pop("seeds", None)
     return yaml.safe_dump(d, sort_keys=True)
+
+
+def same_config(old_yaml: str, new_yaml: str) -> bool:
+    """Whether two resolved configs (YAML text) are the same run, ignoring the job's seed list."""
+    return _strip_seeds(old_yaml) == _strip_seeds(new_yaml)
 
 
 def _row(metrics: dict[str, np.ndarray], i: int, prev: dict[str, Any] | None, columns: list[str],
