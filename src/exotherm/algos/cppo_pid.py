@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from exotherm.algos import common
+from exotherm.algos import common, ppo_lag
 from exotherm.algos import lagrange as lg
 
 NAME = "CPPOPID"
@@ -20,13 +20,8 @@ def init(key: Any, cfg: Any, obs_dim: int, act_dim: int) -> common.AlgoState:
     return common.init_state(key, cfg, obs_dim, act_dim, extra=lg.pid_init(cfg.lagrange_cfgs))
 
 
-def _loss_from_dist(mean: Any, std: Any, mb: common.Minibatch, ctx: tuple):
-    cfg, lam = ctx
-    return common.clip_surrogate_from_dist(mean, std, mb, lg.penalised_advantage(mb.adv_r, mb.adv_c, lam), cfg)
-
-
-# a DistLoss: the engine runs actor and critics as one stacked network (same update, faster)
-_actor_loss = common.DistLoss(_loss_from_dist)
+# PPO-Lag's clipped surrogate on (A_r - lam A_c) / (1 + lam): CPPOPID differs only in how lam is updated
+_actor_loss = ppo_lag._actor_loss
 
 
 def update(key: Any, state: common.AlgoState, batch: common.Batch, cfg: Any):
