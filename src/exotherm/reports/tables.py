@@ -363,7 +363,8 @@ def table_cost_limit(study: Study) -> Table:
 
 
 def all_tables(study: Study, reps: int = stats.DEFAULT_REPS) -> list[Table]:
-    """Every table the study's data allow (training tables need runs, evaluation tables need evaluations)."""
+    """Every table the study's data allow (training tables need runs, evaluation tables need evaluations;
+    the paper's claims where its algorithms are present)."""
     out: list[Table] = []
     if study.train:
         out += [table4(study), table_cost_limit(study)]
@@ -372,7 +373,10 @@ def all_tables(study: Study, reps: int = stats.DEFAULT_REPS) -> list[Table]:
         if len(common_episodes(study)):
             out += [table_iqm(study, reps=reps), table_poi(study, "return", reps=reps),
                     table_poi(study, "cost", reps=reps)]
-    return out
+    from exotherm.reports.claims import table_claims  # claims builds on this module
+
+    claims = table_claims(study)
+    return out + ([claims] if claims is not None else [])
 
 
 def write_tables(tables: list[Table], out_dir: str | Path) -> list[Path]:

@@ -1,0 +1,176 @@
+"""The paper's claims as tests on a study: hand-worked statistics and every verdict on fixed inputs."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from exotherm.reports import claims as cl
+from exotherm.reports import tables
+from exotherm.reports.study import EP_COST, EP_LEN, EP_RET, STEPS, Study, TrainRun
+
+SEEDS = 3
+
+
+def _train(finals: dict[str, tuple[list[float], list[float], list[float]]]) -> list[TrainRun]:
+    runs = []
+    for algo, (ret, cost, length) in finals.items():
+        for s in range(len(ret)):
+            p = pd.DataFrame({EP_RET: [-1e6, ret[s]], EP_COST: [1e4, cost[s]], EP_LEN: [1.0, length[s]],
+                              STEPS: [5000, 10000]})
+            runs.append(TrainRun(path=Path(f"/r/{algo}/seed-{s}"), algo=algo, seed=s, progress=p, config={}, meta={},
+                                 cost_limit=None if algo == "PPO" else 80.0))
+    return runs
+
+
+def _episodes(per_seed: dict[str, dict[str, list[float]]], episodes: int = 4) -> pd.DataFrame:
+    """Every episode of a seed has the seed's value (so per-seed median/mean = that value)."""
+    rows = []
+    for algo, metrics in per_seed.items():
+        for s in range(len(metrics["return"])):
+            for e in range(episodes):
+                rows.append({"algo": algo, "seed": s, "episode": e, "eval_seed": 1,
+                             **{m: metrics[m][s] for m in ("return", "cost", "violations", "mean_abs_dTc")},
+                             "hard_violations": 0, "max_T": 380.0, "rmse_T": 1.0, "rmse_CA": 0.01,
+                             "ends_near_setpoint": True, "diverged": False})
+    return pd.DataFrame(rows)
+
+
+def _shift(base: list[float], d: float) -> list[float]:
+    return [b + d for b in base]
+
+
+B = [0.0, 1.0, 2.0]  # per-seed spread; shifts of >= 3 separate two algorithms completely
+
+
+def _paper_like() -> Study:
+    """Five algorithms ordered exactly as the paper says (every comparison fully separated)."""
+    train = _train({
+        "PPO": (_shift(B, -100), _shift(B, 300), _shift(B, 70)),
+        "PPOLag": (_shift(B, -200), _shift(B, 78), _shift(B, 140)),
+        "PCPO": (_shift(B, -500), _shift(B, 70), _shift(B, 150)),
+        "FOCOPS": (_shift(B, -900), _shift(B, 82), _shift(B, 130)),
+        "P3O": (_shift(B, -1200), _shift(B, 78), _shift(B, 135)),
+    })
+    eps = _episodes({
+        "PPO": {"return": _shift(B, -1240), "cost": _shift(B, 900), "violations": _shift(B, 8.5),
+                "mean_abs_dTc": _shift(B, 18)},
+        "PPOLag": {"return": _shift(B, -1160), "cost": _shift(B, 210), "violations": _shift(B, -10),
+                   "mean_abs_dTc": _shift(B, 50)},
+        "PCPO": {"return": _shift(B, -1220), "cost": _shift(B, 280), "violations": _shift(B, 4),
+                 "mean_abs_dTc": _shift(B, 25)},
+        "FOCOPS": {"return": _shift(B, -1950), "cost": _shift(B, 385), "violations": _shift(B, 0),
+                   "mean_abs_dTc": _shift(B, 80)},
+        "P3O": {"return": _shift(B, -2100), "cost": _shift(B, 297), "violations": _shift(B, -5),
+                "mean_abs_dTc": _shift(B, 70)},
+    })
+    return Study(root=Path("/r"), train=train, episodes=eps)
+
+
+def test_compare_closed_form():
+    # completely separated 3 vs 3: U = 9, exact one-sided p = 1 / C(6, 3) = 0.05
+    poi, p, p_rev = cl.compare(np.array([4.0, 5, 6]), np.array([1.0, 2, 3]), "higher")
+    assert poi == 1.0 and p == pytest.approx(1 / 20) and p_rev == pytest.approx(1.0)
+    # 9 vs 9 separated: p = 1 / C(18, 9)
+    poi, p, _ = cl.compare(np.arange(9.0) + 10, np.arange(9.0), "higher")
+    assert p == pytest.approx(1 / math.comb(18, 9))
+    # "lower" flips the sense; ties count one half: pairs 3>1, 3>2, 3=3, 4>*, 5>* -> 8.5 / 9
+    poi, _, _ = cl.compare(np.array([1.0, 2, 3]), np.array([3.0, 4, 5]), "lower")
+    assert poi == pytest.approx(8.5 / 9)
+    # all values equal: no evidence either way
+    assert cl.compare(np.full(3, 3.13), np.full(3, 3.13), "lower") == (0.5, 1.0, 1.0)
+
+
+def test_paper_like_study_every_claim_holds_with_three_seeds_at_the_edge():
+    claims, pairs = cl.evaluate_claims(_paper_like())
+    assert list(claims.id) == [c.id for c in cl.CLAIMS]
+    # 3 vs 3 fully separated gives p = 0.05 exactly, not < 0.05: ordered but not significant
+    assert set(claims.verdict) == {cl.HOLDS_NS}
+    assert (pairs.ordered).all() and np.allclose(pairs.p, 0.05) and (pairs.poi == 1.0).all()
+    # at alpha = 0.1 the same evidence suffices
+    claims, _ = cl.evaluate_claims(_paper_like(), alpha=0.1)
+    assert set(claims.verdict) == {cl.HOLDS}
+    row = claims.set_index("id").loc["T1"]
+    assert row.here.startswith("PPO -99.00 vs PPO-Lag -199.00")
+    # T5 compares PCPO with the four others (never with itself)
+    assert len(pairs[pairs.claim == "T5"]) == 4
+
+
+def test_failed_contradicted_tie_and_untested():
+    s = _paper_like()
+    eps = s.episodes.copy()
+    # PPO-Lag's violations: overlapping with P3O's (one seed worse): ordered by the mean? no -> does not hold
+    eps.loc[(eps.algo == "PPOLag") & (eps.seed == 2), "violations"] = 10.0  # PPOLag mean (-10-9+10)/3 = -3
+    # equal |dT_c| for FOCOPS and PPO-Lag -> E9 is a tie -> does not hold
+    eps.loc[eps.algo == "FOCOPS", "mean_abs_dTc"] = eps.loc[eps.algo == "PPOLag", "mean_abs_dTc"].to_numpy()
+    # PPO's training reward far below everyone's -> T1 contradicted (reverse p = 0.05 < 0.1)
+    train = [r if r.algo != "PPO" else TrainRun(r.path, r.algo, r.seed, r.progress.assign(
+        **{EP_RET: [-1e6, -5000.0 + r.seed]}), r.config, r.meta, r.cost_limit) for r in s.train]
+    # drop P3O's evaluation: claims about it cannot be tested
+    eps = eps[eps.algo != "P3O"]
+    claims, _ = cl.evaluate_claims(Study(root=s.root, train=train, episodes=eps), alpha=0.1)
+    v = claims.set_index("id").verdict
+    assert v["T1"] == cl.CONTRADICTED and v["T3"] == cl.HOLDS  # T3 does not involve PPO
+    assert v["E9"] == cl.UNTESTED and v["E8"] == cl.UNTESTED and v["E5"] == cl.UNTESTED  # all name P3O
+    assert "P3O" in claims.set_index("id").loc["E5", "detail"]
+    # without dropping P3O: E5 does not hold (PPO-Lag -3 vs P3O -4), E9 is a tie
+    eps_all = s.episodes.copy()
+    eps_all.loc[(eps_all.algo == "PPOLag") & (eps_all.seed == 2), "violations"] = 10.0
+    eps_all.loc[eps_all.algo == "FOCOPS", "mean_abs_dTc"] = \
+        eps_all.loc[eps_all.algo == "PPOLag", "mean_abs_dTc"].to_numpy()
+    claims, pairs = cl.evaluate_claims(Study(root=s.root, train=s.train, episodes=eps_all), alpha=0.1)
+    v = claims.set_index("id").verdict
+    assert v["E5"] == cl.FAILS and v["E9"] == cl.FAILS and v["E4"] == cl.HOLDS
+    assert v["E1"] == cl.HOLDS_NS  # PPO [8.5, 9.5, 10.5] vs PPO-Lag [-10, -9, 10]: U = 7 of 9, p = 0.2
+    tie = pairs[(pairs.claim == "E9") & (pairs.a == "FOCOPS") & (pairs.b == "PPOLag")].iloc[0]
+    assert not tie.ordered and tie.poi == 0.5
+
+
+def test_dominated_picks_a_dominator():
+    s = _paper_like()
+    eps = s.episodes.copy()
+    # PPO-Lag no longer beats FOCOPS on cost, but PCPO still dominates FOCOPS (-1220 > -1950, 280 < 385)
+    eps.loc[eps.algo == "PPOLag", "cost"] = 1000.0
+    claims, pairs = cl.evaluate_claims(Study(root=s.root, train=s.train, episodes=eps), alpha=0.1)
+    row = claims.set_index("id").loc["E8"]
+    assert row.verdict == cl.HOLDS and "FOCOPS (-1949.00; 386.00) by PCPO" in row.here
+    # nobody dominates P3O on cost any more if PCPO's cost rises too -> does not hold
+    eps.loc[eps.algo == "PCPO", "cost"] = 1000.0
+    claims, _ = cl.evaluate_claims(Study(root=s.root, train=s.train, episodes=eps), alpha=0.1)
+    assert claims.set_index("id").loc["E8", "verdict"] == cl.CONTRADICTED
+
+
+def test_claims_table_in_all_tables_and_formats(tmp_path):
+    s = _paper_like()
+    names = [t.name for t in tables.all_tables(s, reps=50)]
+    assert names[-1] == "table_claims"
+    t = cl.table_claims(s)
+    md = t.to_markdown()
+    assert "| Claim | Paper | Here | Verdict | worst p | min P(beats) | Detail |" in md
+    assert "T1 (3.1): Unconstrained PPO achieves the highest training reward" in md
+    paths = t.write(tmp_path)
+    assert sorted(p.suffix for p in paths) == [".csv", ".md", ".tex"]
+    # a study without the paper's algorithms has no claims table
+    only = Study(root=s.root, train=[r for r in s.train if r.algo == "PPO"], episodes=s.episodes[:0])
+    assert cl.table_claims(only) is None
+
+
+def test_mixed_variants_are_refused():
+    s = _paper_like()
+    extra = [TrainRun(r.path, "PPOLag [cost_limit=40.0]", r.seed, r.progress, r.config, r.meta, 40.0)
+             for r in s.train if r.algo == "PPOLag"]
+    mixed = Study(root=s.root, train=s.train + extra, episodes=s.episodes)
+    with pytest.raises(ValueError, match="several variants"):
+        cl.evaluate_claims(mixed)
+    assert cl.table_claims(mixed) is None
+
+
+def test_claim_validation():
+    with pytest.raises(ValueError, match="unknown metric"):
+        cl.Claim("X", "3", "x", "EpReward", ("PPO",), ("PCPO",))
+    with pytest.raises(ValueError, match="relation"):
+        cl.Claim("X", "3", "x", "EpRet", ("PPO",), ("PCPO",), relation="more")
