@@ -174,3 +174,31 @@ def test_claim_validation():
         cl.Claim("X", "3", "x", "EpReward", ("PPO",), ("PCPO",))
     with pytest.raises(ValueError, match="relation"):
         cl.Claim("X", "3", "x", "EpRet", ("PPO",), ("PCPO",), relation="more")
+
+
+def test_cli_claims_on_real_run_folders(tmp_path, capsys):
+    from exotherm.cli import main
+    from exotherm.experiments import evaluate as ev
+    from fake_runs import make_study
+
+    # P controllers of rising gain stand in for the five algorithms (two seeds each), evaluated for real
+    gains = {"PPO": [0.05, 0.06], "PPOLag": [0.5, 0.7], "PCPO": [0.3, 0.35], "FOCOPS": [0.2, 0.25], "P3O": [1.0, 1.2]}
+    a = make_study(tmp_path / "a", gains)
+    b = make_study(tmp_path / "b", {k: [g * 1.1 for g in v] for k, v in gains.items()})
+    ev.evaluate_runs([a], episodes=3, eval_seed=2, progress=False)
+    ev.evaluate_runs([b], episodes=3, eval_seed=2, progress=False)
+    assert main(["claims", str(a), f"tuned={b}", "-o", str(tmp_path / "out")]) == 0
+    out = capsys.readouterr().out
+    assert "| Claim | a | tuned |" in out and "T1: Unconstrained PPO achieves the highest training reward" in out
+    assert {p.name for p in (tmp_path / "out").iterdir()} >= {"table_claims_a.md", "table_claims_tuned.csv",
+                                                            "table_claims_compare.tex"}
+    # bad input: a clear error, nothing written
+    assert main(["claims", str(tmp_path / "missing")]) == 2
+    assert "not a folder" in capsys.readouterr().err
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["claims", str(empty)]) == 2 and "no training runs" in capsys.readouterr().err
+    only_ppo = make_study(tmp_path / "only", {"PPO": [0.1]})
+    assert main(["claims", str(only_ppo)]) == 2 and "no claim of the paper" in capsys.readouterr().err
+    assert main(["claims", str(a), f"a={b}"]) == 2 and "two studies" in capsys.readouterr().err
+    assert main(["claims", str(a), "--alpha", "1.5"]) == 2

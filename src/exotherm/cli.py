@@ -73,11 +73,57 @@ def _run_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_claims(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("claims", help="test the paper's claims on one study, or several side by side")
+    p.add_argument("runs_dirs", nargs="+", metavar="RUNS_DIR",
+                   help="folder of run folders with their evaluations (one study each); NAME=RUNS_DIR names it")
+    p.add_argument("--alpha", type=float, default=0.05, help="significance level (default: %(default)s)")
+    p.add_argument("-o", "--out", default=None, metavar="DIR", help="also write the tables there (md, csv, tex)")
+    p.set_defaults(func=_run_claims)
+
+
+def _run_claims(args: argparse.Namespace) -> int:
+    import dataclasses
+    from pathlib import Path
+
+    from exotherm.reports.claims import table_claims, table_claims_side_by_side
+    from exotherm.reports.study import load_study
+
+    if not 0.0 < args.alpha < 1.0:
+        raise ValueError(f"--alpha must lie in (0, 1), got {args.alpha}")
+    studies = {}
+    for item in args.runs_dirs:
+        name, sep, path = item.partition("=")
+        name, path = (name, path) if sep else (Path(item).name or item, item)
+        if not Path(path).is_dir():
+            raise ValueError(f"{path}: not a folder")
+        if name in studies:
+            raise ValueError(f"two studies are named {name!r}; name them NAME=RUNS_DIR")
+        studies[name] = load_study(path)
+    out = []
+    for name, study in studies.items():
+        t = table_claims(study, alpha=args.alpha)
+        if t is None:
+            raise ValueError(f"{name}: no claim of the paper can be tested there (its five algorithms need training "
+                             "runs and evaluations, one variant of each)")
+        if len(studies) > 1:
+            t = dataclasses.replace(t, name=f"table_claims_{name}")
+        out.append(t)
+    if len(studies) > 1:
+        out.append(table_claims_side_by_side(studies, alpha=args.alpha))
+    for t in out:
+        print(t.to_markdown())
+        if args.out:
+            t.write(args.out)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="exotherm", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     _add_simulate(sub)
     _add_evaluate(sub)
+    _add_claims(sub)
     _add_report(sub)
     try:  # the training engine registers its own subcommands
         from exotherm.experiments.train_cli import add_train_parser

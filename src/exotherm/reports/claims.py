@@ -270,3 +270,22 @@ def table_claims(study: Study, alpha: float = ALPHA) -> tabs.Table | None:
                       notes=f"Point values as in Tables 4-5; p: one-sided Mann-Whitney U over per-seed statistics "
                             f"(every pair of a claim must have p < {alpha:g}); P(beats): probability that a seed of "
                             f"the first algorithm beats a seed of the second (ties one half).")
+
+
+def table_claims_side_by_side(studies: dict[str, Study], alpha: float = ALPHA) -> tabs.Table:
+    """One row per claim, one verdict column (and worst p) per study: e.g. with and without a change."""
+    if not studies:
+        raise ValueError("give at least one study")
+    per = {name: evaluate_claims(s, alpha=alpha)[0].set_index("id") for name, s in studies.items()}
+    num, disp = [], []
+    for c in CLAIMS:
+        row, cells = {"id": c.id, "claim": c.text}, {"Claim": f"{c.id}: {c.text}"}
+        for name, df in per.items():
+            r = df.loc[c.id]
+            row[f"{name}:verdict"], row[f"{name}:p_max"], row[f"{name}:here"] = r.verdict, r.p_max, r.here
+            cells[name] = r.verdict if r.verdict == UNTESTED else f"{r.verdict} (p={tabs.fmt(r.p_max, 3)})"
+        num.append(row)
+        disp.append(cells)
+    return tabs.Table(name="table_claims_compare", caption="The paper's claims on several studies (verdict, worst p)",
+                      numeric=pd.DataFrame(num), display=pd.DataFrame(disp, columns=["Claim", *per]),
+                      notes="Verdicts and p as in table_claims of each study's report.")
