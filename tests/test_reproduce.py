@@ -223,3 +223,12 @@ def test_presets_are_valid_data():
     assert quick.budget and "QUICK_BUDGET" not in quick.budget
     for p in (paper, quick):
         assert rp.validate_preset(p) == p
+
+
+def test_an_overridden_preset_says_so_in_its_budget():
+    p = rp.resolve_preset("paper", sets=["env_cfgs.task.termination_penalty=720000"], algos="PPO,PPOLag",
+                          total_steps="2e6")
+    assert p.budget.startswith(rp.PRESETS["paper"].budget)
+    assert p.budget.endswith("OVERRIDDEN here: algorithms=PPO,PPOLag; total_steps=2000000; "
+                             "env_cfgs.task.termination_penalty=720000")
+    assert rp.resolve_preset("paper").budget == rp.PRESETS["paper"].budget  # nothing overridden, nothing added

@@ -192,7 +192,29 @@ def resolve_preset(name: str, sets: Sequence[str] | Mapping[str, Any] = (), algo
     p = dataclasses.asdict(base)
     p.update(fields)
     p["set"] = config_set
-    return validate_preset(p)
+    resolved = validate_preset(p)
+    changed = _overrides_of(base, resolved)
+    if changed:  # the preset's budget text describes the preset, not this run
+        resolved = dataclasses.replace(resolved, budget=f"{base.budget}; OVERRIDDEN here: {changed}")
+    return resolved
+
+
+def _overrides_of(base: Preset, new: Preset) -> str:
+    """``"algorithms=PPO,PPOLag; total_steps=2000000"``: the fields of ``new`` that differ from ``base``."""
+    parts = []
+    for f in dataclasses.fields(Preset):
+        if f.name in ("name", "budget"):
+            continue
+        old_v, new_v = getattr(base, f.name), getattr(new, f.name)
+        if old_v == new_v:
+            continue
+        if f.name == "set":
+            parts += [f"{k}={v}" for k, v in new_v.items() if old_v.get(k, object()) != v]
+        elif isinstance(new_v, tuple):
+            parts.append(f"{f.name}={','.join(map(str, new_v))}")
+        else:
+            parts.append(f"{f.name}={new_v}")
+    return "; ".join(parts)
 
 
 def validate_preset(p: Mapping[str, Any] | Preset) -> Preset:
