@@ -214,3 +214,14 @@ def test_fused_update_equals_generic_update():
     for k in m1:
         np.testing.assert_allclose(float(m1[k]), float(m2[k]), rtol=1e-5, atol=1e-6, err_msg=k)
     assert float(m1["Train/StopIter"]) >= 1
+
+
+def test_refuses_an_omnisafe_run_folder(tmp_path):
+    run = tmp_path / "PPOLag" / "seed-0"
+    run.mkdir(parents=True)
+    meta = {"algo": "PPOLag", "seed": 0, "backend": "omnisafe"}
+    (run / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="holds a run of the omnisafe backend; the JAX engine cannot resume it"):
+        _train(tmp_path)
+    assert sorted(p.name for p in run.iterdir()) == ["meta.json"]  # nothing written or overwritten
+    assert json.loads((run / "meta.json").read_text()) == meta

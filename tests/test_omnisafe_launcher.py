@@ -83,7 +83,7 @@ def test_refuses_another_backends_folder(stub: Path, tmp_path: Path) -> None:
     run = tmp_path / "runs" / "PPOLag" / "seed-0"
     run.mkdir(parents=True)
     (run / "meta.json").write_text(json.dumps({"algo": "PPOLag", "seed": 0}))  # a JAX run (no backend key)
-    with pytest.raises(ValueError, match="holds a jax run"):
+    with pytest.raises(ValueError, match="holds a run of the jax backend"):
         train_omnisafe("PPOLag", seeds=[0], out=tmp_path / "runs", progress=False)
     assert _calls(stub) == []
 

@@ -26,7 +26,6 @@ Nothing here imports torch or OmniSafe.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import subprocess
 import sys
@@ -77,12 +76,7 @@ def _prepare(cfg: Any, seeds: list[int], out: Path) -> tuple[list[tuple[int, Pat
     for s in seeds:
         path = rd.run_path(out, cfg.algo, s)
         mine = dump_yaml(dataclasses.replace(cfg, seed=s))
-        meta_file = path / "meta.json"
-        if meta_file.exists():
-            backend = json.loads(meta_file.read_text(encoding="utf-8")).get("backend", "jax")
-            if backend != BACKEND:
-                raise ValueError(f"run folder {path} holds a {backend} run; give the OmniSafe backend another --out "
-                                 f"(default {DEFAULT_OUT})")
+        rd.check_backend(path, BACKEND, f"give the OmniSafe backend another --out (default {DEFAULT_OUT})")
         cfg_file = path / "config.yaml"
         if cfg_file.exists() and not train.same_config(cfg_file.read_text(encoding="utf-8"), mine):
             raise ValueError(f"run folder {path} holds a different config; use another --out or remove it to "

@@ -96,6 +96,20 @@ def meta(algo: str, seed: int, seeds: list[int], extra: dict[str, Any] | None = 
     }
 
 
+def check_backend(path: str | os.PathLike, backend: str, hint: str) -> None:
+    """ValueError if the run folder ``path`` holds a run of another backend (its meta.json's
+    ``backend``; a run without one is the JAX engine's); ``hint`` says what to do instead."""
+    meta_file = Path(path) / "meta.json"
+    if not meta_file.exists():
+        return
+    try:
+        found = json.loads(meta_file.read_text(encoding="utf-8")).get("backend", "jax")
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"run folder {path}: unreadable meta.json ({exc})") from exc
+    if found != backend:
+        raise ValueError(f"run folder {path} holds a run of the {found} backend; {hint}")
+
+
 def _fmt(v: Any) -> str:
     return repr(v) if isinstance(v, float) else str(v)  # repr: shortest string that reads back exactly
 

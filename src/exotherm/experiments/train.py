@@ -117,6 +117,7 @@ def _prepare(cfg: Any, seeds: list[int], out: Path) -> tuple[list[_Run], list[Pa
     for s in seeds:
         path = rd.run_path(out, cfg.algo, s)
         mine = dump_yaml(dataclasses.replace(cfg, seed=s))
+        rd.check_backend(path, "jax", "the JAX engine cannot resume it; use another --out")
         cfg_file = path / "config.yaml"
         if cfg_file.exists():
             old = cfg_file.read_text(encoding="utf-8")
