@@ -191,7 +191,8 @@ def test_cli_claims_on_real_run_folders(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "| Claim | a | tuned |" in out and "T1: Unconstrained PPO achieves the highest training reward" in out
     assert {p.name for p in (tmp_path / "out").iterdir()} >= {"table_claims_a.md", "table_claims_tuned.csv",
-                                                            "table_claims_compare.tex"}
+                                                            "table_claims_compare.tex",
+                                                            "figure_claims_compare.png", "figure_claims_compare.pdf"}
     # bad input: a clear error, nothing written
     assert main(["claims", str(tmp_path / "missing")]) == 2
     assert "not a folder" in capsys.readouterr().err
@@ -202,3 +203,17 @@ def test_cli_claims_on_real_run_folders(tmp_path, capsys):
     assert main(["claims", str(only_ppo)]) == 2 and "no claim of the paper" in capsys.readouterr().err
     assert main(["claims", str(a), f"a={b}"]) == 2 and "two studies" in capsys.readouterr().err
     assert main(["claims", str(a), "--alpha", "1.5"]) == 2
+
+
+def test_figure_compare_panels():
+    from exotherm.reports.figures import figure_compare
+
+    s = _paper_like()
+    fig = figure_compare({"default": s, "penalty": s})
+    titles = [ax.get_title() for ax in fig.axes[:7]]
+    assert titles == [label for _, label in cl.METRICS.values()]
+    ax = fig.axes[0]  # training reward: 5 algorithms x 2 studies bars, heights = Table 4 means
+    heights = sorted(round(p.get_height(), 6) for p in ax.patches)
+    assert heights == sorted([-99.0, -199.0, -499.0, -899.0, -1199.0] * 2)
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["PPO", "PPO-Lag", "FOCOPS", "P3O", "PCPO"]
+    assert [t.get_text() for t in fig.axes[-1].get_legend().get_texts()] == ["default", "penalty", "seed"]

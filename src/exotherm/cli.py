@@ -78,7 +78,8 @@ def _add_claims(sub: argparse._SubParsersAction) -> None:
     p.add_argument("runs_dirs", nargs="+", metavar="RUNS_DIR",
                    help="folder of run folders with their evaluations (one study each); NAME=RUNS_DIR names it")
     p.add_argument("--alpha", type=float, default=0.05, help="significance level (default: %(default)s)")
-    p.add_argument("-o", "--out", default=None, metavar="DIR", help="also write the tables there (md, csv, tex)")
+    p.add_argument("-o", "--out", default=None, metavar="DIR", help="also write the tables (md, csv, tex) and a figure of the claims' metrics "
+                   "there")
     p.set_defaults(func=_run_claims)
 
 
@@ -115,6 +116,15 @@ def _run_claims(args: argparse.Namespace) -> int:
         print(t.to_markdown())
         if args.out:
             t.write(args.out)
+    if args.out:
+        from exotherm.reports.figures import figure_compare, save_figure
+
+        fig = figure_compare(studies)
+        for path in save_figure(fig, args.out, "figure_claims_compare"):
+            print(f"wrote {path}")
+        import matplotlib.pyplot as plt  # after figure_compare chose the Agg backend
+
+        plt.close(fig)
     return 0
 
 

@@ -121,12 +121,16 @@ CLAIMS: tuple[Claim, ...] = (
 
 
 @dataclass(frozen=True)
-class _Values:
+class MetricValues:
+    """The numbers claims are tested on, for every algorithm of a study and every metric of :data:`METRICS`."""
+
     point: dict[tuple[str, str], float]  # (algo, metric) -> the table's point value
     seeds: dict[tuple[str, str], np.ndarray]  # (algo, metric) -> per-seed statistics
 
 
-def _values(study: Study) -> _Values:
+def metric_values(study: Study) -> MetricValues:
+    """Table 4's final training values (mean over seeds) and Table 5's evaluation statistics (pooled point
+    value), each with its per-seed statistics."""
     point: dict[tuple[str, str], float] = {}
     seeds: dict[tuple[str, str], np.ndarray] = {}
     if study.train:
@@ -142,7 +146,7 @@ def _values(study: Study) -> _Values:
             for m, stat in _EVAL_STAT.items():
                 seeds[algo, m] = tabs._per_seed(df, m, stat).to_numpy(np.float64)
                 point[algo, m] = tabs._STAT[stat](df[m])
-    return _Values(point, seeds)
+    return MetricValues(point, seeds)
 
 
 def compare(x: np.ndarray, y: np.ndarray, relation: str) -> tuple[float, float, float]:
@@ -166,7 +170,7 @@ def compare(x: np.ndarray, y: np.ndarray, relation: str) -> tuple[float, float, 
     return poi, p, p_rev
 
 
-def _pair_row(claim: Claim, a: str, b: str, metric: str, relation: str, v: _Values, alpha: float) -> dict:
+def _pair_row(claim: Claim, a: str, b: str, metric: str, relation: str, v: MetricValues, alpha: float) -> dict:
     pa, pb = v.point[a, metric], v.point[b, metric]
     ordered = bool(pa > pb) if relation == "higher" else bool(pa < pb)
     poi, p, p_rev = compare(v.seeds[a, metric], v.seeds[b, metric], relation)
@@ -205,7 +209,7 @@ def evaluate_claims(study: Study, claims: tuple[Claim, ...] = CLAIMS, alpha: flo
     if labels is None:
         raise ValueError("the study holds several variants of one algorithm; test the claims on one variant's runs "
                          "(one reproduction folder) at a time")
-    v = _values(study)
+    v = metric_values(study)
     claim_rows, pair_rows = [], []
     for c in claims:
         metrics = ("return", "cost") if c.kind == "dominated" else (c.metric,)

@@ -229,6 +229,42 @@ def _study_task(study: Study):
     return TaskConfig(mode="eval")
 
 
+def figure_compare(studies: dict[str, Study]):
+    """The metrics the paper's claims are about, per algorithm, one bar per study (e.g. with and without a
+    termination penalty): the table's point value, +-1 std over seeds of the per-seed statistic, seeds as dots."""
+    from exotherm.reports.claims import METRICS, metric_values
+
+    plt = _plt()
+    values = {name: metric_values(s) for name, s in studies.items()}
+    algos = [a for a in ORDER if any((a, m) in v.point for v in values.values() for m in METRICS)]
+    names = list(studies)
+    width = 0.8 / max(len(names), 1)
+    hatches = ("", "//", "..", "xx", "\\\\", "oo")
+    with plt.rc_context(RC):
+        fig, axes = plt.subplots(2, 4, figsize=(15.0, 6.4), constrained_layout=True)
+        for ax, (metric, (_, label)) in zip(axes.flat, METRICS.items(), strict=False):
+            for j, name in enumerate(names):
+                v = values[name]
+                for i, a in enumerate(algos):
+                    if (a, metric) not in v.point:
+                        continue
+                    x = i + (j - (len(names) - 1) / 2) * width
+                    per = v.seeds[a, metric]
+                    err = float(np.std(per, ddof=1)) if len(per) > 1 else 0.0
+                    ax.bar(x, v.point[a, metric], width * 0.92, color=color(a), alpha=0.85 - 0.3 * (j % 2),
+                           hatch=hatches[j % len(hatches)], edgecolor="k", lw=0.5, yerr=err, capsize=2)
+                    ax.scatter(np.full(len(per), x), per, s=6, color="k", alpha=0.6, lw=0, zorder=3)
+            ax.set_xticks(range(len(algos)), [display_name(a) for a in algos], rotation=30, ha="right")
+            ax.set_title(label)
+        legend_ax = axes.flat[-1]
+        legend_ax.axis("off")
+        handles = [plt.Rectangle((0, 0), 1, 1, facecolor="lightgrey", edgecolor="k", hatch=hatches[j % len(hatches)],
+                                 label=name) for j, name in enumerate(names)]
+        handles.append(plt.Line2D([], [], color="k", marker="o", ls="", ms=3, label="seed"))
+        legend_ax.legend(handles=handles, loc="center", frameon=False, title="study")
+    return fig
+
+
 def write_figures(study: Study, out_dir: str | Path) -> dict[str, list[Path]]:
     """Every figure the study's data allow: ``figure1_training`` and/or ``figure2_evaluation``."""
     plt = _plt()
