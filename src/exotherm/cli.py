@@ -78,8 +78,8 @@ def _add_claims(sub: argparse._SubParsersAction) -> None:
     p.add_argument("runs_dirs", nargs="+", metavar="RUNS_DIR",
                    help="folder of run folders with their evaluations (one study each); NAME=RUNS_DIR names it")
     p.add_argument("--alpha", type=float, default=0.05, help="significance level (default: %(default)s)")
-    p.add_argument("-o", "--out", default=None, metavar="DIR", help="also write the tables (md, csv, tex) and a figure of the claims' metrics "
-                   "there")
+    p.add_argument("-o", "--out", default=None, metavar="DIR",
+                   help="also write the tables (md, csv, tex) and a figure of the claims' metrics there")
     p.set_defaults(func=_run_claims)
 
 
