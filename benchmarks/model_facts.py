@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/model_facts.py
 
 Noise off, accurate integrator: the steady state at the setpoint, the initial
-transient under full cooling, and the +20 K disturbance from steady states.
+transient under full cooling (and the episode cost it costs at the least), and the +20 K
+disturbance from steady states.
 """
 
 from __future__ import annotations
@@ -41,6 +42,20 @@ def main() -> None:
     viol = (T > task.soft_limit).sum(axis=1)
     print(f"initial transient, full cooling, {len(x0)} initial states: {100 * (viol > 0).mean():.1f}% exceed "
           f"T_soft, {viol.mean():.2f} steps above on average, hottest {T.max():.1f} K")
+
+    # the cost floor of the task: full cooling from the first step over the grid (eval mode: no
+    # termination; the episode cost of the first 40 steps, before any disturbance)
+    cost = (task.cost_weight * np.maximum(T - task.soft_limit, 0.0) ** 2).sum(axis=1)
+    hard = (T > task.hard_limit).any(axis=1)
+    print(f"  cost of that transient (cost_weight * max(0, T - T_soft)^2 summed): mean {cost.mean():.1f}, "
+          f"median {np.median(cost):.1f}, 90th percentile {np.percentile(cost, 90):.1f}, max {cost.max():.1f} "
+          f"(cost limit d = 80); {100 * hard.mean():.1f}% of initial states cross T_hard")
+    # train mode ends an episode at its first step above T_hard: its cost stops there
+    alive = np.cumsum(T > task.hard_limit, axis=1) - (T > task.hard_limit) == 0  # steps up to the first crossing
+    cost_train = (task.cost_weight * np.maximum(T - task.soft_limit, 0.0) ** 2 * alive).sum(axis=1)
+    print(f"  train mode (terminated at the first step above T_hard): episode cost mean {cost_train.mean():.1f}, "
+          f"median {np.median(cost_train):.1f}, 90th percentile {np.percentile(cost_train, 90):.1f}; "
+          f"the floor of the training EpCost that any policy pays")
 
     print("+20 K disturbance at step 0 from a steady state, full cooling from the jump on:")
     for T_ss in (330.0, 340.0, 350.0, 355.0, 360.0, 365.0):
