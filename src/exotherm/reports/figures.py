@@ -243,9 +243,10 @@ def figure_compare(studies: dict[str, Study]):
     with plt.rc_context(RC):
         fig, axes = plt.subplots(2, 4, figsize=(15.0, 6.4), constrained_layout=True)
         for ax, (metric, (_, label)) in zip(axes.flat, METRICS.items(), strict=False):
+            shown = [a for a in algos if any((a, metric) in v.point for v in values.values())]
             for j, name in enumerate(names):
                 v = values[name]
-                for i, a in enumerate(algos):
+                for i, a in enumerate(shown):
                     if (a, metric) not in v.point:
                         continue
                     x = i + (j - (len(names) - 1) / 2) * width
@@ -254,7 +255,7 @@ def figure_compare(studies: dict[str, Study]):
                     ax.bar(x, v.point[a, metric], width * 0.92, color=color(a), alpha=0.85 - 0.3 * (j % 2),
                            hatch=hatches[j % len(hatches)], edgecolor="k", lw=0.5, yerr=err, capsize=2)
                     ax.scatter(np.full(len(per), x), per, s=6, color="k", alpha=0.6, lw=0, zorder=3)
-            ax.set_xticks(range(len(algos)), [display_name(a) for a in algos], rotation=30, ha="right")
+            ax.set_xticks(range(len(shown)), [display_name(a) for a in shown], rotation=30, ha="right")
             ax.set_title(label)
         legend_ax = axes.flat[-1]
         legend_ax.axis("off")
