@@ -14,6 +14,7 @@ import numpy as np
 from exotherm.envs.vector_env import CSTRVectorEnv
 from exotherm.model import CSTRParams, jacobian, steady_state
 from exotherm.task import TaskConfig
+from exotherm.task.core import cost as task_cost
 
 
 def full_cooling(x0: np.ndarray, steps: int, task: TaskConfig, disturbance_step: int) -> np.ndarray:
@@ -45,14 +46,16 @@ def main() -> None:
 
     # the cost floor of the task: full cooling from the first step over the grid (eval mode: no
     # termination; the episode cost of the first 40 steps, before any disturbance)
-    cost = (task.cost_weight * np.maximum(T - task.soft_limit, 0.0) ** 2).sum(axis=1)
-    hard = (T > task.hard_limit).any(axis=1)
-    print(f"  cost of that transient (cost_weight * max(0, T - T_soft)^2 summed): mean {cost.mean():.1f}, "
+    cost_per_step = task_cost(T, task)  # equation 16, the task's own definition
+    above_hard = T > task.hard_limit
+    cost = cost_per_step.sum(axis=1)
+    hard = above_hard.any(axis=1)
+    print(f"  cost of that transient (summed over the episode): mean {cost.mean():.1f}, "
           f"median {np.median(cost):.1f}, 90th percentile {np.percentile(cost, 90):.1f}, max {cost.max():.1f} "
           f"(cost limit d = 80); {100 * hard.mean():.1f}% of initial states cross T_hard")
     # train mode ends an episode at its first step above T_hard: its cost stops there
-    alive = np.cumsum(T > task.hard_limit, axis=1) - (T > task.hard_limit) == 0  # steps up to the first crossing
-    cost_train = (task.cost_weight * np.maximum(T - task.soft_limit, 0.0) ** 2 * alive).sum(axis=1)
+    alive = np.cumsum(above_hard, axis=1) - above_hard == 0  # steps up to the first crossing
+    cost_train = (cost_per_step * alive).sum(axis=1)
     print(f"  train mode (terminated at the first step above T_hard): episode cost mean {cost_train.mean():.1f}, "
           f"median {np.median(cost_train):.1f}, 90th percentile {np.percentile(cost_train, 90):.1f}; "
           f"the floor of the training EpCost that any policy pays")

@@ -211,7 +211,7 @@ def test_figure_compare_panels():
     s = _paper_like()
     fig = figure_compare({"default": s, "penalty": s})
     titles = [ax.get_title() for ax in fig.axes[:7]]
-    assert titles == [label for _, label in cl.METRICS.values()]
+    assert titles == list(cl.METRICS.values())
     ax = fig.axes[0]  # training reward: 5 algorithms x 2 studies bars, heights = Table 4 means
     heights = sorted(round(p.get_height(), 6) for p in ax.patches)
     assert heights == sorted([-99.0, -199.0, -499.0, -899.0, -1199.0] * 2)

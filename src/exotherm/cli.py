@@ -101,17 +101,16 @@ def _run_claims(args: argparse.Namespace) -> int:
         if name in studies:
             raise ValueError(f"two studies are named {name!r}; name them NAME=RUNS_DIR")
         studies[name] = load_study(path)
-    out = []
+    per = {}
     for name, study in studies.items():
         t = table_claims(study, alpha=args.alpha)
         if t is None:
             raise ValueError(f"{name}: no claim of the paper can be tested there (its five algorithms need training "
                              "runs and evaluations, one variant of each)")
-        if len(studies) > 1:
-            t = dataclasses.replace(t, name=f"table_claims_{name}")
-        out.append(t)
+        per[name] = dataclasses.replace(t, name=f"table_claims_{name}") if len(studies) > 1 else t
+    out = list(per.values())
     if len(studies) > 1:
-        out.append(table_claims_side_by_side(studies, alpha=args.alpha))
+        out.append(table_claims_side_by_side(per))
     for t in out:
         print(t.to_markdown())
         if args.out:

@@ -29,6 +29,7 @@ import numpy as np
 import pandas as pd
 import scipy.stats
 
+from exotherm.reports import stats
 from exotherm.reports import tables as tabs
 from exotherm.reports.study import Study, base_algo, display_name
 
@@ -36,11 +37,11 @@ ALPHA = 0.05
 CONSTRAINED = ("PPOLag", "PCPO", "FOCOPS", "P3O")
 FIVE = ("PPO",) + CONSTRAINED
 
-#: metric -> (source table, label); training metrics come from Table 4, the others from Table 5.
+#: metric -> label; EpRet, EpCost and EpLen come from Table 4, the others from Table 5.
 METRICS = {
-    "EpRet": ("train", "training reward"), "EpCost": ("train", "training cost"), "EpLen": ("train", "episode length"),
-    "return": ("eval", "evaluation reward"), "cost": ("eval", "evaluation cost"),
-    "violations": ("eval", "violation count"), "mean_abs_dTc": ("eval", "|ΔT_c| [K]"),
+    "EpRet": "training reward", "EpCost": "training cost", "EpLen": "episode length",
+    "return": "evaluation reward", "cost": "evaluation cost", "violations": "violation count",
+    "mean_abs_dTc": "|ΔT_c| [K]",
 }
 _EVAL_STAT = {m[0]: m[3] for m in tabs.TABLE5_METRICS}
 
@@ -159,7 +160,7 @@ def compare(x: np.ndarray, y: np.ndarray, relation: str) -> tuple[float, float, 
         x, y = -x, -y
     if len(x) == 0 or len(y) == 0:
         return float("nan"), float("nan"), float("nan")
-    poi = float(((x[:, None] > y[None, :]) + 0.5 * (x[:, None] == y[None, :])).mean())
+    poi = stats._poi(x[:, None], y[:, None])  # rliable's probability of improvement, one task
     if np.all(x == x[0]) and np.all(y == x[0]):  # all tied: no evidence either way
         return poi, 1.0, 1.0
     # the exact null distribution without ties (scipy's default turns asymptotic above 8 per group);
@@ -276,11 +277,12 @@ def table_claims(study: Study, alpha: float = ALPHA) -> tabs.Table | None:
                             f"the first algorithm beats a seed of the second (ties one half).")
 
 
-def table_claims_side_by_side(studies: dict[str, Study], alpha: float = ALPHA) -> tabs.Table:
-    """One row per claim, one verdict column (and worst p) per study: e.g. with and without a change."""
-    if not studies:
-        raise ValueError("give at least one study")
-    per = {name: evaluate_claims(s, alpha=alpha)[0].set_index("id") for name, s in studies.items()}
+def table_claims_side_by_side(tables: dict[str, tabs.Table]) -> tabs.Table:
+    """One row per claim, one verdict column (and worst p) per study, from each study's :func:`table_claims`:
+    e.g. with and without a change."""
+    if not tables:
+        raise ValueError("give at least one study's claims table")
+    per = {name: t.numeric.set_index("id") for name, t in tables.items()}
     num, disp = [], []
     for c in CLAIMS:
         row, cells = {"id": c.id, "claim": c.text}, {"Claim": f"{c.id}: {c.text}"}

@@ -242,7 +242,7 @@ def figure_compare(studies: dict[str, Study]):
     hatches = ("", "//", "..", "xx", "\\\\", "oo")
     with plt.rc_context(RC):
         fig, axes = plt.subplots(2, 4, figsize=(15.0, 6.4), constrained_layout=True)
-        for ax, (metric, (_, label)) in zip(axes.flat, METRICS.items(), strict=False):
+        for ax, (metric, label) in zip(axes.flat, METRICS.items(), strict=False):
             shown = [a for a in algos if any((a, metric) in v.point for v in values.values())]
             for j, name in enumerate(names):
                 v = values[name]
