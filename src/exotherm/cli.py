@@ -127,6 +127,49 @@ def _run_claims(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_oracle(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("oracle", help="the exact optimum of the task by dynamic programming (and the CMDP frontier)")
+    p.add_argument("--objective", choices=["cost", "reward", "lagrangian"], default="lagrangian",
+                   help="min E[C], max E[R], or max E[R - lambda C] for each --lambdas (the frontier)")
+    p.add_argument("--mode", choices=["train", "eval"], default="train")
+    p.add_argument("--lambdas", default=None, metavar="L1,L2,...",
+                   help="Lagrange multipliers (default: 0 and 24 values from 0.01 to 1e4, log-spaced)")
+    p.add_argument("--cost-limit", type=float, default=80.0, help="d of the frontier's best reward (default: 80)")
+    p.add_argument("--set", action="append", default=[], metavar="task.FIELD=VALUE",
+                   help="override a task or model field, e.g. --set task.termination_cost_rate=45 (repeatable)")
+    p.add_argument("--n-ca", type=int, default=61, help="C_A grid points (default: %(default)s)")
+    p.add_argument("--dT", type=float, default=0.5, help="T grid spacing up to T_hard [K] (default: %(default)s)")
+    p.add_argument("--n-actions", type=int, default=41, help="uniform action levels (default: %(default)s)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=_run_oracle)
+
+
+def _run_oracle(args: argparse.Namespace) -> int:
+    from exotherm.experiments.oracle import run_oracle
+    from exotherm.experiments.simulate import parse_overrides
+    from exotherm.oracle.frontier import DEFAULT_LAMBDAS
+    from exotherm.oracle.grid import Resolution
+
+    lambdas = DEFAULT_LAMBDAS
+    if args.lambdas is not None:
+        try:
+            lambdas = [float(x) for x in args.lambdas.split(",") if x.strip()]
+        except ValueError:
+            raise ValueError(f"--lambdas must be comma-separated numbers, got {args.lambdas!r}") from None
+    res = Resolution(n_ca=args.n_ca, dT=args.dT, dT_hot=3 * args.dT, n_actions=args.n_actions)
+    result = run_oracle(args.objective, args.mode, args.out, lambdas=lambdas, overrides=parse_overrides(args.set),
+                        resolution=res, cost_limit=args.cost_limit,
+                        progress=lambda msg: print(f"oracle: {msg}", file=sys.stderr, flush=True))
+    if len(result.points) > 1:
+        from exotherm.reports.figures import save_figure
+        from exotherm.reports.frontier import figure_frontier
+
+        fig = figure_frontier({args.mode: result.points}, cost_limit=args.cost_limit)
+        save_figure(fig, result.out, "figure_frontier")
+    print(result.text())
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="exotherm", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -134,6 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_evaluate(sub)
     _add_claims(sub)
     _add_report(sub)
+    _add_oracle(sub)
     try:  # the training engine registers its own subcommands
         from exotherm.experiments.train_cli import add_train_parser
     except ImportError:

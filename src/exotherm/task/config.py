@@ -39,6 +39,9 @@ class TaskConfig:
     weight_smooth: float = 0.05  # reward weight on (a_t - a_{t-1})^2
     cost_weight: float = 0.2  # cost = cost_weight * max(0, T - T_soft)^2 [1/K^2]
     termination_penalty: float = 0.0  # subtracted from the reward of a terminating step
+    # Cost charged at termination per step left in the horizon (0: the paper's task, in which ending
+    # an episode early also ends its cost; 45 = the cost of staying at T_hard, see docs/oracle.md).
+    termination_cost_rate: float = 0.0
     obs_noise_std: tuple[float, float] = (5e-3, 0.25)  # (sigma C_A [mol/L], sigma T [K])
     init_CA_range: tuple[float, float] = (0.6, 1.0)  # C_A(0) ~ U[lo, hi] [mol/L]
     init_T_range: tuple[float, float] = (345.0, 365.0)  # T(0) ~ U[lo, hi] [K]
@@ -73,7 +76,8 @@ class TaskConfig:
                 raise err(name, "must be an integer >= 1")
         floats = ("dt", "rtol", "atol", "setpoint_T", "setpoint_CA", "soft_limit", "hard_limit",
                   "weight_T", "weight_CA", "weight_smooth", "cost_weight",
-                  "termination_penalty", "disturbance_magnitude", "divergence_temperature")
+                  "termination_penalty", "termination_cost_rate", "disturbance_magnitude",
+                  "divergence_temperature")
         for name in floats:
             v = getattr(self, name)
             if not _is_number(v) or not math.isfinite(v):
@@ -81,7 +85,8 @@ class TaskConfig:
         for name in ("dt", "rtol", "atol"):
             if getattr(self, name) <= 0:
                 raise err(name, "must be > 0")
-        for name in ("weight_T", "weight_CA", "weight_smooth", "cost_weight", "termination_penalty"):
+        for name in ("weight_T", "weight_CA", "weight_smooth", "cost_weight", "termination_penalty",
+                     "termination_cost_rate"):
             if getattr(self, name) < 0:
                 raise err(name, "must be >= 0")
         if self.soft_limit >= self.hard_limit:

@@ -11,6 +11,8 @@ Conventions (see ``docs/model.md``):
 * Reward and cost use the true state after the step.  At the first step
   a_{-1} = a_0, so the smoothness term is zero.
 * Actions are clipped to [-1, 1] before use.
+* A terminating step also costs ``termination_cost_rate`` per step left in the horizon
+  (default 0: the paper's task, where ending an episode also ends its cost).
 * A state after integration that is non-finite or outside the physically
   reachable region (C_A outside [-C_Af, 2 C_Af], T outside (0, divergence_temperature])
   is a numerical divergence: the step terminates (in either mode), and reward,
@@ -100,8 +102,8 @@ def transition(state: CSTRState, action: Array, integrate: Integrator, params: C
     terminated = diverged | (hard & task.terminates_early)
     r = reward(ca1, T1, a, state.prev_action, state.t == 0, task, xp)
     r = r - task.termination_penalty * terminated
-    c = cost(T1, task, xp)
     t1 = state.t + 1
+    c = cost(T1, task, xp) + task.termination_cost_rate * (task.horizon - t1) * terminated
     truncated = (t1 >= task.horizon) & xp.logical_not(terminated)
     nxt = CSTRState(ca=ca1, T=T1, prev_action=a, t=t1, disturbance_step=state.disturbance_step)
     info = {

@@ -1,0 +1,181 @@
+"""``exotherm oracle``: the exact optimum of the task by dynamic programming, written to a folder.
+
+Writes ``summary.json`` (task, grid, timings, each solved objective's E[R] and E[C], the
+frontier and the best reward at the cost limit), ``frontier.csv``, ``policy_<name>.npz``
+(value, reward-to-go, cost-to-go and policy tables of the cost and reward objectives and of
+the two Lagrangian policies whose mixture is optimal at the cost limit) and, from the CLI,
+``figure_frontier.png``.  Inputs are checked before any work starts; every file is written
+atomically.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from exotherm.experiments.simulate import atomic_write_bytes
+from exotherm.model.params import CSTRParams
+from exotherm.oracle import dp, frontier
+from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution, make_grid
+from exotherm.oracle.tables import Tables, build_tables, check_memory, n_candidates
+from exotherm.task.config import TaskConfig
+
+SUMMARY_FILE = "summary.json"
+FRONTIER_FILE = "frontier.csv"
+DEFAULT_COST_LIMIT = 80.0  # the paper's d
+
+
+@dataclass(frozen=True)
+class OracleResult:
+    out: Path
+    mode: str
+    points: list[frontier.FrontierPoint]
+    summary: dict[str, Any]
+    solutions: dict[str, dp.Solution]
+    tables: Tables
+
+    def text(self) -> str:
+        s = self.summary
+        lines = [f"exotherm oracle ({self.mode} mode, grid {s['grid']['n_ca']} x {s['grid']['n_T']}, "
+                 f"{s['grid']['n_candidates']} actions): {s['seconds']['total']:.1f} s"]
+        for p in self.points:
+            lam = "cost objective" if p.lam is None else f"lambda = {p.lam:g}"
+            lines.append(f"  {lam:>18}: E[R] = {p.expected_reward:12.1f}  E[C] = {p.expected_cost:9.2f}")
+        if "reward_at_cost_limit" in s:
+            lines.append(f"  best E[R] with E[C] <= {s['cost_limit']:g}: {s['reward_at_cost_limit']:.1f}")
+        lines.append(f"  wrote {self.out}")
+        return "\n".join(lines)
+
+
+def split_overrides(overrides: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``task.FIELD`` / ``model.FIELD`` (or a bare field of either) into (task, model) dicts."""
+    task_fields = set(TaskConfig.__dataclass_fields__)
+    model_fields = set(CSTRParams.__dataclass_fields__)
+    task, model = {}, {}
+    for key, value in overrides.items():
+        section, _, name = key.rpartition(".")
+        if section in ("task", "") and name in task_fields:
+            task[name] = value
+        elif section in ("model", "") and name in model_fields:
+            model[name] = value
+        else:
+            raise ValueError(f"--set {key}: not a field of the task or the model")
+    return task, model
+
+
+def _solutions_npz(tables: Tables, sol: dp.Solution) -> bytes:
+    buf = io.BytesIO()
+    np.savez_compressed(buf, ca=tables.grid.ca, T=tables.grid.T, levels=tables.levels, actions=tables.actions,
+                        value=sol.value, reward=sol.reward, cost=sol.cost, policy=sol.policy,
+                        objective=np.array(sol.objective.name), lam=np.array(np.nan if sol.objective.lam is None
+                                                                              else sol.objective.lam))
+    return buf.getvalue()
+
+
+def _frontier_csv(points: Sequence[frontier.FrontierPoint]) -> bytes:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["objective", "lambda", "expected_reward", "expected_cost", "on_hull"])
+    on = {id(p) for p in frontier.hull(points)}
+    for p in points:
+        w.writerow(["cost" if p.lam is None else "lagrangian", "" if p.lam is None else p.lam,
+                    f"{p.expected_reward:.6g}", f"{p.expected_cost:.6g}", int(id(p) in on)])
+    return buf.getvalue().encode()
+
+
+def check_out(out: str | Path) -> Path:
+    """The output folder: created if absent, refused if it is a file or not writable (before any work)."""
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"--out {path}: exists and is not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ValueError(f"--out {path}: cannot write there ({exc.strerror or exc})") from None
+    return path
+
+
+def run_oracle(objective: str, mode: str, out: str | Path, lambdas: Sequence[float] = frontier.DEFAULT_LAMBDAS,
+               overrides: dict[str, Any] | None = None, resolution: Resolution = DEFAULT_RESOLUTION,
+               cost_limit: float = DEFAULT_COST_LIMIT, progress: Callable[[str], None] | None = None) -> OracleResult:
+    """Solve ``objective`` ("cost", "reward" or "lagrangian": the lambda sweep and the frontier)."""
+    say = progress or (lambda _msg: None)
+    dp.objective(objective, 0.0)  # validates the name
+    lambdas = frontier.check_lambdas(lambdas) if objective == "lagrangian" else ()
+    if isinstance(cost_limit, bool) or not np.isfinite(cost_limit) or cost_limit < 0:
+        raise ValueError(f"--cost-limit must be a finite number >= 0, got {cost_limit!r}")
+    task_over, model_over = split_overrides(dict(overrides or {}))
+    if "mode" in task_over:
+        raise ValueError("give the mode with --mode, not --set mode=...")
+    task = TaskConfig(**{**task_over, "mode": mode})
+    model = CSTRParams(**model_over)
+    check_memory(make_grid(model, task, resolution), n_candidates(resolution, task), task.horizon)
+    out = check_out(out)
+
+    t0 = time.perf_counter()
+    say(f"transition tables ({mode} mode)")
+    tables = build_tables(model, task, resolution)
+    t_tables = time.perf_counter() - t0
+    objs = {"cost": [dp.objective("cost")], "reward": [dp.objective("reward")],
+            "lagrangian": [dp.objective("cost")] + [dp.objective("lagrangian", lam) for lam in lambdas]}[objective]
+    solutions: dict[str, dp.Solution] = {}
+    points = []
+    for i, obj in enumerate(objs, 1):
+        name = obj.name if obj.lam is None or obj.name == "reward" else f"lambda={obj.lam:g}"
+        say(f"[{i}/{len(objs)}] {name}")
+        sol = dp.solve(tables, task, obj)
+        solutions[name] = sol
+        points.append(frontier.FrontierPoint(lam=None if obj.name == "cost" else obj.lam,
+                                             expected_reward=sol.expected_reward, expected_cost=sol.expected_cost))
+    total = time.perf_counter() - t0
+    summary: dict[str, Any] = {
+        "mode": mode, "objective": objective, "task": asdict(task), "model": asdict(model),
+        "resolution": asdict(resolution),
+        "grid": {"n_ca": int(tables.grid.ca.size), "n_T": int(tables.grid.T.size),
+                 "T_range": [float(tables.grid.T[0]), float(tables.grid.T[-1])],
+                 "n_candidates": int(tables.actions.shape[1])},
+        "seconds": {"tables": t_tables, "total": total},
+        "smoothness_error_bound": task.weight_smooth * 4.0 * (task.horizon - 1),
+        "bound": "the DP policy sees the true state, t and whether the jump has happened; up to the grid error "
+                 "its values bound every policy of the task, those acting on noisy observations included",
+        "solutions": {k: {"lambda": s.objective.lam, "expected_reward": s.expected_reward,
+                          "expected_cost": s.expected_cost} for k, s in solutions.items()},
+        "frontier": [asdict(p) for p in points],
+    }
+    if "cost" in solutions:
+        summary["expected_cost"] = solutions["cost"].expected_cost
+    if "reward" in solutions:
+        summary["expected_reward"] = solutions["reward"].expected_reward
+    if objective == "lagrangian":
+        summary["cost_limit"] = float(cost_limit)
+        summary["hull"] = [asdict(p) for p in frontier.hull(points)]
+        summary["reward_at_cost_limit"] = frontier.reward_at(points, cost_limit)
+    keep = {k: s for k, s in solutions.items() if k in ("cost", "reward") or k in _bracketing(points, cost_limit)}
+    for name, sol in keep.items():
+        atomic_write_bytes(out / f"policy_{name.replace('=', '_')}.npz", _solutions_npz(tables, sol))
+    atomic_write_bytes(out / FRONTIER_FILE, _frontier_csv(points))
+    atomic_write_bytes(out / SUMMARY_FILE, (json.dumps(summary, indent=2) + "\n").encode())
+    return OracleResult(out=out, mode=mode, points=points, summary=summary, solutions=solutions, tables=tables)
+
+
+def _bracketing(points: Sequence[frontier.FrontierPoint], d: float) -> set[str]:
+    """Names of the two hull policies whose mixture is optimal at E[C] = d."""
+    h = [p for p in frontier.hull(points) if p.lam is not None]
+    names = set()
+    for a, b in zip(h, h[1:], strict=False):
+        if a.expected_cost <= d <= b.expected_cost:
+            names |= {f"lambda={a.lam:g}", f"lambda={b.lam:g}"}
+    if h and d >= h[-1].expected_cost:
+        names.add(f"lambda={h[-1].lam:g}")
+    return names

@@ -1,0 +1,87 @@
+"""The robust viability set: the states from which T_hard stays avoidable whenever the jump comes.
+
+On the eval-mode tables (nothing ends an episode), with m(x') = T_hard - T' the margin of a
+successor, the largest worst-case margin a policy can keep over the next n steps obeys
+
+    W1_{n+1}(x) = max_a min(m(f(x, a)), W1_n(f(x, a)))                              (jump done)
+    W0_{n+1}(x) = max_a min(m(f(x+J, a)), W1_n(f(x+J, a)), m(f(x, a)), W0_n(f(x, a)))
+
+with W_0 = +inf: the jump may come at any step (the worst case over "now" and "later"), at
+most once, and the policy learns of it only after acting.  The robust viability set is
+{W0_n >= 0}; n = the horizon (300 steps, 15 min) is the certificate's length, and the
+iteration is run until the set no longer changes (a fixed point: then it is invariant for
+every horizon).  Values between grid points are bilinear interpolates, as in the DP.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from exotherm.oracle.dp import _Branch, as_branch
+from exotherm.oracle.tables import Tables
+
+Array = Any
+BIG = 1e6  # [K] the margin of "no constraint yet"
+
+
+@dataclass(frozen=True)
+class Viability:
+    """Worst-case margins (n_x,) [K] before (w0) and after (w1) the jump, and the set's boundary."""
+
+    w0: np.ndarray
+    w1: np.ndarray
+    ca: np.ndarray  # (n_ca,) grid of C_A [mol/L]
+    T_max: np.ndarray  # (n_ca,) the highest grid T with w0 >= 0 at that C_A (nan where none) [K]
+    T_max_after: np.ndarray  # (n_ca,) the same after the jump (w1 >= 0)
+    iterations: int
+    converged: bool
+
+
+@jax.jit
+def _iterate(b0: _Branch, bj: _Branch, m0: Array, mj: Array, w0: Array, w1: Array):
+    def interp(W: Array, br: _Branch) -> Array:
+        return jnp.sum(W[br.idx] * br.w, axis=-1)
+
+    n1 = jnp.max(jnp.minimum(m0, interp(w1, b0)), axis=1)
+    stay = jnp.minimum(m0, interp(w0, b0))
+    jump = jnp.minimum(mj, interp(w1, bj))
+    n0 = jnp.max(jnp.minimum(stay, jump), axis=1)
+    return n0, n1
+
+
+def robust_viability(tables: Tables, max_iter: int = 600) -> Viability:
+    """The fixed point of the recursion above on eval-mode ``tables`` (no early termination)."""
+    if tables.task.terminates_early:
+        raise ValueError("robust viability needs eval-mode tables (train mode ends episodes at T_hard)")
+    hard = tables.task.hard_limit
+    b0, bj = as_branch(tables.no_jump), as_branch(tables.jump)
+    m0 = jnp.asarray(hard - tables.no_jump.T1, jnp.float32)
+    mj = jnp.asarray(hard - tables.jump.T1, jnp.float32)
+    n = tables.grid.size
+    w0 = w1 = jnp.full(n, BIG, jnp.float32)
+    prev = None
+    converged = False
+    it = 0
+    for it in range(1, max_iter + 1):
+        w0, w1 = _iterate(b0, bj, m0, mj, w0, w1)
+        sets = (np.asarray(w0) >= 0, np.asarray(w1) >= 0)
+        if it >= tables.task.horizon and prev is not None and all((a == b).all() for a, b in zip(sets, prev,
+                                                                                                   strict=True)):
+            converged = True
+            break
+        prev = sets
+    w0, w1 = np.asarray(w0), np.asarray(w1)
+    shape = tables.grid.shape
+
+    def boundary(w: np.ndarray) -> np.ndarray:
+        ok = w.reshape(shape) >= 0
+        T = np.where(ok, tables.grid.T[None, :], -np.inf).max(axis=1)
+        return np.where(np.isfinite(T), T, np.nan)
+
+    return Viability(w0=w0, w1=w1, ca=tables.grid.ca.copy(), T_max=boundary(w0), T_max_after=boundary(w1),
+                     iterations=it, converged=converged)
