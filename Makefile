@@ -6,7 +6,7 @@ VENV ?= .venv
 LOCK := requirements/lock-py311.txt
 STAMP := $(VENV)/.installed
 
-.PHONY: test lint pytest compat310 quick simulate bench clean omnisafe test-omnisafe
+.PHONY: test test-slow lint pytest compat310 quick simulate bench clean omnisafe test-omnisafe
 
 $(STAMP): pyproject.toml $(LOCK)
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -17,8 +17,13 @@ $(STAMP): pyproject.toml $(LOCK)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
 
+# The fast suite: everything but the tests marked slow (pyproject's addopts deselects them).
 pytest: $(STAMP)
 	$(VENV)/bin/python -m pytest
+
+# The slow end-to-end tests only (sweeps on Ray with a killed worker, reproduce, learning).
+test-slow: $(STAMP)
+	$(VENV)/bin/python -m pytest -m slow
 
 # The model, task and Gymnasium env must also run on Python 3.10 + numpy 1.x + gymnasium 0.28.1.
 VENV310 ?= .venv-py310

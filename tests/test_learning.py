@@ -16,6 +16,8 @@ import pytest
 from exotherm.algos.engine import Engine
 from exotherm.experiments.train import resolve_config
 
+pytestmark = pytest.mark.slow  # minutes of training: `make test-slow`
+
 SEEDS = [0, 1, 2]
 EPOCHS = 12
 SPE = 1000

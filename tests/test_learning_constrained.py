@@ -18,6 +18,8 @@ import pytest
 from exotherm.algos.engine import Engine
 from exotherm.experiments.train import resolve_config
 
+pytestmark = pytest.mark.slow  # minutes of training: `make test-slow`
+
 SEEDS = [0, 1]
 SPE = 1000
 EPOCHS = {"FOCOPS": 12, "P3O": 12, "CPPOPID": 12, "CPO": 12, "PCPO": 30}

@@ -67,6 +67,7 @@ def first(tmp_path_factory):
     return out, res, lines, counts
 
 
+@pytest.mark.slow
 def test_end_to_end_writes_runs_evaluations_and_report(first):
     out, res, lines, counts = first
     assert counts["train"].calls == 2 and counts["evaluate"].calls == 2 and counts["baseline"].calls == 1
@@ -90,6 +91,7 @@ def test_end_to_end_writes_runs_evaluations_and_report(first):
     assert "train" in res.summary() and "report" in res.summary()
 
 
+@pytest.mark.slow
 def test_record_holds_preset_stage_times_and_versions(first):
     out, res, _, _ = first
     rec = json.loads((out / rp.REPRODUCE_FILE).read_text())
@@ -106,6 +108,7 @@ def test_record_holds_preset_stage_times_and_versions(first):
     assert not list(out.glob(".*.tmp"))  # atomic writes leave no temporary files
 
 
+@pytest.mark.slow
 def test_rerun_recomputes_nothing(first, monkeypatch):
     out, _, _, _ = first
     before = _results(out)
@@ -123,6 +126,7 @@ def test_rerun_recomputes_nothing(first, monkeypatch):
     assert any("finished before, skipped" in s for s in lines)
 
 
+@pytest.mark.slow
 def test_ray_on_a_finished_folder_skips_every_unit(first, monkeypatch):
     pytest.importorskip("ray")
     import ray
@@ -137,6 +141,7 @@ def test_ray_on_a_finished_folder_skips_every_unit(first, monkeypatch):
     assert inv["mode"] == "ray" and "train+evaluate (Ray)" in inv["stages"] and res.report.exists()
 
 
+@pytest.mark.slow
 def test_interrupted_run_resumes_from_checkpoints(tmp_path, monkeypatch):
     out = tmp_path / "r"
     real = train_mod.train
@@ -186,6 +191,7 @@ def test_bad_input_names_it_and_writes_nothing(tmp_path, preset, kw, needle):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_a_folder_of_another_preset_is_refused(first):
     out, _, _, _ = first
     text = (out / rp.REPRODUCE_FILE).read_text()

@@ -212,6 +212,7 @@ def _same_results(a: Path, b: Path) -> None:
     assert fa == fb
 
 
+@pytest.mark.slow
 def test_tiny_sweep_end_to_end(clean):
     from exotherm.experiments.evaluate import find_run_dirs
 
@@ -245,6 +246,7 @@ def test_tiny_sweep_end_to_end(clean):
     assert (base["algo"], base["kind"], base["episodes"]) == ("PI", "baseline", 4)
 
 
+@pytest.mark.slow
 def test_one_report_folder_per_grid_point(clean):
     from exotherm.reports.study import load_study
 
@@ -258,6 +260,7 @@ def test_one_report_folder_per_grid_point(clean):
         assert sorted(st.episodes["algo"].unique()) == ["PI", "PPO", "PPOLag"]
 
 
+@pytest.mark.slow
 def test_killed_worker_is_retried_and_results_match(clean, faulted, ray_local, monkeypatch):
     r = faulted
     assert not r.failed, r.failed
@@ -285,6 +288,7 @@ def test_killed_worker_is_retried_and_results_match(clean, faulted, ray_local, m
         _same_results(a, b)
 
 
+@pytest.mark.slow
 def test_stopped_sweep_resumes_from_checkpoints(clean, tmp_path):
     out = tmp_path / "resumed"
     shutil.copytree(clean.out_root, out)
@@ -305,6 +309,7 @@ def test_stopped_sweep_resumes_from_checkpoints(clean, tmp_path):
         assert read_progress(run / "progress.csv")[1][0] == first_rows[run.name]
 
 
+@pytest.mark.slow
 def test_rerun_skips_everything(clean, faulted, tmp_path, capsys):
     import yaml
 
