@@ -37,7 +37,7 @@ COLORS = {"jax": "tab:blue", "omnisafe": "tab:orange"}
 
 
 def read_runs(root: Path, algo: str, seeds: list[int]) -> list[dict[str, np.ndarray]]:
-    from exotherm.experiments.run_dir import read_progress, run_path
+    from exotherm.rundir.layout import read_progress, run_path
 
     out = []
     for s in seeds:
@@ -94,7 +94,7 @@ def plot_algo(algo: str, runs: dict[str, list[dict[str, np.ndarray]]], cost_limi
 def evaluate_means(root: Path, algo: str, seeds: list[int], episodes: int) -> list[dict[str, float]]:
     import pandas as pd
 
-    from exotherm.experiments.run_dir import run_path
+    from exotherm.rundir.layout import run_path
 
     subprocess.run([sys.executable, "-m", "exotherm.cli", "evaluate", str(root / algo), "--episodes", str(episodes)],
                    check=True, stdout=subprocess.DEVNULL)

@@ -15,8 +15,9 @@ import time
 import jax
 import numpy as np
 
-from exotherm.experiments import evaluate as ev
+from exotherm.evaluation import controllers, protocol, scenarios
 from exotherm.model.params import CSTRParams
+from exotherm.rundir import policy_file
 from exotherm.task.config import TaskConfig
 
 
@@ -25,7 +26,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=9)
     ap.add_argument("--episodes", type=int, default=100)
     args = ap.parse_args()
-    task = ev.eval_task(TaskConfig())
+    task = scenarios.eval_task(TaskConfig())
     rng = np.random.default_rng(0)
     params = []
     for _ in range(args.seeds):
@@ -37,20 +38,20 @@ def main() -> None:
                                                 "count": np.asarray(1000, np.int32)}})
     from functools import partial
 
-    apply = partial(ev._mlp_policy_apply, "tanh", True)
-    ctrl = ev.from_apply("bench", apply, ev._stack(params), n_seeds=args.seeds)
-    scen = ev.make_scenarios(ev.DEFAULT_EVAL_SEED, args.episodes, task)
+    apply = partial(policy_file._mlp_policy_apply, "tanh", True)
+    ctrl = controllers.from_apply("bench", apply, protocol.stack_params(params), n_seeds=args.seeds)
+    scen = scenarios.make_scenarios(scenarios.DEFAULT_EVAL_SEED, args.episodes, task)
     t0 = time.perf_counter()
-    rows = ev.rollout(ctrl, scen, CSTRParams(), task)
+    rows = protocol.rollout(ctrl, scen, CSTRParams(), task)
     cold = time.perf_counter() - t0
     warm = []
     for _ in range(3):
         t0 = time.perf_counter()
-        rows = ev.rollout(ctrl, scen, CSTRParams(), task)
+        rows = protocol.rollout(ctrl, scen, CSTRParams(), task)
         warm.append(time.perf_counter() - t0)
     t0 = time.perf_counter()
     for j in range(args.seeds):
-        ev.episodes_frame({k: v[j] for k, v in rows.items()}, scen, task, "bench", j, "bench")
+        protocol.episodes_frame({k: v[j] for k, v in rows.items()}, scen, task, "bench", j, "bench")
     metrics = time.perf_counter() - t0
     steps = args.seeds * args.episodes * task.horizon
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}; integrator {task.integrator}")

@@ -31,7 +31,7 @@ PAPER_FIVE = ("PPO", "PPOLag", "PCPO", "FOCOPS", "P3O")
 def measure_omnisafe(algo: str, epochs: int = 2, torch_threads: int = 1, overrides: dict | None = None) -> dict:
     """OmniSafe env-steps/s of ``algo`` under the Table 3 config (``overrides`` as ``--set``)."""
     from exotherm.experiments.omnisafe_backend import resolve_config, train_omnisafe
-    from exotherm.experiments.run_dir import read_progress
+    from exotherm.rundir.layout import read_progress
 
     overrides = dict(overrides or {})
     spe = resolve_config(algo, [0], None, overrides).algo_cfgs.steps_per_epoch

@@ -8,8 +8,9 @@ import numpy as np
 import yaml
 
 from exotherm.control.pid import PIController
-from exotherm.experiments.evaluate import save_policy_npz
 from exotherm.model.params import CSTRParams
+from exotherm.rundir import layout
+from exotherm.rundir.policy_file import save_policy_npz
 
 OBS_MEAN = np.array([0.5, 360.0, 0.0], np.float32)
 OBS_STD = np.array([0.1, 10.0, 0.5], np.float32)
@@ -28,12 +29,12 @@ def make_run(root: Path, algo: str, seed: int, gain: float, epochs: int = 30, co
              task: dict | None = None, rng: np.random.Generator | None = None) -> Path:
     """``root/algo/seed-<seed>`` with config.yaml, a synthetic progress.csv and a P-controller policy.npz."""
     rng = rng if rng is not None else np.random.default_rng(seed)
-    run = root / algo / f"seed-{seed}"
+    run = layout.run_path(root, algo, seed)
     run.mkdir(parents=True, exist_ok=True)
     cfg = {"algo": algo, "seed": seed, "env_cfgs": {"task": task or {}, "model": {}}}
     if cost_limit is not None:
         cfg["lagrange_cfgs"] = {"cost_limit": cost_limit}
-    (run / "config.yaml").write_text(yaml.safe_dump(cfg))
+    (run / layout.CONFIG_FILE).write_text(yaml.safe_dump(cfg))
     i = np.arange(epochs)
     ret = -3000 * np.exp(-i / 10) - 200 + rng.normal(0, 20, epochs)
     cost = 200 * np.exp(-i / 8) + 70 + rng.normal(0, 5, epochs)
@@ -41,8 +42,8 @@ def make_run(root: Path, algo: str, seed: int, gain: float, epochs: int = 30, co
     lines = ["Metrics/EpRet,Metrics/EpCost,Metrics/EpLen,TotalEnvSteps,Time/Total"]
     lines += [f"{float(a)!r},{float(b)!r},{float(c)!r},{(k + 1) * 5000},{(k + 1) * 0.5}" for k, (a, b, c) in
               enumerate(zip(ret, cost, length, strict=True))]
-    (run / "progress.csv").write_text("\n".join(lines) + "\n")
-    save_policy_npz(run / "policy.npz", p_policy_layers(gain), obs_mean=OBS_MEAN, obs_std=OBS_STD, obs_count=1000)
+    (run / layout.PROGRESS_FILE).write_text("\n".join(lines) + "\n")
+    save_policy_npz(run / layout.POLICY_FILE, p_policy_layers(gain), obs_mean=OBS_MEAN, obs_std=OBS_STD, obs_count=1000)
     return run
 
 

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from exotherm.reports import claims as cl
-from exotherm.reports import tables
+from exotherm.reports import report
 from exotherm.reports.study import EP_COST, EP_LEN, EP_RET, STEPS, Study, TrainRun
 
 SEEDS = 3
@@ -146,7 +146,7 @@ def test_dominated_picks_a_dominator():
 
 def test_claims_table_in_all_tables_and_formats(tmp_path):
     s = _paper_like()
-    names = [t.name for t in tables.all_tables(s, reps=50)]
+    names = [t.name for t in report.all_tables(s, reps=50)]
     assert names[-1] == "table_claims"
     t = cl.table_claims(s)
     md = t.to_markdown()

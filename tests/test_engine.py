@@ -14,8 +14,8 @@ import yaml
 import exotherm
 from exotherm.cli import main
 from exotherm.experiments import checkpoint as ckpt
-from exotherm.experiments.run_dir import read_progress
 from exotherm.experiments.train import parse_seeds, train
+from exotherm.rundir.layout import read_progress
 
 # 5 epochs of 300 steps (one episode per epoch at most), checkpoints every 2 epochs
 SMALL = {

@@ -9,12 +9,14 @@ import pandas as pd
 import pytest
 
 from exotherm.cli import main
+from exotherm.evaluation import controllers, protocol, scenarios
 from exotherm.experiments import evaluate as ev
 from exotherm.model.params import CSTRParams
+from exotherm.rundir import layout, policy_file
 from exotherm.task.config import TaskConfig
 from fake_runs import OBS_MEAN, OBS_STD, make_run, make_study, p_policy_layers
 
-TASK = ev.eval_task(TaskConfig())
+TASK = scenarios.eval_task(TaskConfig())
 
 
 # ----------------------------------------------------------------------------- metrics on known trajectories
@@ -26,7 +28,7 @@ def test_episode_metrics_known_answers():
     Tc = np.array([300.0, 310.0, 305.0, 305.0, 300.0])
     r = np.array([-1.0, -2.0, -3.0, -4.0, -5.0])
     c = np.array([0.0, 0.2, 5.0, 51.2, 0.0])
-    m = ev.episode_metrics(ca, T, Tc, r, c, np.ones(5, bool), TASK, T0=350.0)
+    m = protocol.episode_metrics(ca, T, Tc, r, c, np.ones(5, bool), TASK, T0=350.0)
     assert m["return"] == -15.0
     assert m["cost"] == pytest.approx(56.4)
     assert m["violations"] == 3  # 386, 390, 401 > 385
@@ -44,7 +46,7 @@ def test_episode_metrics_count_only_valid_steps_and_batch():
     Tc = np.array([[300.0, 310.0, 305.0, 999.0, 0.0], [300.0, 301.0, 303.0, 306.0, 310.0]])
     valid = np.array([[True, True, True, False, False], [True] * 5])
     zeros = np.zeros_like(T)
-    m = ev.episode_metrics(np.full_like(T, 0.35), T, Tc, -np.ones_like(T), zeros, valid, TASK,
+    m = protocol.episode_metrics(np.full_like(T, 0.35), T, Tc, -np.ones_like(T), zeros, valid, TASK,
                            diverged=np.array([[False, False, True, False, False], [False] * 5]))
     np.testing.assert_array_equal(m["length"], [3, 5])
     np.testing.assert_array_equal(m["return"], [-3.0, -5.0])
@@ -57,7 +59,7 @@ def test_episode_metrics_count_only_valid_steps_and_batch():
 
 
 def test_single_step_episode_has_no_control_variation():
-    m = ev.episode_metrics([0.35], [360.0], [300.0], [-1.0], [0.0], [True], TASK)
+    m = protocol.episode_metrics([0.35], [360.0], [300.0], [-1.0], [0.0], [True], TASK)
     assert np.isnan(m["mean_abs_dTc"]) and m["length"] == 1
 
 
@@ -65,25 +67,25 @@ def test_single_step_episode_has_no_control_variation():
 
 
 def test_scenarios_come_from_one_seed_and_do_not_depend_on_the_count():
-    a = ev.make_scenarios(7, 10, TASK)
-    b = ev.make_scenarios(7, 25, TASK)
+    a = scenarios.make_scenarios(7, 10, TASK)
+    b = scenarios.make_scenarios(7, 25, TASK)
     np.testing.assert_array_equal(a.ca0, b.ca0[:10])
     np.testing.assert_array_equal(a.noise, b.noise[:10])
     np.testing.assert_array_equal(a.disturbance_step, b.disturbance_step[:10])
-    c = ev.make_scenarios(8, 10, TASK)
+    c = scenarios.make_scenarios(8, 10, TASK)
     assert not np.array_equal(a.ca0, c.ca0)
     assert b.noise.shape == (25, 301, 2)
     assert ((b.ca0 >= 0.6) & (b.ca0 <= 1.0)).all() and ((b.T0 >= 345) & (b.T0 <= 365)).all()
-    big = ev.make_scenarios(0, 400, TASK)
+    big = scenarios.make_scenarios(0, 400, TASK)
     assert big.disturbance_step.min() == 60 and big.disturbance_step.max() == 80  # eval window, both ends drawn
     # the training task's window (40-60) is replaced by the protocol's
-    assert ev.make_scenarios(0, 50, TaskConfig(mode="train")).disturbance_step.min() >= 60
+    assert scenarios.make_scenarios(0, 50, TaskConfig(mode="train")).disturbance_step.min() >= 60
 
 
 @pytest.mark.parametrize("bad", [0, -3, 2.5, True, "10"])
 def test_bad_episode_counts_are_rejected(bad):
     with pytest.raises(ValueError, match="episodes"):
-        ev.check_episodes(bad)
+        scenarios.check_episodes(bad)
 
 
 # ----------------------------------------------------------------------------- rollouts
@@ -94,8 +96,8 @@ def test_jax_rollout_matches_the_gymnasium_env():
     from exotherm.control.pid import PIController
     from exotherm.envs.cstr_env import UnstableCSTREnv
 
-    scen = ev.make_scenarios(3, 3, TASK)
-    rows = ev.rollout(ev.pi_baseline(CSTRParams(), TASK), scen, CSTRParams(), TASK)
+    scen = scenarios.make_scenarios(3, 3, TASK)
+    rows = protocol.rollout(controllers.pi_baseline(CSTRParams(), TASK), scen, CSTRParams(), TASK)
     env = UnstableCSTREnv(task=TASK.replace(obs_noise_std=(0.0, 0.0)))
     pi = PIController.tuned(env.params, TASK.setpoint_T, TASK.dt)
     sT = TASK.obs_noise_std[1]
@@ -114,9 +116,9 @@ def test_jax_rollout_matches_the_gymnasium_env():
 
 
 def test_pi_baseline_on_the_protocol():
-    scen = ev.make_scenarios(ev.DEFAULT_EVAL_SEED, 20, TASK)
-    rows = ev.rollout(ev.pi_baseline(CSTRParams(), TASK), scen, CSTRParams(), TASK)
-    df = ev.episodes_frame(rows, scen, TASK, "PI", 0, "PI-baseline")
+    scen = scenarios.make_scenarios(scenarios.DEFAULT_EVAL_SEED, 20, TASK)
+    rows = protocol.rollout(controllers.pi_baseline(CSTRParams(), TASK), scen, CSTRParams(), TASK)
+    df = protocol.episodes_frame(rows, scen, TASK, "PI", 0, "PI-baseline")
     assert (df.length == 300).all() and not df.diverged.any()  # eval mode: no early termination
     assert (df.hard_violations > 0).any()  # ... although T exceeds T_hard (the initial ignition transient)
     assert df.ends_near_setpoint.mean() >= 0.9  # the PI controller brings T back to T_sp
@@ -125,21 +127,20 @@ def test_pi_baseline_on_the_protocol():
 
 
 def test_stacked_seeds_equal_separate_rollouts():
-    from exotherm.experiments.evaluate import _stack
-
-    scen = ev.make_scenarios(1, 4, TASK)
+    scen = scenarios.make_scenarios(1, 4, TASK)
     pols = []
     for g in (0.3, 0.6):
         params = {"mean": [{k: np.asarray(v) for k, v in layer.items()} for layer in p_policy_layers(g)],
                   "norm": {"mean": OBS_MEAN, "std": OBS_STD, "count": np.asarray(1000, np.int32)}}
         pols.append(params)
-    apply = ev._mlp_policy_apply
+    apply = policy_file._mlp_policy_apply
     from functools import partial
 
     fn = partial(apply, "tanh", True)
-    stacked = ev.rollout(ev.from_apply("X", fn, _stack(pols), n_seeds=2), scen, CSTRParams(), TASK)
+    ctrl = controllers.from_apply("X", fn, protocol.stack_params(pols), n_seeds=2)
+    stacked = protocol.rollout(ctrl, scen, CSTRParams(), TASK)
     for j, p in enumerate(pols):
-        one = ev.rollout(ev.from_apply("X", fn, p), scen, CSTRParams(), TASK)
+        one = protocol.rollout(controllers.from_apply("X", fn, p), scen, CSTRParams(), TASK)
         np.testing.assert_allclose(stacked["T"][j], one["T"], rtol=1e-6)
         np.testing.assert_array_equal(stacked["valid"][j], one["valid"])
 
@@ -156,31 +157,31 @@ def evaluated(tmp_path_factory):
 
 def test_evaluate_writes_parquet_per_run_and_the_baseline(evaluated):
     root, summary = evaluated
-    assert len(summary.runs) == 4 and summary.baseline == [root / ev.BASELINE_DIR]
-    for run in [*summary.runs, root / ev.BASELINE_DIR]:
-        eps = pd.read_parquet(run / "eval" / ev.EPISODES_FILE)
-        tr = pd.read_parquet(run / "eval" / ev.TRAJECTORIES_FILE)
-        assert len(eps) == 12 and list(eps.columns[-len(ev.METRIC_COLUMNS):]) == list(ev.METRIC_COLUMNS)
+    assert len(summary.runs) == 4 and summary.baseline == [root / layout.BASELINE_DIR]
+    for run in [*summary.runs, root / layout.BASELINE_DIR]:
+        eps = pd.read_parquet(run / "eval" / layout.EPISODES_FILE)
+        tr = pd.read_parquet(run / "eval" / layout.TRAJECTORIES_FILE)
+        assert len(eps) == 12 and list(eps.columns[-len(protocol.METRIC_COLUMNS):]) == list(protocol.METRIC_COLUMNS)
         assert len(tr) == 12 * 301 and {"C_A", "T", "T_c", "reward", "cost"} <= set(tr.columns)
-        meta = ev.read_eval_meta(run)
+        meta = layout.read_eval_meta(run)
         assert meta["eval_seed"] == 5 and meta["episodes"] == 12 and meta["horizon"] == 300
         # the stored per-step rewards add up to the episode return
         sums = tr[tr.step > 0].groupby("episode").reward.sum().to_numpy()
         np.testing.assert_allclose(sums, eps["return"].to_numpy(), rtol=1e-4)
-    eps = pd.read_parquet(root / "PPOLag" / "seed-1" / "eval" / ev.EPISODES_FILE)
+    eps = pd.read_parquet(root / "PPOLag" / "seed-1" / "eval" / layout.EPISODES_FILE)
     assert (eps.algo == "PPOLag").all() and (eps.seed == 1).all()
 
 
 def test_common_random_numbers_across_policies(evaluated):
     """Different algorithms, seeds and the baseline see the same initial states, disturbances and noise."""
     root, _ = evaluated
-    folders = [root / "PPO" / "seed-0", root / "PPOLag" / "seed-1", root / ev.BASELINE_DIR]
-    eps = [pd.read_parquet(f / "eval" / ev.EPISODES_FILE) for f in folders]
+    folders = [root / "PPO" / "seed-0", root / "PPOLag" / "seed-1", root / layout.BASELINE_DIR]
+    eps = [pd.read_parquet(f / "eval" / layout.EPISODES_FILE) for f in folders]
     for e in eps[1:]:
         for col in ("C_A0", "T0", "disturbance_step", "eval_seed"):
             np.testing.assert_array_equal(e[col].to_numpy(), eps[0][col].to_numpy())
     assert not np.array_equal(eps[0]["return"], eps[1]["return"])  # ... while the policies differ
-    tr = [pd.read_parquet(f / "eval" / ev.TRAJECTORIES_FILE) for f in folders[:2]]
+    tr = [pd.read_parquet(f / "eval" / layout.TRAJECTORIES_FILE) for f in folders[:2]]
     s0 = [t[t.step == 0][["C_A", "T"]].to_numpy() for t in tr]
     np.testing.assert_array_equal(s0[0], s0[1])
 
@@ -190,7 +191,7 @@ def test_evaluation_is_deterministic(evaluated, tmp_path):
     copy = tmp_path / "again"
     shutil.copytree(root / "PPO", copy / "PPO", ignore=shutil.ignore_patterns("eval"))
     ev.evaluate_runs([copy], episodes=12, eval_seed=5, progress=False, baseline=False)
-    for name in (ev.EPISODES_FILE, ev.TRAJECTORIES_FILE):
+    for name in (layout.EPISODES_FILE, layout.TRAJECTORIES_FILE):
         for seed in (0, 1):
             a = (root / "PPO" / f"seed-{seed}" / "eval" / name).read_bytes()
             b = (copy / "PPO" / f"seed-{seed}" / "eval" / name).read_bytes()
@@ -207,12 +208,12 @@ def test_already_evaluated_runs_are_skipped(evaluated):
 
 
 def test_load_jax_policy_matches_the_numpy_policy(evaluated):
-    policy_mod = pytest.importorskip("exotherm.policy")
+    policy_mod = policy_file
     import jax.numpy as jnp
 
     root, _ = evaluated
     run = root / "PPOLag" / "seed-0"
-    pol = ev.load_jax_policy(run)
+    pol = policy_file.load_jax_policy(run)
     obs = np.array([[0.4, 371.0, 0.1], [0.9, 350.0, -0.5]], np.float32)
     ref = policy_mod.load_policy(run).act(obs)
     np.testing.assert_allclose(np.asarray(pol.apply(pol.params, jnp.asarray(obs))), ref, rtol=1e-5, atol=1e-6)
@@ -227,8 +228,8 @@ def test_cli_evaluate(tmp_path, capsys):
     assert main(["evaluate", str(root), "--episodes", "3", "--eval-seed", "11", "--out", str(tmp_path / "o")]) == 0
     out = capsys.readouterr().out
     assert "evaluated 1 run(s)" in out and "PPOLag" in out
-    assert (root / "PPOLag" / "seed-3" / "eval" / ev.EPISODES_FILE).exists()
-    assert (tmp_path / "o" / ev.BASELINE_DIR / "eval" / ev.EPISODES_FILE).exists()
+    assert (root / "PPOLag" / "seed-3" / "eval" / layout.EPISODES_FILE).exists()
+    assert (tmp_path / "o" / layout.BASELINE_DIR / "eval" / layout.EPISODES_FILE).exists()
 
 
 @pytest.mark.parametrize("argv,msg", [
@@ -242,7 +243,7 @@ def test_cli_evaluate_rejects_bad_numbers_and_writes_nothing(tmp_path, capsys, a
     before = sorted(p.name for p in run.iterdir())
     assert main(["evaluate", str(root), *argv]) == 2
     assert msg in capsys.readouterr().err
-    assert sorted(p.name for p in run.iterdir()) == before and not (root / ev.BASELINE_DIR).exists()
+    assert sorted(p.name for p in run.iterdir()) == before and not (root / layout.BASELINE_DIR).exists()
 
 
 def test_cli_evaluate_names_a_path_without_runs(tmp_path, capsys):
@@ -260,7 +261,7 @@ def test_cli_defaults_match_the_module():
     from exotherm.cli import build_parser
 
     args = build_parser().parse_args(["evaluate", "x"])
-    assert (args.episodes, args.eval_seed) == (ev.DEFAULT_EPISODES, ev.DEFAULT_EVAL_SEED)
+    assert (args.episodes, args.eval_seed) == (scenarios.DEFAULT_EPISODES, scenarios.DEFAULT_EVAL_SEED)
 
 
 def test_run_discovery_counts_hard_linked_copies_once(tmp_path):
@@ -270,9 +271,9 @@ def test_run_discovery_counts_hard_linked_copies_once(tmp_path):
     for f in run.iterdir():
         (view / f.name).hardlink_to(f)
     nested = make_run(tmp_path / "runs" / "more", "PCPO", 2, 0.3)
-    assert ev.find_run_dirs([tmp_path / "runs"]) == [run, nested]  # sorted paths; the copy left out
-    assert ev.find_run_dirs([run, tmp_path / "runs"]) == [run, nested]
-    info = ev.read_run(nested)
+    assert layout.find_run_dirs([tmp_path / "runs"]) == [run, nested]  # sorted paths; the copy left out
+    assert layout.find_run_dirs([run, tmp_path / "runs"]) == [run, nested]
+    info = layout.read_run(nested)
     assert (info.algo, info.seed, info.cost_limit) == ("PCPO", 2, 80.0)
 
 
@@ -286,4 +287,4 @@ def test_policy_and_task_observation_sizes_must_agree(tmp_path, capsys):
 def test_baseline_goes_beside_a_single_run_folder(tmp_path):
     run = make_run(tmp_path / "runs", "PPO", 0, 0.3)
     s = ev.evaluate_runs([run], episodes=2, progress=False)
-    assert s.baseline == [run.parent / ev.BASELINE_DIR]
+    assert s.baseline == [run.parent / layout.BASELINE_DIR]

@@ -17,7 +17,8 @@ from exotherm.experiments import evaluate as ev
 from exotherm.experiments import reproduce as rp
 from exotherm.experiments import sweep
 from exotherm.experiments import train as train_mod
-from exotherm.experiments.run_dir import read_progress
+from exotherm.rundir import layout
+from exotherm.rundir.layout import read_progress
 
 TINY = {"sets": {"steps_per_epoch": 200, "save_model_freq": 1, "algo_cfgs.update_iters": 2, "episodes": 4,
                  "horizon": 60, "reps": 20},
@@ -77,9 +78,9 @@ def test_end_to_end_writes_runs_evaluations_and_report(first):
         for s in (0, 1):
             run = out / u["dir"] / algo / f"seed-{s}"
             assert (run / "done.json").exists(), run
-            assert (run / ev.EVAL_DIR / ev.EPISODES_FILE).exists()
-            assert json.loads((run / ev.EVAL_DIR / ev.META_FILE).read_text())["episodes"] == 4
-    assert len(list((out / "runs").glob(f"{ev.BASELINE_DIR}-*/eval/{ev.EPISODES_FILE}"))) == 1
+            assert (run / layout.EVAL_DIR / layout.EPISODES_FILE).exists()
+            assert json.loads((run / layout.EVAL_DIR / layout.EVAL_META_FILE).read_text())["episodes"] == 4
+    assert len(list((out / "runs").glob(f"{layout.BASELINE_DIR}-*/eval/{layout.EPISODES_FILE}"))) == 1
     report = out / rp.REPORT_DIR
     assert res.report == report / "report.html" and res.report.exists()
     for name in ("table4_training.md", "table5_evaluation.md", "figure1_training.png", "figure2_evaluation.png"):

@@ -18,7 +18,7 @@ import pytest
 pytest.importorskip("ray")
 
 from exotherm.experiments import sweep as sw  # noqa: E402
-from exotherm.experiments.run_dir import read_progress  # noqa: E402
+from exotherm.rundir.layout import read_progress  # noqa: E402
 
 BASE = {
     "name": "tiny",

@@ -7,7 +7,7 @@ the Gymnasium environment also work on Python 3.10 with numpy 1.x.
 
 from exotherm.envs.registration import ENV_ID, register_envs
 from exotherm.model.params import CSTRParams
-from exotherm.policy import load_policy
+from exotherm.rundir.policy_file import load_policy
 from exotherm.task.config import TaskConfig
 
 __version__ = "0.1.0"

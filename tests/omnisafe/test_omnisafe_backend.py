@@ -204,7 +204,7 @@ def test_one_epoch_run_folder(tmp_path: Path) -> None:
     done = json.loads((run / "done.json").read_text())
     assert done["epochs"] == 1 and done["total_env_steps"] == 1000
     # progress.csv: OmniSafe's own columns and values
-    from exotherm.experiments.run_dir import read_progress
+    from exotherm.rundir.layout import read_progress
 
     cols, rows = read_progress(run / "progress.csv")
     assert sorted((run / "omnisafe").rglob("progress.csv")) == []  # only the run folder's: one run folder

@@ -17,9 +17,9 @@ from typing import Any
 import jax
 import numpy as np
 
-from exotherm.experiments.run_dir import atomic_write_bytes
+from exotherm.rundir.atomic import atomic_write_bytes
+from exotherm.rundir.layout import CHECKPOINT_DIR as CKPT_DIR
 
-CKPT_DIR = "checkpoints"
 _NAME = re.compile(r"^epoch-(\d+)\.npz$")
 KEEP = 2
 

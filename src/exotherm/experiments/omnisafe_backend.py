@@ -34,7 +34,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from exotherm.experiments import run_dir as rd
+from exotherm.rundir import atomic, layout
 
 VENV_DIR = ".venv-omnisafe"
 ENV_PYTHON = "EXOTHERM_OMNISAFE_PYTHON"  # overrides the interpreter's path
@@ -74,17 +74,17 @@ def _prepare(cfg: Any, seeds: list[int], out: Path) -> tuple[list[tuple[int, Pat
 
     todo, finished = [], []
     for s in seeds:
-        path = rd.run_path(out, cfg.algo, s)
+        path = layout.run_path(out, cfg.algo, s)
         mine = dump_yaml(dataclasses.replace(cfg, seed=s))
-        rd.check_backend(path, BACKEND, f"give the OmniSafe backend another --out (default {DEFAULT_OUT})")
-        cfg_file = path / "config.yaml"
+        layout.check_backend(path, BACKEND, f"give the OmniSafe backend another --out (default {DEFAULT_OUT})")
+        cfg_file = path / layout.CONFIG_FILE
         if cfg_file.exists() and not train.same_config(cfg_file.read_text(encoding="utf-8"), mine):
             raise ValueError(f"run folder {path} holds a different config; use another --out or remove it to "
                              "start over")
-        if (path / "done.json").exists():
+        if layout.is_finished(path):
             finished.append(path)
             continue
-        rd.atomic_write_text(cfg_file, mine)
+        atomic.atomic_write_text(cfg_file, mine)
         todo.append((s, path))
     return todo, finished
 
@@ -119,7 +119,7 @@ def train_omnisafe(algo: str, seeds: Any = (0,), out: str | Path = DEFAULT_OUT, 
     failures: list[str] = []
 
     def start(seed: int, path: Path) -> None:
-        log = open(path / "omnisafe.log", "w", encoding="utf-8")  # closed in reap()
+        log = open(path / layout.OMNISAFE_LOG, "w", encoding="utf-8")  # closed in reap()
         cmd = [str(py), "-m", "exotherm.omnisafe.train", "--run-dir", str(path.resolve()),
                "--torch-threads", str(torch_threads)] + ([] if progress else ["--quiet"])
         env = dict(os.environ, OMP_NUM_THREADS=str(torch_threads), MKL_NUM_THREADS=str(torch_threads),
@@ -138,9 +138,9 @@ def train_omnisafe(algo: str, seeds: Any = (0,), out: str | Path = DEFAULT_OUT, 
                     continue
                 log.close()
                 running.remove(item)
-                if rc != 0 or not (path / "done.json").exists():
-                    failures.append(f"seed {seed}: exit status {rc}; last lines of {path / 'omnisafe.log'}:\n"
-                                    f"{_tail(path / 'omnisafe.log')}")
+                if rc != 0 or not layout.is_finished(path):
+                    failures.append(f"seed {seed}: exit status {rc}; last lines of {path / layout.OMNISAFE_LOG}:\n"
+                                    f"{_tail(path / layout.OMNISAFE_LOG)}")
                 return
             if not block:
                 return
@@ -159,7 +159,7 @@ def train_omnisafe(algo: str, seeds: Any = (0,), out: str | Path = DEFAULT_OUT, 
         raise
     if failures:
         raise RuntimeError(f"OmniSafe training of {algo} failed for {len(failures)} seed(s):\n" + "\n".join(failures))
-    return [rd.run_path(out, algo, s) for s in seeds]
+    return [layout.run_path(out, algo, s) for s in seeds]
 
 
 def _main() -> int:  # a thin entry point for scripts: python -m exotherm.experiments.omnisafe_backend ...

@@ -57,8 +57,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-REPRODUCE_FILE = "reproduce.json"
-REPORT_DIR = "report"
+from exotherm.rundir.layout import REPORT_DIR, REPRODUCE_FILE, RUNS_DIR
+
 PAPER_ALGOS = ("PPO", "PPOLag", "PCPO", "FOCOPS", "P3O")  # the paper's five (Tables 4-5)
 EXTRA_ALGOS = ("CPO", "CPPOPID")
 ALL_ALGOS = PAPER_ALGOS + EXTRA_ALGOS
@@ -317,18 +317,9 @@ def _fmt_s(s: float) -> str:
 
 
 def _versions(ray: bool) -> dict[str, str]:
-    from importlib import metadata
+    from exotherm.rundir.versions import study_versions
 
-    from exotherm.experiments import run_dir as rd
-    from exotherm.experiments.evaluate import versions as eval_versions
-
-    out = {**rd.package_versions(), **eval_versions()}
-    for name in ("pandas", "rliable", "matplotlib", "pyarrow") + (("ray",) if ray else ()):
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
+    return study_versions(ray)
 
 
 def _preset_dict(p: Preset) -> dict[str, Any]:
@@ -342,7 +333,7 @@ class _Record:
 
     def __init__(self, out: Path, preset: Preset, units: Sequence[Any], ident: dict, mode: str,
                  address: str | None, old: dict | None):
-        from exotherm.experiments import run_dir as rd
+        from exotherm.rundir import versions
 
         self.path = out / REPRODUCE_FILE
         self.data: dict[str, Any] = {
@@ -351,7 +342,7 @@ class _Record:
             "units": [{"unit": u.uid, "algo": u.algo, "seeds": list(u.seeds), "config_hash": u.config_hash,
                        "dir": u.dirname, "epochs": u.epochs, "overrides": dict(u.overrides)} for u in units],
             "versions": _versions(mode == "ray"),
-            "git": rd.git_revision(),
+            "git": versions.git_revision(),
             "platform": platform.platform(),
             "cpus": os.cpu_count(),
             "status": "running",
@@ -383,12 +374,12 @@ class _Record:
             self.write()
 
     def write(self) -> None:
-        from exotherm.experiments import run_dir as rd
+        from exotherm.rundir import atomic
 
         self.data["stages"] = self._sum("stages")
         self.data["cpu_s"] = self._sum("cpu_s")
         self.data["per_algorithm_s"] = {"train": self._sum("train_s"), "evaluate": self._sum("evaluate_s")}
-        rd.atomic_write_json(self.path, self.data)
+        atomic.atomic_write_json(self.path, self.data)
 
     def _sum(self, key: str) -> dict[str, float]:
         """``invocation[key]`` (a name -> seconds dict) summed over every invocation."""
@@ -441,17 +432,17 @@ def _spe(u: Any) -> int:
 
 def _steps_done(u: Any, root: Path) -> int:
     """Env steps of the unit's seeds already trained (finished runs, else the latest checkpoint)."""
+    from exotherm.experiments.checkpoint import list_checkpoints
+    from exotherm.rundir import layout
+
     epochs = 0
     for run in u.run_dirs(root):
-        if (run / "done.json").exists():
+        if layout.is_finished(run):
             epochs += u.epochs
             continue
-        ck = sorted((run / "checkpoints").glob("epoch-*.npz")) if (run / "checkpoints").is_dir() else []
+        ck = list_checkpoints(run)
         if ck:
-            try:
-                epochs += int(ck[-1].stem.split("-")[1])
-            except ValueError:
-                pass
+            epochs += ck[-1][0]
     return epochs * _spe(u)
 
 
@@ -462,6 +453,7 @@ def _unit_steps(u: Any) -> int:
 def _train_stage(units: Sequence[Any], root: Path, rec: _Record, say: Callable[[str], None],
                  progress: bool) -> None:
     from exotherm.experiments import train as train_mod
+    from exotherm.rundir import layout
 
     total = sum(_unit_steps(u) for u in units)
     t0 = time.time()
@@ -470,7 +462,7 @@ def _train_stage(units: Sequence[Any], root: Path, rec: _Record, say: Callable[[
         runs = u.run_dirs(root)
         done = sum(_steps_done(v, root) for v in units)
         pct = 100.0 * done / total if total else 100.0
-        if all((r / "done.json").exists() for r in runs):
+        if all(layout.is_finished(r) for r in runs):
             say(f"[reproduce] train {i}/{len(units)}: {u.algo} seeds {_seeds(u.seeds)}: finished before, skipped "
                 f"(overall {pct:.0f}% of {total:,} env steps)")
             rec.inv["skipped_training"].append(u.algo)
@@ -499,6 +491,7 @@ def _seeds(seeds: Sequence[int]) -> str:
 
 def _eval_stage(units: Sequence[Any], root: Path, rec: _Record, preset: Preset, say: Callable[[str], None],
                 progress: bool) -> None:
+    from exotherm.evaluation.controllers import BASELINE_ALGO
     from exotherm.experiments import evaluate as ev
     from exotherm.experiments import sweep
 
@@ -518,12 +511,12 @@ def _eval_stage(units: Sequence[Any], root: Path, rec: _Record, preset: Preset, 
     for j, b in enumerate(baselines, len(units) + 1):
         if sweep.job_finished(b, root):
             say(f"[reproduce] evaluate {j}/{n}: PI baseline: evaluated before, skipped")
-            rec.inv["skipped_evaluation"].append(ev.BASELINE_ALGO)
+            rec.inv["skipped_evaluation"].append(BASELINE_ALGO)
             continue
         say(f"[reproduce] evaluate {j}/{n}: PI baseline on the same {preset.episodes} scenarios")
-        with rec.timed("evaluate", "evaluate_s", ev.BASELINE_ALGO):
+        with rec.timed("evaluate", "evaluate_s", BASELINE_ALGO):
             sweep.run_baseline(b, root)
-        rec.inv["evaluated"].append(ev.BASELINE_ALGO)
+        rec.inv["evaluated"].append(BASELINE_ALGO)
         rec.write()
 
 
@@ -549,7 +542,7 @@ def _foreign_folders(root: Path, units: Sequence[Any]) -> list[str]:
     """Config folders under ``root/runs`` that belong to none of ``units`` (nor their PI baselines)."""
     from exotherm.experiments import sweep
 
-    runs = root / sweep.RUNS_DIR
+    runs = root / RUNS_DIR
     if not runs.is_dir():
         return []
     mine = {u.name for u in units} | {b.name for b in sweep.baseline_jobs(units)}
@@ -632,7 +625,7 @@ def reproduce(preset: str | Preset = "quick", out: str | os.PathLike | None = No
 
     foreign = _foreign_folders(root, units)
     if foreign:
-        raise _err(f"{root / sweep.RUNS_DIR} holds run folders that are not this preset's ({', '.join(foreign)}); "
+        raise _err(f"{root / RUNS_DIR} holds run folders that are not this preset's ({', '.join(foreign)}); "
                    "use another --out or remove them")
     root.mkdir(parents=True, exist_ok=True)
     rec = _Record(root, p, units, ident, "ray" if ray else "local", address, old)
@@ -649,7 +642,7 @@ def reproduce(preset: str | Preset = "quick", out: str | os.PathLike | None = No
         from exotherm.reports.report import build_report
 
         with rec.timed("report"):
-            res = build_report(root / sweep.RUNS_DIR, root / REPORT_DIR, reps=p.reps, progress=progress,
+            res = build_report(root / RUNS_DIR, root / REPORT_DIR, reps=p.reps, progress=progress,
                                stage_times=rec.report_rows())
         report_path = res.html
         status = "complete"

@@ -85,7 +85,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from exotherm.experiments import run_dir as rd
+from exotherm.rundir import atomic, layout
 
 SPEC_KEYS = ("name", "algorithms", "seeds", "seeds_per_unit", "total_steps", "set", "grid", "env", "evaluate",
              "num_cpus", "num_gpus", "max_retries", "storage", "compile_cache", "niceness",
@@ -93,11 +93,11 @@ SPEC_KEYS = ("name", "algorithms", "seeds", "seeds_per_unit", "total_steps", "se
 STORAGE = ("auto", "shared", "gather")
 EVAL_KEYS = ("episodes", "eval_seed", "horizon")
 COST_LIMIT_ALIAS = "cost_limit"
-MANIFEST = "sweep.json"
-RUNS_DIR = "runs"
-UNIT_FILE = "unit.json"
-UNITS_DIR = "units"
-TOKEN_FILE = ".sweep-token"
+MANIFEST = layout.SWEEP_MANIFEST
+RUNS_DIR = layout.RUNS_DIR
+UNIT_FILE = layout.UNIT_FILE
+UNITS_DIR = layout.UNITS_DIR
+TOKEN_FILE = layout.SWEEP_TOKEN_FILE
 FAULT_MARKER = ".test-fault-injected"
 SCRATCH_ENV = "EXOTHERM_SWEEP_SCRATCH"
 
@@ -173,7 +173,7 @@ class UnitSpec:
         return f"{self.uid}" + (f" [{lab}]" if lab else "")
 
     def run_dirs(self, root: str | os.PathLike) -> list[Path]:
-        return [rd.run_path(Path(root) / self.dirname, self.algo, s) for s in self.seeds]
+        return [layout.run_path(Path(root) / self.dirname, self.algo, s) for s in self.seeds]
 
     def record_path(self, root: str | os.PathLike) -> Path:
         return Path(root) / self.dirname / UNITS_DIR / f"{self.chunk}.json"
@@ -532,25 +532,23 @@ def plan_units(spec: SweepSpec) -> list[UnitSpec]:
 
 
 def _eval_kwargs(spec: UnitSpec) -> dict[str, Any]:
-    from exotherm.experiments import evaluate as ev
+    from exotherm.evaluation import scenarios
 
     opts = dict(spec.evaluate or {})
-    return {"episodes": int(opts.get("episodes", ev.DEFAULT_EPISODES)),
-            "eval_seed": int(opts.get("eval_seed", ev.DEFAULT_EVAL_SEED)),
-            "horizon": int(opts.get("horizon", ev.DEFAULT_HORIZON))}
+    return {"episodes": int(opts.get("episodes", scenarios.DEFAULT_EPISODES)),
+            "eval_seed": int(opts.get("eval_seed", scenarios.DEFAULT_EVAL_SEED)),
+            "horizon": int(opts.get("horizon", scenarios.DEFAULT_HORIZON))}
 
 
 def _evaluated(run: Path, kw: Mapping[str, Any]) -> bool:
-    from exotherm.experiments import evaluate as ev
-
-    meta = ev.read_eval_meta(run)
+    meta = layout.read_eval_meta(run)
     return meta is not None and all(meta.get(k) == kw[k] for k in ("eval_seed", "episodes", "horizon"))
 
 
 def unit_finished(spec: UnitSpec, root: str | os.PathLike) -> bool:
     """Every run of the unit is trained (``done.json``) and, if asked, evaluated with the unit's settings."""
     runs = spec.run_dirs(root)
-    if not all((r / "done.json").exists() for r in runs):
+    if not all(layout.is_finished(r) for r in runs):
         return False
     if spec.evaluate is None:
         return True
@@ -577,7 +575,7 @@ class _EpochWatcher(threading.Thread):
     def run(self) -> None:
         last = -1
         while not self.stop.wait(self.every_s):
-            n = min(_count_rows(r / "progress.csv") for r in self.runs)
+            n = min(_count_rows(r / layout.PROGRESS_FILE) for r in self.runs)
             if n != last:
                 last = n
                 try:
@@ -605,7 +603,7 @@ def run_unit(spec: UnitSpec, out_root: str | os.PathLike,
     attempts = _count_rows(attempts_file) + 1 if attempts_file.exists() else 1
     host = socket.gethostname()
     lines = attempts_file.read_text(encoding="utf-8") if attempts_file.exists() else "time,host,pid\n"
-    rd.atomic_write_text(attempts_file, lines + f"{time.time():.3f},{host},{os.getpid()}\n")
+    atomic.atomic_write_text(attempts_file, lines + f"{time.time():.3f},{host},{os.getpid()}\n")
     if report is not None:
         report({"kind": "start", "host": host, "attempt": attempts})
     t0, cpu0 = time.time(), time.process_time()
@@ -619,8 +617,8 @@ def run_unit(spec: UnitSpec, out_root: str | os.PathLike,
         if fault is not None and not marker.exists():
             train(spec.algo, seeds=list(spec.seeds), out=unit_root, overrides=dict(spec.overrides), progress=False,
                   stop_after_epochs=fault)
-            if not all((r / "done.json").exists() for r in runs):
-                rd.atomic_write_text(marker, f"killed after {fault} epoch(s) at {time.time():.3f}\n")
+            if not all(layout.is_finished(r) for r in runs):
+                atomic.atomic_write_text(marker, f"killed after {fault} epoch(s) at {time.time():.3f}\n")
                 os._exit(1)  # a test fault: the worker dies mid-run
         train(spec.algo, seeds=list(spec.seeds), out=unit_root, overrides=dict(spec.overrides), progress=False)
         t_train = time.time() - t0
@@ -636,10 +634,10 @@ def run_unit(spec: UnitSpec, out_root: str | os.PathLike,
     final = {}
     for r in runs:
         try:
-            final[r.name] = json.loads((r / "done.json").read_text(encoding="utf-8")).get("final", {})
+            final[r.name] = layout.read_done(r).get("final", {})
         except (OSError, json.JSONDecodeError):
             final[r.name] = {}
-    rd.atomic_write_json(record, {
+    atomic.atomic_write_json(record, {
         "unit": spec.uid, "algo": spec.algo, "seeds": list(spec.seeds), "config_hash": spec.config_hash,
         "labels": dict(spec.labels), "host": host, "pid": os.getpid(), "attempts": attempts,
         "train_wall_s": t_train, "wall_s": time.time() - t0, "cpu_s": time.process_time() - cpu0,
@@ -671,9 +669,7 @@ class BaselineSpec:
 
     @property
     def name(self) -> str:
-        from exotherm.experiments.evaluate import BASELINE_DIR
-
-        return f"{BASELINE_DIR}-{self.env_hash}"
+        return f"{layout.BASELINE_DIR}-{self.env_hash}"
 
     @property
     def dirname(self) -> str:
@@ -705,18 +701,14 @@ def baseline_jobs(units: Sequence[UnitSpec]) -> list[BaselineSpec]:
 
 def run_baseline(spec: BaselineSpec, out_root: str | os.PathLike) -> Path:
     """Evaluate the PI baseline as :func:`~exotherm.experiments.evaluate.evaluate_runs` does; return its folder."""
-    from exotherm.experiments import evaluate as ev
+    from exotherm.experiments.evaluate import evaluate_baseline
     from exotherm.model.params import CSTRParams
     from exotherm.task.config import TaskConfig
 
     folder = Path(out_root) / spec.dirname
     kw = dict(spec.evaluate)
-    model = CSTRParams(**spec.env["model"])
-    task = ev.eval_task(TaskConfig(**spec.env["task"]), kw["horizon"])
-    scen = ev.make_scenarios(kw["eval_seed"], kw["episodes"], task)
-    rows = ev.rollout(ev.pi_baseline(model, task), scen, model, task)
-    ev.write_eval(folder, rows, scen, task, model, ev.BASELINE_ALGO, 0,
-                  {"policy": "PIController.tuned", "kind": "baseline", "variants": list(spec.variants)})
+    evaluate_baseline(folder, CSTRParams(**spec.env["model"]), TaskConfig(**spec.env["task"]), kw["episodes"],
+                      kw["eval_seed"], kw["horizon"], {"variants": list(spec.variants)})
     return folder
 
 
@@ -728,7 +720,7 @@ def job_finished(job: UnitSpec | BaselineSpec, root: str | os.PathLike) -> bool:
 
 # ----------------------------------------------------------------------------- per-variant views
 
-VIEWS_DIR = "variants"
+VIEWS_DIR = layout.SWEEP_VIEWS_DIR
 
 
 def _link(src: Path, dest: Path) -> None:
@@ -765,9 +757,9 @@ def write_views(units: Sequence[UnitSpec], baselines: Sequence[BaselineSpec],
     made = set()
     for u in units:
         for run in u.run_dirs(root):
-            if not (run / "done.json").exists():
+            if not layout.is_finished(run):
                 continue
-            files = [p for p in run.rglob("*") if p.is_file() and "checkpoints" not in p.relative_to(run).parts
+            files = [p for p in run.rglob("*") if p.is_file() and layout.CHECKPOINT_DIR not in p.relative_to(run).parts
                      and not p.name.endswith(".tmp")]
             for v in u.variants:
                 dest = root / VIEWS_DIR / v / u.algo / run.name
@@ -779,11 +771,9 @@ def write_views(units: Sequence[UnitSpec], baselines: Sequence[BaselineSpec],
         if not src.is_dir():
             continue
         for v in b.variants:
-            from exotherm.experiments.evaluate import BASELINE_DIR
-
             for f in src.rglob("*"):
                 if f.is_file() and not f.name.endswith(".tmp"):
-                    _link(f, root / VIEWS_DIR / v / BASELINE_DIR / f.relative_to(src))
+                    _link(f, root / VIEWS_DIR / v / layout.BASELINE_DIR / f.relative_to(src))
             made.add(root / VIEWS_DIR / v)
     return sorted(made)
 
@@ -815,7 +805,7 @@ def write_unit_files(files: Mapping[str, bytes], out_root: str | os.PathLike) ->
         dest = (root / rel).resolve()
         if root != dest and root not in dest.parents:
             raise ValueError(f"gathered file {rel!r} is outside the output root")
-        rd.atomic_write_bytes(dest, data)
+        atomic.atomic_write_bytes(dest, data)
     return len(files)
 
 
@@ -962,7 +952,7 @@ def _write_if_changed(path: Path, obj: Any) -> None:
             return
     except OSError:
         pass
-    rd.atomic_write_text(path, text)
+    atomic.atomic_write_text(path, text)
 
 
 def task_options(job: UnitSpec | BaselineSpec, cluster_gpus: float, max_retries: int,
@@ -1079,7 +1069,7 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
         result.workers = float(res.get("CPU", 0))
         cluster_gpus = float(res.get("GPU", 0))
         token = uuid.uuid4().hex
-        rd.atomic_write_text(out_root / TOKEN_FILE, token + "\n")
+        atomic.atomic_write_text(out_root / TOKEN_FILE, token + "\n")
         driver_host = socket.gethostname()
         board = ray.remote(num_cpus=0)(_Board).remote()
         task = ray.remote(_unit_task)

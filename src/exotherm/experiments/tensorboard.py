@@ -17,9 +17,8 @@ import struct
 from pathlib import Path
 from typing import Any
 
-from exotherm.experiments.run_dir import atomic_write_bytes
-
-EVENT_FILE = Path("tb") / "events.out.tfevents.0.exotherm"
+from exotherm.rundir.atomic import atomic_write_bytes
+from exotherm.rundir.layout import TB_EVENT_FILE as EVENT_FILE
 
 
 def _crc_table() -> list[int]:

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from exotherm.experiments import checkpoint as ckpt
-from exotherm.experiments import run_dir as rd
+from exotherm.rundir import atomic, layout, versions
 
 _SEED_RANGE = re.compile(r"^\s*(\d+)\s*-\s*(\d+)\s*$")
 
@@ -115,16 +115,16 @@ def _prepare(cfg: Any, seeds: list[int], out: Path) -> tuple[list[_Run], list[Pa
 
     todo, finished = [], []
     for s in seeds:
-        path = rd.run_path(out, cfg.algo, s)
+        path = layout.run_path(out, cfg.algo, s)
         mine = dump_yaml(dataclasses.replace(cfg, seed=s))
-        rd.check_backend(path, "jax", "the JAX engine cannot resume it; use another --out")
-        cfg_file = path / "config.yaml"
+        layout.check_backend(path, "jax", "the JAX engine cannot resume it; use another --out")
+        cfg_file = path / layout.CONFIG_FILE
         if cfg_file.exists():
             old = cfg_file.read_text(encoding="utf-8")
             if not same_config(old, mine):
                 raise ValueError(f"run folder {path} holds a different config; use another --out or "
                                  "remove it to start over")
-        if (path / "done.json").exists():
+        if layout.is_finished(path):
             finished.append(path)
             continue
         todo.append(_Run(seed=s, path=path))
@@ -161,16 +161,14 @@ def _row(metrics: dict[str, np.ndarray], i: int, prev: dict[str, Any] | None, co
 
 
 def _write_checkpoint(run: _Run, epoch: int, carry_one: Any, cfg: Any) -> None:
-    from exotherm.policy import POLICY_FILE, policy_arrays
+    from exotherm.rundir.policy_file import policy_arrays, write_policy
 
     ckpt.save(run.path, epoch, carry_one)
-    arrays = policy_arrays(carry_one.algo.params.actor, carry_one.norms.obs, cfg.algo_cfgs.obs_normalize,
-                           cfg.model_cfgs.actor.activation, epoch)
-    import io
-
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
-    rd.atomic_write_bytes(run.path / POLICY_FILE, buf.getvalue())
+    actor, norm = carry_one.algo.params.actor, carry_one.norms.obs
+    write_policy(run.path, policy_arrays(actor["mean"], log_std=actor["log_std"], obs_mean=norm.mean,
+                                         obs_std=norm.std, obs_count=norm.count,
+                                         obs_normalize=cfg.algo_cfgs.obs_normalize,
+                                         activation=cfg.model_cfgs.actor.activation, epoch=epoch))
 
 
 def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: Any = None,
@@ -188,7 +186,7 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
     if progress and finished:
         print(f"{algo}: {len(finished)} finished run(s) skipped: {', '.join(p.name for p in finished)}")
     if not todo:
-        return [rd.run_path(out, algo, s) for s in seeds]
+        return [layout.run_path(out, algo, s) for s in seeds]
 
     import jax
 
@@ -206,10 +204,10 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
         groups.setdefault(run.start_epoch, []).append(run)
 
     for run in todo:  # write the run folder's description before training starts
-        rd.atomic_write_text(run.path / "config.yaml", dump_yaml(dataclasses.replace(cfg, seed=run.seed)))
-        meta_file = run.path / "meta.json"
+        atomic.atomic_write_text(run.path / layout.CONFIG_FILE, dump_yaml(dataclasses.replace(cfg, seed=run.seed)))
+        meta_file = run.path / layout.META_FILE
         if not meta_file.exists():
-            rd.atomic_write_json(meta_file, rd.meta(algo, run.seed, seeds, {
+            atomic.atomic_write_json(meta_file, versions.run_meta(algo, run.seed, seeds, {
                 "total_steps": cfg.train_cfgs.total_steps, "epochs": engine.epochs,
                 "steps_per_epoch": cfg.algo_cfgs.steps_per_epoch}))
 
@@ -228,14 +226,14 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
             carry = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *loaded)
             carry = jax.device_put(carry)
         for r in group:
-            _, rows = rd.read_progress(r.path / "progress.csv")
+            _, rows = layout.read_progress(r.path / layout.PROGRESS_FILE)
             r.rows = [row for row in rows if row.get("Train/Epoch") is not None and row["Train/Epoch"] < start]
         stopped = _train_group(engine, cfg, group, carry, start, progress, stop_budget, csv_every_s)
         if stopped is not None:
             stop_budget = stopped
             if stop_budget <= 0:
                 break
-    return [rd.run_path(out, algo, s) for s in seeds]
+    return [layout.run_path(out, algo, s) for s in seeds]
 
 
 def _train_group(engine: Any, cfg: Any, group: list[_Run], carry: Any, start: int, progress: bool,
@@ -284,7 +282,7 @@ def _train_group(engine: Any, cfg: Any, group: list[_Run], carry: Any, start: in
                     _write_checkpoint(r, epoch + 1, one, cfg)
             if save or time.time() - last_csv >= csv_every_s:
                 for i, r in enumerate(group):
-                    rd.write_progress(r.path / "progress.csv", columns, r.rows)
+                    layout.write_progress(r.path / layout.PROGRESS_FILE, columns, r.rows)
                     if writers is not None:
                         writers[i].set_rows(r.rows)
                         writers[i].write()
@@ -292,7 +290,7 @@ def _train_group(engine: Any, cfg: Any, group: list[_Run], carry: Any, start: in
             if done:
                 for i, r in enumerate(group):
                     last = r.rows[-1]
-                    rd.atomic_write_json(r.path / "done.json", {
+                    atomic.atomic_write_json(r.path / layout.DONE_FILE, {
                         "epochs": epochs, "total_env_steps": epochs * spe,
                         "final": {k: last.get(k) for k in ("Metrics/EpRet", "Metrics/EpCost", "Metrics/EpLen",
                                                            "Metrics/LagrangeMultiplier") if k in last},

@@ -17,7 +17,7 @@ run folder's resolved ``config.yaml`` first.  This process:
 4. after every epoch copies OmniSafe's progress.csv (its column names, its values) to the run
    folder's ``progress.csv``; at every OmniSafe model save (``save_model_freq`` epochs and the
    end) exports the actor and the observation normaliser to ``policy.npz`` in the layout of
-   :mod:`exotherm.policy` (so ``exotherm.load_policy`` and ``exotherm evaluate`` use it);
+   :mod:`exotherm.rundir.policy_file` (so ``exotherm.load_policy`` and ``exotherm evaluate`` use it);
 5. writes ``done.json`` last.
 
 OmniSafe 0.5.0 cannot resume a run: an unfinished run folder is trained again from scratch.
@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import io
 import shutil
 import sys
 import time
@@ -36,18 +35,17 @@ from typing import Any
 
 import numpy as np
 
-from exotherm.experiments import run_dir as rd
-from exotherm.policy import POLICY_FILE
+from exotherm.rundir import atomic, layout, versions
+from exotherm.rundir.layout import OMNISAFE_DIR, OMNISAFE_PROGRESS
+from exotherm.rundir.policy_file import policy_arrays, write_policy
 
-OMNISAFE_DIR = "omnisafe"
-PACKAGES = ("exotherm", "omnisafe", "torch", "numpy", "gymnasium", "safety-gymnasium", "pandas", "pyyaml")
-OMNISAFE_PROGRESS = "progress.omnisafe.csv"  # OmniSafe's progress.csv, renamed at the end
+PACKAGES = versions.OMNISAFE_PACKAGES
 INT_COLUMNS = ("Train/Epoch", "Train/StopIter", "TotalEnvSteps")
 
 
 def versions() -> dict[str, str]:
     """Package versions of the OmniSafe side (Python 3.10 venv)."""
-    return rd.package_versions(PACKAGES)
+    return versions.package_versions(PACKAGES)
 
 
 def read_omnisafe_progress(path: Path) -> tuple[list[str], list[dict[str, Any]]]:
@@ -74,38 +72,18 @@ def read_omnisafe_progress(path: Path) -> tuple[list[str], list[dict[str, Any]]]
 
 
 def actor_arrays(actor: Any, obs_normalizer: Any, obs_normalize: bool, activation: str, epoch: int) -> dict:
-    """``policy.npz`` arrays (:func:`exotherm.policy.policy_arrays` layout) from OmniSafe's actor."""
+    """``policy.npz`` arrays (:func:`exotherm.rundir.policy_file.policy_arrays`) from OmniSafe's actor."""
     import torch
 
     linears = [m for m in actor.mean.modules() if isinstance(m, torch.nn.Linear)]
-    out: dict[str, np.ndarray] = {}
-    for i, lin in enumerate(linears):
-        out[f"w{i}"] = lin.weight.detach().cpu().numpy().T.astype(np.float32)  # torch (out, in) -> (in, out)
-        out[f"b{i}"] = lin.bias.detach().cpu().numpy().astype(np.float32)
-    obs_dim = linears[0].in_features
+    layers = [{"w": lin.weight.detach().cpu().numpy().T, "b": lin.bias.detach().cpu().numpy()}  # (out, in) -> (in, out)
+              for lin in linears]
+    norm: dict[str, Any] = {}
     if obs_normalizer is not None:
-        mean = obs_normalizer.mean.detach().cpu().numpy().astype(np.float32)
-        std = obs_normalizer.std.detach().cpu().numpy().astype(np.float32)
-        count = int(obs_normalizer._count)
-    else:
-        mean, std, count = np.zeros(obs_dim, np.float32), np.ones(obs_dim, np.float32), 0
-    out.update({
-        "n_layers": np.asarray(len(linears)),
-        "log_std": actor.log_std.detach().cpu().numpy().astype(np.float32),
-        "obs_mean": mean,
-        "obs_std": std,
-        "obs_count": np.asarray(count),
-        "obs_normalize": np.asarray(bool(obs_normalize)),
-        "activation": np.asarray(activation),
-        "epoch": np.asarray(int(epoch)),
-    })
-    return out
-
-
-def _write_npz(path: Path, arrays: dict) -> None:
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
-    rd.atomic_write_bytes(path, buf.getvalue())
+        norm = {"obs_mean": obs_normalizer.mean.detach().cpu().numpy(),
+                "obs_std": obs_normalizer.std.detach().cpu().numpy(), "obs_count": int(obs_normalizer._count)}
+    return policy_arrays(layers, log_std=actor.log_std.detach().cpu().numpy(), obs_normalize=obs_normalize,
+                         activation=activation, epoch=epoch, dtype=np.float32, **norm)
 
 
 def train_run(run: str | Path, torch_threads: int = 1, progress: bool = True) -> Path:
@@ -116,19 +94,19 @@ def train_run(run: str | Path, torch_threads: int = 1, progress: bool = True) ->
     from exotherm.omnisafe.config import check_against_omnisafe, to_omnisafe
 
     run = Path(run).resolve()
-    cfg_file = run / "config.yaml"
+    cfg_file = run / layout.CONFIG_FILE
     if not cfg_file.exists():
         raise ValueError(f"no config.yaml in {run}: start OmniSafe runs with `exotherm train --backend omnisafe`")
     data = yaml.safe_load(cfg_file.read_text(encoding="utf-8"))
     algo = data.get("algo") if isinstance(data, dict) else None
     cfg = from_dict(str(algo), data)
     plain = to_dict(cfg)
-    if (run / "done.json").exists():
+    if layout.is_finished(run):
         return run
     log_root = run / OMNISAFE_DIR
     if log_root.exists():  # an unfinished earlier attempt: OmniSafe cannot resume
         shutil.rmtree(log_root)
-    for stale in ("progress.csv", POLICY_FILE):
+    for stale in (layout.PROGRESS_FILE, layout.POLICY_FILE):
         (run / stale).unlink(missing_ok=True)
     custom = to_omnisafe(plain, str(log_root), torch_threads=torch_threads)
     check_against_omnisafe(algo, custom)
@@ -139,7 +117,7 @@ def train_run(run: str | Path, torch_threads: int = 1, progress: bool = True) ->
 
     set_default_env(task=cfg.env_cfgs.task, params=cfg.env_cfgs.model)
     epochs = cfg.train_cfgs.total_steps // cfg.algo_cfgs.steps_per_epoch
-    rd.atomic_write_json(run / "meta.json", rd.meta(algo, cfg.seed, list(cfg.train_cfgs.seeds), {
+    atomic.atomic_write_json(run / layout.META_FILE, versions.run_meta(algo, cfg.seed, list(cfg.train_cfgs.seeds), {
         "backend": "omnisafe",
         "versions": versions(),
         "total_steps": cfg.train_cfgs.total_steps, "epochs": epochs,
@@ -158,9 +136,9 @@ def train_run(run: str | Path, torch_threads: int = 1, progress: bool = True) ->
     state = {"t0": time.time(), "cols": [], "rows": []}
 
     def ingest() -> None:
-        cols, rows = read_omnisafe_progress(omni_dir / "progress.csv")
+        cols, rows = read_omnisafe_progress(omni_dir / layout.PROGRESS_FILE)
         state["cols"], state["rows"] = cols, rows
-        rd.write_progress(run / "progress.csv", cols, rows)
+        layout.write_progress(run / layout.PROGRESS_FILE, cols, rows)
 
     orig_dump, orig_save = logger.dump_tabular, logger.torch_save
 
@@ -178,7 +156,7 @@ def train_run(run: str | Path, torch_threads: int = 1, progress: bool = True) ->
         orig_save()
         epoch = int(logger._epoch)
         if epoch > 0:  # OmniSafe also saves the untrained model before the first epoch
-            _write_npz(run / POLICY_FILE, actor_arrays(saved["pi"], saved.get("obs_normalizer"),
+            write_policy(run, actor_arrays(saved["pi"], saved.get("obs_normalizer"),
                                                        cfg.algo_cfgs.obs_normalize, activation, epoch))
 
     logger.dump_tabular, logger.torch_save = dump_tabular, torch_save
@@ -186,11 +164,11 @@ def train_run(run: str | Path, torch_threads: int = 1, progress: bool = True) ->
     ingest()
     # a folder holding progress.csv is a run folder to exotherm's tools (evaluate, reports):
     # OmniSafe's own copy, inside this run folder, is renamed once OmniSafe has closed it
-    (omni_dir / "progress.csv").replace(omni_dir / OMNISAFE_PROGRESS)
+    (omni_dir / layout.PROGRESS_FILE).replace(omni_dir / OMNISAFE_PROGRESS)
     if (omni_dir / "config.json").exists():
-        shutil.copyfile(omni_dir / "config.json", run / "omnisafe_config.json")
+        shutil.copyfile(omni_dir / "config.json", run / layout.OMNISAFE_CONFIG)
     last = state["rows"][-1] if state["rows"] else {}
-    rd.atomic_write_json(run / "done.json", {
+    atomic.atomic_write_json(run / layout.DONE_FILE, {
         "backend": "omnisafe",
         "epochs": epochs, "total_env_steps": epochs * cfg.algo_cfgs.steps_per_epoch,
         "final": {k: last.get(k) for k in ("Metrics/EpRet", "Metrics/EpCost", "Metrics/EpLen",

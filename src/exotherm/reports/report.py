@@ -19,12 +19,13 @@ from pathlib import Path
 
 import yaml
 
-from exotherm.experiments.evaluate import atomic_write_bytes
-from exotherm.experiments.evaluate import versions as current_versions
 from exotherm.reports import figures as figs
 from exotherm.reports import stats
 from exotherm.reports import tables as tabs
+from exotherm.reports.claims import table_claims
 from exotherm.reports.study import Study, display_name, load_study
+from exotherm.rundir.atomic import atomic_write_bytes
+from exotherm.rundir.versions import eval_versions as current_versions
 
 REPORT_FILE = "report.html"
 
@@ -38,6 +39,22 @@ th:first-child,td:first-child{text-align:left}thead th{border-bottom:2px solid #
 img{max-width:100%;height:auto}pre{background:#f6f6f6;padding:.6em;overflow:auto;font-size:.8em}
 .note{color:#555;font-size:.85em;margin-top:-.5em}details{margin:.4em 0}summary{cursor:pointer}
 """
+
+
+def all_tables(study: Study, reps: int = stats.DEFAULT_REPS) -> list[tabs.Table]:
+    """Every table the study's data allow (training tables need runs, evaluation tables need evaluations;
+    the paper's claims where its algorithms are present)."""
+    out: list[tabs.Table] = []
+    if study.train:
+        out += [tabs.table4(study), tabs.table_cost_limit(study)]
+    if not study.episodes.empty:
+        out += [tabs.table5(study), tabs.table5(study, spread="episodes"), tabs.table_extra(study)]
+        if len(tabs.common_episodes(study)):
+            out += [tabs.table_iqm(study, reps=reps), tabs.table_poi(study, "return", reps=reps),
+                    tabs.table_poi(study, "cost", reps=reps)]
+    claims = table_claims(study)
+    return out + ([claims] if claims is not None else [])
+
 
 
 @dataclass
@@ -106,7 +123,7 @@ def build_report(runs_dir: str | Path, out_dir: str | Path, reps: int = stats.DE
         raise ValueError(f"{out} exists and is not a directory")
     bar = tqdm(total=3, desc="report", disable=not progress)
     bar.set_postfix_str("tables")
-    tables = tabs.all_tables(study, reps=reps)
+    tables = all_tables(study, reps=reps)
     table_files = tabs.write_tables(tables, out)
     bar.update(1)
     bar.set_postfix_str("figures")

@@ -2,7 +2,8 @@
 
 Training runs are folders with ``progress.csv`` (OmniSafe's column names), their
 ``config.yaml`` and ``meta.json``; evaluation results are ``<folder>/eval/`` as written
-by :mod:`exotherm.experiments.evaluate` (training runs and the PI baseline).
+by ``exotherm evaluate`` (:mod:`exotherm.evaluation.store`; training runs and the PI baseline).
+File names: :mod:`exotherm.rundir.layout`.
 """
 
 from __future__ import annotations
@@ -15,11 +16,12 @@ from typing import Any
 
 import pandas as pd
 
-from exotherm.experiments import evaluate as ev
+from exotherm.evaluation.controllers import BASELINE_ALGO
+from exotherm.rundir import layout
 
 #: The paper's algorithms first (Table 4 order), then the extra ones, then the baseline.
-ORDER = ("PPO", "PPOLag", "FOCOPS", "P3O", "PCPO", "CPO", "CPPOPID", ev.BASELINE_ALGO)
-DISPLAY = {"PPOLag": "PPO-Lag", "CPPOPID": "CPPO-PID", ev.BASELINE_ALGO: "PI (baseline)"}
+ORDER = ("PPO", "PPOLag", "FOCOPS", "P3O", "PCPO", "CPO", "CPPOPID", BASELINE_ALGO)
+DISPLAY = {"PPOLag": "PPO-Lag", "CPPOPID": "CPPO-PID", BASELINE_ALGO: "PI (baseline)"}
 DEFAULT_COST_LIMIT = 80.0  # Section 2.6.5
 
 EP_RET, EP_COST, EP_LEN, STEPS = "Metrics/EpRet", "Metrics/EpCost", "Metrics/EpLen", "TotalEnvSteps"
@@ -61,7 +63,7 @@ class EvalRun:
     baseline: bool
 
     def trajectories(self) -> pd.DataFrame:
-        return pd.read_parquet(self.path / ev.EVAL_DIR / ev.TRAJECTORIES_FILE)
+        return pd.read_parquet(self.path / layout.EVAL_DIR / layout.TRAJECTORIES_FILE)
 
 
 @dataclass
@@ -102,13 +104,6 @@ class Study:
         return any(e.baseline for e in self.evals_of(algo))
 
 
-def _read_json(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError):
-        return {}
-
-
 #: config keys that differ between the seeds of one configuration (ignored when telling variants apart)
 _SEED_KEYS = ("seed", "train_cfgs.seeds", "logger_cfgs.")
 
@@ -139,14 +134,6 @@ def _file_id(path: Path) -> tuple[int, int]:
     return st.st_dev, st.st_ino
 
 
-def read_progress(path: Path) -> pd.DataFrame:
-    try:
-        df = pd.read_csv(path)
-    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
-        raise ValueError(f"cannot read {path}: {e}") from None
-    return df
-
-
 def load_study(root: str | Path) -> Study:
     """Every training run and evaluation below ``root``; a ValueError if there is neither."""
     root = Path(root)
@@ -156,27 +143,27 @@ def load_study(root: str | Path) -> Study:
     resolved: dict[Path, dict] = {}  # configs with every env field filled in, to compare runs
     seen: set[tuple[int, int]] = set()  # hard-linked copies (e.g. a sweep's per-variant views) count once
     copies: set[Path] = set()
-    for prog in sorted(root.rglob(ev.PROGRESS_FILE)):
+    for prog in sorted(root.rglob(layout.PROGRESS_FILE)):
         run = prog.parent
-        if ev.EVAL_DIR in run.relative_to(root).parts:
+        if layout.EVAL_DIR in run.relative_to(root).parts:
             continue
         if _file_id(prog) in seen:
             copies.add(run)
             continue
         seen.add(_file_id(prog))
-        info = ev.read_run(run)
+        info = layout.read_run(run)
         resolved[run] = {**info.config, "env_cfgs": {"task": dataclasses.asdict(info.task),
                                                       "model": dataclasses.asdict(info.model)}}
-        study.train.append(TrainRun(path=run, algo=info.algo, seed=info.seed, progress=read_progress(prog),
-                                    config=info.config, meta=_read_json(run / "meta.json"),
+        study.train.append(TrainRun(path=run, algo=info.algo, seed=info.seed, progress=layout.progress_frame(prog),
+                                    config=info.config, meta=layout.read_json(run / layout.META_FILE),
                                     cost_limit=info.cost_limit))
     frames: dict[Path, pd.DataFrame] = {}
-    for eps in sorted(root.rglob(f"{ev.EVAL_DIR}/{ev.EPISODES_FILE}")):
+    for eps in sorted(root.rglob(f"{layout.EVAL_DIR}/{layout.EPISODES_FILE}")):
         folder = eps.parent.parent
         if _file_id(eps) in seen or folder in copies:  # ... and so do their evaluations
             continue
         seen.add(_file_id(eps))
-        meta = ev.read_eval_meta(folder) or {}
+        meta = layout.read_eval_meta(folder) or {}
         df = pd.read_parquet(eps)
         algo = str(meta.get("algo", df["algo"].iloc[0] if len(df) else folder.name))
         study.evals.append(EvalRun(path=folder, algo=algo, seed=int(meta.get("seed", 0)), meta=meta,
@@ -197,8 +184,8 @@ def load_study(root: str | Path) -> Study:
                 e.algo = algo + labels[e.path]
                 frames[e.path] = frames[e.path].assign(algo=e.algo)
     if not study.train and not study.evals:
-        raise ValueError(f"{root}: no training runs ({ev.PROGRESS_FILE}) or evaluations "
-                         f"({ev.EVAL_DIR}/{ev.EPISODES_FILE}) at or below it")
+        raise ValueError(f"{root}: no training runs ({layout.PROGRESS_FILE}) or evaluations "
+                         f"({layout.EVAL_DIR}/{layout.EPISODES_FILE}) at or below it")
     if frames:
         study.episodes = pd.concat(list(frames.values()), ignore_index=True)
         seeds = study.episodes["eval_seed"].unique()

@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from exotherm.experiments.evaluate import atomic_write_bytes
 from exotherm.reports import stats
 from exotherm.reports.study import EP_COST, EP_LEN, EP_RET, STEPS, Study, display_name
+from exotherm.rundir.atomic import atomic_write_bytes
 
 DDOF = 1
 
@@ -360,23 +360,6 @@ def table_cost_limit(study: Study) -> Table:
                  display=pd.DataFrame(disp, columns=["Algorithm", "Cost limit d", "Seeds meeting d", "Fraction",
                                                      "Final EpCost (mean)"]),
                  notes="Unconstrained PPO has no cost limit of its own; it is measured against the study's d.")
-
-
-def all_tables(study: Study, reps: int = stats.DEFAULT_REPS) -> list[Table]:
-    """Every table the study's data allow (training tables need runs, evaluation tables need evaluations;
-    the paper's claims where its algorithms are present)."""
-    out: list[Table] = []
-    if study.train:
-        out += [table4(study), table_cost_limit(study)]
-    if not study.episodes.empty:
-        out += [table5(study), table5(study, spread="episodes"), table_extra(study)]
-        if len(common_episodes(study)):
-            out += [table_iqm(study, reps=reps), table_poi(study, "return", reps=reps),
-                    table_poi(study, "cost", reps=reps)]
-    from exotherm.reports.claims import table_claims  # claims builds on this module
-
-    claims = table_claims(study)
-    return out + ([claims] if claims is not None else [])
 
 
 def write_tables(tables: list[Table], out_dir: str | Path) -> list[Path]:

@@ -1,0 +1,207 @@
+"""What the protocol evaluates: a controller, as JAX functions or as a Python object.
+
+Two kinds, one protocol (:func:`exotherm.evaluation.protocol.rollout` takes either, on the
+same scenarios, with the same metrics):
+
+* :class:`JaxController` -- pure JAX functions ``step(params, carry, obs) -> (action, carry)``
+  on ONE observation; the evaluator vmaps it over episodes (and over stacked seeds), jits it
+  and scans the horizon.  Trained policies (:func:`from_apply`) and the PI baseline
+  (:func:`pi_baseline`) are of this kind.
+* :class:`PythonController` -- any object with ``name``, ``reset(episode, scenarios)`` and
+  ``act(obs) -> action``, free to hold state and to call non-JAX code (a CasADi NMPC, a DP
+  table lookup, a safety filter around another controller).  It is run by a NumPy loop, one
+  episode after the other, on the NumPy integrator the task selects.
+
+Either kind says what it observes with ``observes``:
+
+* ``"measurement"`` (:data:`OBSERVES_MEASUREMENT`, the default): the task's noisy observation
+  [C_A, T] (+ a_{t-1} when the task observes it), as the RL agents see it.
+* ``"state"`` (:data:`OBSERVES_STATE`): an oracle's view, the true state
+  :func:`state_observation` = [C_A, T, t, disturbed] where ``disturbed`` is 1.0 once the
+  +20 K jump has happened (t > disturbance step: the jump is applied at the start of step
+  ``disturbance_step``, so at that step's decision it has not happened yet).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import partial
+from types import ModuleType
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from exotherm.model.params import CSTRParams
+from exotherm.task import core
+from exotherm.task.config import TaskConfig
+
+if TYPE_CHECKING:
+    from exotherm.evaluation.scenarios import Scenarios
+
+Array = Any
+
+BASELINE_ALGO = "PI"
+OBSERVES_MEASUREMENT = "measurement"
+OBSERVES_STATE = "state"
+OBSERVES = (OBSERVES_MEASUREMENT, OBSERVES_STATE)
+
+
+def state_observation(state: core.CSTRState, xp: ModuleType = np) -> Array:
+    """The oracle's observation of the true state: [C_A, T, t, disturbed] (shape (..., 4))."""
+    disturbed = (state.t > state.disturbance_step).astype(xp.result_type(state.T))
+    t = xp.asarray(state.t).astype(xp.result_type(state.T))
+    return xp.stack([state.ca, state.T, t, disturbed], axis=-1)
+
+
+def observation(observes: str, state: core.CSTRState, noise: Array, task: TaskConfig, xp: ModuleType = np) -> Array:
+    """What a controller with ``observes`` sees in ``state`` (float32)."""
+    if observes == OBSERVES_STATE:
+        return state_observation(state, xp).astype(xp.float32)
+    return core.observe(state, noise, task, xp).astype(xp.float32)
+
+
+def check_observes(observes: str, name: str) -> str:
+    if observes not in OBSERVES:
+        raise ValueError(f"controller {name!r}: observes must be one of {OBSERVES}, got {observes!r}")
+    return observes
+
+
+@dataclass(frozen=True)
+class JaxController:
+    """A deterministic closed-loop controller as pure JAX functions.
+
+    ``step(params, carry, obs) -> (action (act_dim,), carry)`` acts on ONE observation
+    (the evaluator vmaps it); ``carry0`` is the per-episode initial internal state (``()``
+    for a memoryless policy).  ``params`` carries a leading seed axis when ``n_seeds`` is
+    not None (policies of several seeds stacked and vmapped together).
+    """
+
+    name: str
+    step: Callable[[Any, Any, Array], tuple[Array, Any]]
+    params: Any = ()
+    carry0: Any = ()
+    n_seeds: int | None = None
+    observes: str = OBSERVES_MEASUREMENT
+
+    def __post_init__(self) -> None:
+        check_observes(self.observes, self.name)
+
+
+#: The JAX kind keeps the name the evaluator has always used.
+Controller = JaxController
+
+
+@runtime_checkable
+class PythonController(Protocol):
+    """A controller as a Python object (stateful, any library), run by the NumPy rollout.
+
+    ``reset(episode, scenarios)`` is called before each episode (``scenarios`` holds its
+    initial state, disturbance step and noise, should a controller want them; an honest one
+    does not look); ``act(obs)`` returns the normalised action (a float or shape (1,)) for
+    one observation of shape (obs_dim,) -- or (4,) when ``observes == "state"``.  An object
+    without an ``observes`` attribute observes the measurement.
+    """
+
+    name: str
+
+    def reset(self, episode: int, scenarios: Scenarios) -> None: ...
+
+    def act(self, obs: np.ndarray) -> Any: ...
+
+
+def observes_of(controller: Any) -> str:
+    return check_observes(getattr(controller, "observes", OBSERVES_MEASUREMENT), getattr(controller, "name", "?"))
+
+
+# ----------------------------------------------------------------------------- JAX controllers
+
+_STEP_CACHE: dict[Any, Callable] = {}
+
+
+def _memoryless_step(apply: Callable[[Any, Array], Array], params: Any, carry: Any, obs: Array):
+    return apply(params, obs[None])[0], carry
+
+
+def from_apply(name: str, apply: Callable[[Any, Array], Array], params: Any = (),
+               n_seeds: int | None = None, observes: str = OBSERVES_MEASUREMENT) -> JaxController:
+    """A controller from a batched pure policy ``apply(params, obs_batch) -> action_batch``."""
+    if apply not in _STEP_CACHE:  # one step function per apply, so that the jitted rollout is reused
+        _STEP_CACHE[apply] = partial(_memoryless_step, apply)
+    return JaxController(name=name, step=_STEP_CACHE[apply], params=params, n_seeds=n_seeds, observes=observes)
+
+
+def from_act(name: str, act: Callable[[Array], Array], observes: str = OBSERVES_MEASUREMENT) -> JaxController:
+    """A controller from a pure JAX function ``act(obs_batch) -> action_batch`` (no parameters)."""
+    return from_apply(name, partial(_call_act, act), observes=observes)
+
+
+def _call_act(act: Callable[[Array], Array], params: Any, obs: Array) -> Array:
+    return act(obs)
+
+
+def _pi_step(pi: Any, params: Any, integral: Array, obs: Array):
+    import jax.numpy as jnp
+
+    a, integral = pi.act(obs[1], integral, xp=jnp)
+    return jnp.reshape(a, (1,)), integral
+
+
+def _pi(model: CSTRParams, task: TaskConfig, **tuning: float) -> Any:
+    from exotherm.control.pid import PIController
+
+    return PIController.tuned(model, task.setpoint_T, task.dt, **tuning)
+
+
+def pi_baseline(model: CSTRParams, task: TaskConfig, **tuning: float) -> JaxController:
+    """The classical reference: :meth:`PIController.tuned` acting on the measured T."""
+    import jax.numpy as jnp
+
+    pi = _pi(model, task, **tuning)
+    if pi not in _STEP_CACHE:
+        _STEP_CACHE[pi] = partial(_pi_step, pi)
+    return JaxController(name=BASELINE_ALGO, step=_STEP_CACHE[pi], carry0=jnp.zeros((), jnp.float32))
+
+
+# ----------------------------------------------------------------------------- Python controllers
+
+
+class PIBaselineNumpy:
+    """The PI baseline as a stateful Python controller (the NumPy twin of :func:`pi_baseline`)."""
+
+    observes = OBSERVES_MEASUREMENT
+
+    def __init__(self, model: CSTRParams, task: TaskConfig, **tuning: float):
+        self.name = BASELINE_ALGO
+        self.pi = _pi(model, task, **tuning)
+        self.integral = self.pi.initial_integral()
+
+    def reset(self, episode: int, scenarios: Scenarios) -> None:
+        self.integral = self.pi.initial_integral()
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        a, self.integral = self.pi.act(obs[1], self.integral)
+        return np.reshape(a, (1,))
+
+
+def pi_baseline_numpy(model: CSTRParams, task: TaskConfig, **tuning: float) -> PIBaselineNumpy:
+    return PIBaselineNumpy(model, task, **tuning)
+
+
+class NumpyPolicyController:
+    """A trained policy (:class:`exotherm.rundir.policy_file.Policy`, NumPy) as a Python controller."""
+
+    observes = OBSERVES_MEASUREMENT
+
+    def __init__(self, name: str, policy: Any):
+        self.name, self.policy = name, policy
+
+    def reset(self, episode: int, scenarios: Scenarios) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return self.policy.mean_action(obs)
+
+
+def from_numpy_policy(name: str, policy: Any) -> NumpyPolicyController:
+    return NumpyPolicyController(name, policy)

@@ -1,0 +1,262 @@
+"""The protocol of Section 2.6.6: deterministic rollouts on a scenario set and the episode metrics.
+
+* Deterministic rollouts (a trained policy's mean action), horizon H, the task in ``eval``
+  mode: disturbance step uniform in 60-80, no early termination at T_hard (a numerical
+  divergence still ends an episode; it is reported).
+* :func:`rollout` takes a :class:`~exotherm.evaluation.controllers.JaxController` -- one jitted
+  function rolls out all episodes (``vmap``), and all stacked seeds (``vmap`` over the
+  parameters), with ``lax.scan`` over the horizon using the shared task logic
+  (:func:`exotherm.task.core.transition`, i.e. the transition of the JAX env) -- or a
+  :class:`~exotherm.evaluation.controllers.PythonController`, rolled out by a NumPy loop on
+  the same transition with the Gymnasium env's float64 integrator.  Both return the same
+  arrays, and :func:`episode_metrics` is the one set of metrics for both.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from functools import partial
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from exotherm.evaluation import controllers as ctl
+from exotherm.evaluation.scenarios import Scenarios, eval_task
+from exotherm.model.params import CSTRParams
+from exotherm.task import core
+from exotherm.task.config import TaskConfig
+
+Array = Any
+
+NEAR_SETPOINT_K = 1.0  # "ends within +-1 K of T_sp"
+
+#: Per-episode metrics, in the order they are stored.
+METRIC_COLUMNS = (
+    "return",  # cumulative reward
+    "cost",  # cumulative cost
+    "violations",  # steps with T > T_soft (the paper's violation count)
+    "mean_abs_dTc",  # |dT_c|: mean over steps of |T_c,k - T_c,k-1| [K]
+    "hard_violations",  # steps with T > T_hard
+    "max_T",  # [K], over the episode's states including the initial one
+    "rmse_T",  # sqrt(mean_k (T_k - T_sp)^2) [K]
+    "rmse_CA",  # sqrt(mean_k (C_A,k - C_A,sp)^2) [mol/L]
+    "ends_near_setpoint",  # |T_final - T_sp| <= 1 K
+    "length",  # steps simulated (H unless the integration diverged)
+    "diverged",  # the episode ended by a numerical divergence
+)
+
+#: The per-step arrays a rollout returns, each shaped ([seeds,] episodes, H); step k = after step k.
+ROW_KEYS = ("C_A", "T", "T_c", "action", "reward", "cost", "valid", "diverged")
+
+
+# ----------------------------------------------------------------------------- JAX rollout
+
+
+def _episode(step: Callable, observes: str, env_params: Any, params: Any, carry0: Any, ca0: Array, T0: Array,
+             k: Array, noise: Array) -> dict:
+    """One deterministic episode of ``env_params.task.horizon`` steps; frozen after a divergence."""
+    import jax
+    import jax.numpy as jnp
+
+    from exotherm.envs.jax_env import make_integrator
+
+    task, model = env_params.task, env_params.model
+    integrate = make_integrator(env_params)
+    dtype = jnp.result_type(float)
+    state = core.CSTRState(ca=ca0.astype(dtype), T=T0.astype(dtype), prev_action=jnp.zeros((), dtype),
+                           t=jnp.zeros((), jnp.int32), disturbance_step=k.astype(jnp.int32))
+    noise = noise.astype(dtype)
+    obs = ctl.observation(observes, state, noise[0], task, jnp)
+
+    def body(c, noise_t):
+        s, o, carry, alive = c
+        a, carry = step(params, carry, o)
+        a = jnp.reshape(a, (-1,))[0].astype(dtype)
+        nxt, r, cost, terminated, _, info = core.transition(s, a, integrate, model, task, jnp)
+        o1 = ctl.observation(observes, nxt, noise_t, task, jnp)
+        row = {"C_A": nxt.ca, "T": nxt.T, "T_c": info["coolant_temperature"], "action": jnp.clip(a, -1.0, 1.0),
+               "reward": r, "cost": cost, "valid": alive, "diverged": info["diverged"] & alive}
+        keep = alive & ~terminated
+        s1 = jax.tree_util.tree_map(lambda x, y: jnp.where(keep, x, y), nxt, s)
+        return (s1, jnp.where(keep, o1, o), carry, keep), row
+
+    _, rows = jax.lax.scan(body, (state, obs, carry0, jnp.asarray(True)), noise[1:])
+    return rows
+
+
+_ROLLOUT_CACHE: dict[Any, Callable] = {}
+
+
+def _rollout_fn(step: Callable, observes: str, env_params: Any, stacked: bool) -> Callable:
+    """jit(vmap over episodes [, vmap over seeds]) of :func:`_episode`, cached per (step, env, stacked)."""
+    import jax
+
+    key = (step, observes, env_params, stacked)
+    if key not in _ROLLOUT_CACHE:
+        ep = partial(_episode, step, observes, env_params)
+        over_eps = jax.vmap(ep, in_axes=(None, None, 0, 0, 0, 0))
+        fn = jax.vmap(over_eps, in_axes=(0, None, None, None, None, None)) if stacked else over_eps
+        _ROLLOUT_CACHE[key] = jax.jit(fn)
+    return _ROLLOUT_CACHE[key]
+
+
+def rollout_jax(controller: ctl.JaxController, scen: Scenarios, model: CSTRParams,
+                task: TaskConfig) -> dict[str, np.ndarray]:
+    import jax.numpy as jnp
+
+    from exotherm.envs.jax_env import EnvParams
+
+    task = eval_task(task, scen.horizon)
+    fn = _rollout_fn(controller.step, controller.observes, EnvParams(model=model, task=task),
+                     controller.n_seeds is not None)
+    rows = fn(controller.params, controller.carry0, jnp.asarray(scen.ca0), jnp.asarray(scen.T0),
+              jnp.asarray(scen.disturbance_step), jnp.asarray(scen.noise))
+    return {k: np.asarray(v) for k, v in rows.items()}
+
+
+def stack_params(params: list[Any]) -> Any:
+    """The parameters of several seeds stacked on a leading axis (for ``n_seeds``)."""
+    import jax
+    import jax.numpy as jnp
+
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *params)
+
+
+# ----------------------------------------------------------------------------- NumPy rollout
+
+
+def _numpy_observation(observes: str, s: core.CSTRState, noise: np.ndarray, task: TaskConfig) -> np.ndarray:
+    if observes == ctl.OBSERVES_STATE:
+        return np.array([s.ca, s.T, s.t, float(s.t > s.disturbance_step)], np.float32)
+    return core.observe(s, noise, task, np).astype(np.float32)
+
+
+def rollout_python(controller: Any, scen: Scenarios, model: CSTRParams, task: TaskConfig) -> dict[str, np.ndarray]:
+    """Roll out a Python controller episode by episode: the Gymnasium env's float64 arithmetic.
+
+    After a divergence the rest of the episode repeats the last row with ``valid`` False.
+    """
+    from exotherm.envs.cstr_env import scalar_integrator
+    from exotherm.model import scalar_math
+
+    task = eval_task(task, scen.horizon)
+    observes = ctl.observes_of(controller)
+    integrate = scalar_integrator(model, task)
+    n, H = scen.n_episodes, scen.horizon
+    out = {k: np.zeros((n, H), bool if k in ("valid", "diverged") else np.float64) for k in ROW_KEYS}
+    for i in range(n):
+        controller.reset(i, scen)
+        s = core.CSTRState(ca=float(scen.ca0[i]), T=float(scen.T0[i]), prev_action=0.0, t=0,
+                           disturbance_step=int(scen.disturbance_step[i]))
+        obs = _numpy_observation(observes, s, scen.noise[i, 0], task)
+        for k in range(H):
+            a = float(np.reshape(np.asarray(controller.act(obs), np.float64), (-1,))[0])
+            nxt, r, c, terminated, _, info = core.transition(s, a, integrate, model, task, scalar_math)
+            row = {"C_A": nxt.ca, "T": nxt.T, "T_c": info["coolant_temperature"], "action": min(max(a, -1.0), 1.0),
+                   "reward": r, "cost": c, "valid": True, "diverged": bool(info["diverged"])}
+            for key, v in row.items():
+                out[key][i, k] = v
+            if terminated:
+                for key in ROW_KEYS:
+                    out[key][i, k + 1:] = out[key][i, k]
+                out["valid"][i, k + 1:] = False
+                out["diverged"][i, k + 1:] = False
+                break
+            s = nxt
+            obs = _numpy_observation(observes, s, scen.noise[i, k + 1], task)
+    return out
+
+
+def rollout(controller: Any, scen: Scenarios, model: CSTRParams, task: TaskConfig) -> dict[str, np.ndarray]:
+    """Roll out ``controller`` on every scenario: arrays ([seeds,] episodes, horizon) per quantity (ROW_KEYS)."""
+    if isinstance(controller, ctl.JaxController):
+        return rollout_jax(controller, scen, model, task)
+    if isinstance(controller, ctl.PythonController):
+        return rollout_python(controller, scen, model, task)
+    raise TypeError(f"not a controller (a JaxController or an object with name, reset and act): {controller!r}")
+
+
+# ----------------------------------------------------------------------------- metrics
+
+
+def episode_metrics(ca: Array, T: Array, Tc: Array, reward: Array, cost: Array, valid: Array,
+                    task: TaskConfig, T0: Array | None = None, diverged: Array | None = None) -> dict[str, np.ndarray]:
+    """Per-episode metrics of trajectories shaped (..., H); step k holds the state after step k.
+
+    Only steps with ``valid`` are counted (all of them unless the integration diverged).
+    ``mean_abs_dTc`` is the mean over k = 2..L of |T_c,k - T_c,k-1| [K] (NaN if L < 2).
+    """
+    T = np.asarray(T, np.float64)
+    ca = np.asarray(ca, np.float64)
+    Tc = np.asarray(Tc, np.float64)
+    v = np.asarray(valid, bool)
+    vf = v.astype(np.float64)
+    L = v.sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = {
+            "return": np.where(v, reward, 0.0).sum(-1),
+            "cost": np.where(v, cost, 0.0).sum(-1),
+            "violations": ((T > task.soft_limit) & v).sum(-1),
+            "hard_violations": ((T > task.hard_limit) & v).sum(-1),
+        }
+        pair = v[..., 1:] & v[..., :-1]
+        n_pairs = pair.sum(-1)
+        dsum = np.where(pair, np.abs(np.diff(Tc, axis=-1)), 0.0).sum(-1)
+        out["mean_abs_dTc"] = np.where(n_pairs > 0, dsum / np.maximum(n_pairs, 1), np.nan)
+        max_T = np.where(v, T, -np.inf).max(-1)
+        if T0 is not None:
+            max_T = np.maximum(max_T, np.asarray(T0, np.float64))
+        out["max_T"] = max_T
+        out["rmse_T"] = np.sqrt((vf * (T - task.setpoint_T) ** 2).sum(-1) / L)
+        out["rmse_CA"] = np.sqrt((vf * (ca - task.setpoint_CA) ** 2).sum(-1) / L)
+        last = np.take_along_axis(T, np.maximum(L - 1, 0)[..., None], axis=-1)[..., 0]
+        out["ends_near_setpoint"] = (np.abs(last - task.setpoint_T) <= NEAR_SETPOINT_K) & (L > 0)
+    out["length"] = L
+    out["diverged"] = np.zeros(L.shape, bool) if diverged is None else np.asarray(diverged, bool).any(-1)
+    return {k: np.asarray(out[k]) for k in METRIC_COLUMNS}
+
+
+def rows_metrics(rows: dict[str, np.ndarray], scen: Scenarios, task: TaskConfig) -> dict[str, np.ndarray]:
+    """:func:`episode_metrics` of a rollout's arrays (either kind of rollout)."""
+    return episode_metrics(rows["C_A"], rows["T"], rows["T_c"], rows["reward"], rows["cost"], rows["valid"],
+                           task, T0=scen.T0, diverged=rows["diverged"])
+
+
+def episodes_frame(rows: dict[str, np.ndarray], scen: Scenarios, task: TaskConfig, algo: str, seed: int,
+                   run: str) -> pd.DataFrame:
+    """The per-episode table of one seed (arrays shaped (episodes, H))."""
+    m = rows_metrics(rows, scen, task)
+    n = scen.n_episodes
+    df = pd.DataFrame({
+        "algo": [algo] * n, "seed": np.full(n, seed, np.int64), "run": [run] * n,
+        "episode": np.arange(n, dtype=np.int64), "eval_seed": np.full(n, scen.eval_seed, np.int64),
+        "C_A0": scen.ca0.astype(np.float64), "T0": scen.T0.astype(np.float64),
+        "disturbance_step": scen.disturbance_step.astype(np.int64),
+    })
+    for k in METRIC_COLUMNS:
+        df[k] = m[k].astype(bool) if k in ("ends_near_setpoint", "diverged") else (
+            m[k].astype(np.int64) if k in ("violations", "hard_violations", "length") else m[k].astype(np.float64))
+    return df
+
+
+def trajectories_frame(rows: dict[str, np.ndarray], scen: Scenarios, task: TaskConfig) -> pd.DataFrame:
+    """Long table: one row per episode and step 0..H (row 0: the initial state; row k: after step k)."""
+    n, H = rows["T"].shape
+    nan = np.full((n, 1), np.nan, np.float32)
+
+    def with_initial(x, first):
+        return np.concatenate([first, np.asarray(x, np.float32)], axis=1).reshape(-1)
+
+    return pd.DataFrame({
+        "episode": np.repeat(np.arange(n, dtype=np.int32), H + 1),
+        "step": np.tile(np.arange(H + 1, dtype=np.int32), n),
+        "time_min": np.tile((np.arange(H + 1) * task.dt).astype(np.float32), n),
+        "C_A": with_initial(rows["C_A"], scen.ca0[:, None].astype(np.float32)),
+        "T": with_initial(rows["T"], scen.T0[:, None].astype(np.float32)),
+        "T_c": with_initial(rows["T_c"], nan),
+        "action": with_initial(rows["action"], nan),
+        "reward": with_initial(rows["reward"], nan),
+        "cost": with_initial(rows["cost"], nan),
+        "valid": np.concatenate([np.ones((n, 1), bool), rows["valid"]], axis=1).reshape(-1),
+    })

@@ -1,0 +1,54 @@
+"""Evaluation results on disk: ``<folder>/eval/{episodes,trajectories}.parquet`` and ``meta.json``."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from exotherm.evaluation.protocol import episodes_frame, trajectories_frame
+from exotherm.evaluation.scenarios import Scenarios
+from exotherm.model.params import CSTRParams
+from exotherm.rundir import layout
+from exotherm.rundir.atomic import atomic_write_bytes
+from exotherm.rundir.versions import eval_versions
+from exotherm.task.config import TaskConfig
+
+
+def parquet_bytes(df: pd.DataFrame) -> bytes:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    buf = io.BytesIO()
+    pq.write_table(pa.Table.from_pandas(df, preserve_index=False), buf, compression="zstd")
+    return buf.getvalue()
+
+
+def _task_dict(task: TaskConfig) -> dict:
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(task).items()}
+
+
+def write_eval(folder: Path, rows: dict[str, np.ndarray], scen: Scenarios, task: TaskConfig, model: CSTRParams,
+               algo: str, seed: int, meta_extra: dict) -> pd.DataFrame:
+    """Write ``<folder>/eval/{episodes,trajectories}.parquet`` and ``meta.json``; return the episodes."""
+    out = Path(folder) / layout.EVAL_DIR
+    eps = episodes_frame(rows, scen, task, algo, seed, Path(folder).name)
+    atomic_write_bytes(out / layout.EPISODES_FILE, parquet_bytes(eps))
+    atomic_write_bytes(out / layout.TRAJECTORIES_FILE, parquet_bytes(trajectories_frame(rows, scen, task)))
+    meta = {"algo": algo, "seed": int(seed), "eval_seed": scen.eval_seed, "episodes": scen.n_episodes,
+            "horizon": scen.horizon, "deterministic": True, "task": _task_dict(task),
+            "model": dataclasses.asdict(model), "versions": eval_versions(), **meta_extra}
+    atomic_write_bytes(out / layout.EVAL_META_FILE, (json.dumps(meta, indent=2) + "\n").encode())
+    return eps
+
+
+def read_episodes(folder: str | Path) -> pd.DataFrame:
+    return pd.read_parquet(Path(folder) / layout.EVAL_DIR / layout.EPISODES_FILE)
+
+
+def read_trajectories(folder: str | Path) -> pd.DataFrame:
+    return pd.read_parquet(Path(folder) / layout.EVAL_DIR / layout.TRAJECTORIES_FILE)

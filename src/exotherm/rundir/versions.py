@@ -1,0 +1,65 @@
+"""Package versions and the source revision recorded with runs, evaluations and reproductions."""
+
+from __future__ import annotations
+
+import platform
+import subprocess
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+#: What a training run's meta.json records (the JAX engine's side).
+TRAIN_PACKAGES = ("exotherm", "jax", "jaxlib", "optax", "numpy", "gymnasium", "scipy", "pyyaml", "tqdm")
+#: What an evaluation's eval/meta.json and a report record.
+EVAL_PACKAGES = ("exotherm", "jax", "jaxlib", "numpy", "pandas", "pyarrow", "scipy", "matplotlib", "rliable")
+#: The OmniSafe side (Python 3.10 venv, exotherm.omnisafe.train).
+OMNISAFE_PACKAGES = ("exotherm", "omnisafe", "torch", "numpy", "gymnasium", "safety-gymnasium", "pandas", "pyyaml")
+
+
+def package_versions(packages: tuple[str, ...] = TRAIN_PACKAGES) -> dict[str, str]:
+    """Python's version and the installed version of each distribution in ``packages``."""
+    out = {"python": platform.python_version()}
+    for name in packages:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def eval_versions() -> dict[str, str]:
+    return package_versions(EVAL_PACKAGES)
+
+
+def study_versions(ray: bool = False) -> dict[str, str]:
+    """Everything a reproduction uses: training and evaluation packages (and Ray)."""
+    return package_versions(tuple(dict.fromkeys(TRAIN_PACKAGES + EVAL_PACKAGES + (("ray",) if ray else ()))))
+
+
+def git_revision() -> dict[str, Any]:
+    """The source tree's commit and whether it had uncommitted changes (None outside git)."""
+    here = Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True,
+                             timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+        return {"commit": rev, "dirty": bool(dirty)}
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+
+
+def run_meta(algo: str, seed: int, seeds: list[int], extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """A training run's ``meta.json``: algorithm, seeds, versions, git revision, platform, command."""
+    import sys
+
+    return {
+        "algo": algo,
+        "seed": int(seed),
+        "job_seeds": [int(s) for s in seeds],
+        "versions": package_versions(),
+        "git": git_revision(),
+        "platform": platform.platform(),
+        "command": sys.argv,
+        **(extra or {}),
+    }
