@@ -15,7 +15,7 @@ ENV_ID = "exotherm/UnstableCSTR-v0"
 
 def test_registered_and_passes_check_env():
     env = gym.make(ENV_ID)
-    assert env.spec.max_episode_steps == 300
+    assert env.spec.max_episode_steps is None and env.unwrapped.task.horizon == 300  # the horizon ends episodes
     check_env(env.unwrapped, skip_render_check=True)
     check_env(UnstableCSTREnv(observe_previous_action=False), skip_render_check=True)
 

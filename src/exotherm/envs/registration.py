@@ -13,5 +13,7 @@ def register_envs() -> None:
         gym.register(
             id=ENV_ID,
             entry_point="exotherm.envs.cstr_env:UnstableCSTREnv",
-            max_episode_steps=300,
+            vector_entry_point="exotherm.envs.vector_env:CSTRVectorEnv",
+            # No max_episode_steps: the task's `horizon` (300 by default) ends episodes with
+            # truncated=True, so that gym.make(..., horizon=500) gives 500-step episodes.
         )

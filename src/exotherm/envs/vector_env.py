@@ -5,7 +5,10 @@
 Autoreset follows Gymnasium 1.x's default ``NEXT_STEP`` mode: a sub-env that
 ended on step t is reset on step t+1, which ignores its action and returns the
 new episode's first observation with reward 0, cost 0 and no termination.
-The physics and task logic are those of :mod:`exotherm.task.core`.
+The physics and task logic are those of :mod:`exotherm.task.core`; actions and
+reset options are validated by the same rules as the single env's.  Also the
+vector entry point of ``exotherm/UnstableCSTR-v0``:
+``gymnasium.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point")``.
 """
 
 from __future__ import annotations
@@ -17,8 +20,8 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from exotherm.envs.config import build_configs
-from exotherm.envs.cstr_env import check_action, numpy_integrator, observation_space
+from exotherm.envs.config import build_configs, check_disturbance_step, check_initial_state, check_reset_options
+from exotherm.envs.cstr_env import check_action, check_max_episode_steps, numpy_integrator, observation_space
 from exotherm.model.params import CSTRParams
 from exotherm.task import core
 from exotherm.task.config import TaskConfig
@@ -30,10 +33,11 @@ class CSTRVectorEnv(VectorEnv):
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int, params: CSTRParams | None = None, task: TaskConfig | None = None,
-                 **overrides: Any) -> None:
+                 max_episode_steps: int | None = None, **overrides: Any) -> None:
         if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self.params, self.task = build_configs(params, task, **overrides)
+        check_max_episode_steps(max_episode_steps, self.task)
         self.num_envs = num_envs
         self.single_observation_space = observation_space(self.params, self.task)
         self.single_action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
@@ -55,22 +59,14 @@ class CSTRVectorEnv(VectorEnv):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         if seed is not None:
             self._rng, _ = seeding.np_random(seed)
-        options = dict(options or {})
-        unknown = set(options) - {"initial_state", "disturbance_step"}
-        if unknown:
-            raise ValueError(f"unknown reset option(s) {sorted(unknown)}")
+        options = check_reset_options(options)
         state = self._fresh(self.num_envs)
         if "initial_state" in options:
-            x0 = np.asarray(options["initial_state"], dtype=np.float64)
-            x0 = np.broadcast_to(x0, (self.num_envs, 2)) if x0.shape == (2,) else x0
-            if x0.shape != (self.num_envs, 2) or not np.all(np.isfinite(x0)):
-                raise ValueError(f"initial_state must be finite with shape (2,) or ({self.num_envs}, 2)")
+            x0 = check_initial_state(options["initial_state"], self.params, self.task, self.num_envs)
             state = state._replace(ca=x0[:, 0].copy(), T=x0[:, 1].copy())
         if "disturbance_step" in options:
-            k = np.broadcast_to(np.asarray(options["disturbance_step"]), (self.num_envs,))
-            if not np.issubdtype(k.dtype, np.integer) or np.any(k < 0):
-                raise ValueError("disturbance_step must be integer(s) >= 0")
-            state = state._replace(disturbance_step=k.astype(np.int32).copy())
+            state = state._replace(disturbance_step=check_disturbance_step(options["disturbance_step"],
+                                                                           self.num_envs))
         self._state = state
         self._needs_reset[:] = False
         return self._observe(), {"state": np.stack([state.ca, state.T], axis=-1),

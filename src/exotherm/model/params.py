@@ -10,6 +10,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class CSTRParams:
@@ -31,6 +33,9 @@ class CSTRParams:
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
+            if isinstance(v, np.generic):  # np.float32, np.int64: the Python number they hold
+                v = v.item()
+                object.__setattr__(self, f.name, v)
             if not isinstance(v, (int, float)) or isinstance(v, bool):
                 raise ValueError(f"CSTRParams.{f.name} must be a number, got {v!r}")
             if v != v or v in (float("inf"), float("-inf")):

@@ -11,12 +11,26 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 MODES = ("train", "eval")
 INTEGRATORS = ("adaptive", "paper")
 
 
 def _is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def as_python(v: Any) -> Any:
+    """NumPy scalars (np.float32, np.int64, np.bool_) as the Python number they hold, in tuples too;
+    lists and 1-d arrays as tuples."""
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray) and v.ndim == 1:
+        v = v.tolist()
+    if isinstance(v, (tuple, list)):
+        return tuple(as_python(x) for x in v)
+    return v
 
 
 @dataclass(frozen=True)
@@ -49,12 +63,10 @@ class TaskConfig:
     observe_previous_action: bool = True  # obs [C_A, T, a_{t-1}]; False: the paper's [C_A, T]
 
     def __post_init__(self) -> None:
-        # Normalise sequences to tuples so that configs from YAML/JSON compare equal.
-        for name in ("obs_noise_std", "init_CA_range", "init_T_range",
-                     "train_disturbance_steps", "eval_disturbance_steps"):
-            v = getattr(self, name)
-            if isinstance(v, list):
-                object.__setattr__(self, name, tuple(v))
+        # Normalise sequences to tuples and NumPy scalars to Python numbers, so that configs
+        # from YAML/JSON/NumPy compare (and hash, as static JAX arguments) equal.
+        for f in dataclasses.fields(self):
+            object.__setattr__(self, f.name, as_python(getattr(self, f.name)))
         self._validate()
 
     def _validate(self) -> None:

@@ -11,11 +11,20 @@ Conventions (see ``docs/model.md``):
 * Reward and cost use the true state after the step.  At the first step
   a_{-1} = a_0, so the smoothness term is zero.
 * Actions are clipped to [-1, 1] before use.
+* A non-finite action (NaN, +-inf) is invalid, in every backend: the NumPy and
+  Gymnasium envs raise ValueError before calling :func:`transition`; here (the
+  JAX env, which cannot raise under jit) the step holds the previous action,
+  terminates (in either mode) and sets ``info["invalid_action"]``, so that every
+  returned number stays finite.
 * A state after integration that is non-finite or outside the physically
-  reachable region (C_A outside [-C_Af, 2 C_Af], T outside (0, divergence_temperature])
-  is a numerical divergence: the step terminates (in either mode), and reward,
-  cost and the next state fall back to the state before integration, so that
-  no NaN or absurd number leaves the environment.
+  reachable region is a numerical divergence.  Equation 11 keeps C_A in
+  [0, max(C_A(t), C_Af)] and T >= min(T(t), T_f, T_c) (the reaction term only
+  heats); a state outside these bounds by more than ``CA_TOL`` * C_Af or
+  ``T_TOL`` K, or with T > divergence_temperature, is an integration artefact (the
+  paper's plain RK4 overshoots to C_A < 0 and T of a few tens of K).  The step
+  then terminates (in either mode), and reward, cost and the next state fall
+  back to the state before integration, so that no NaN or absurd number leaves
+  the environment.
 """
 
 from __future__ import annotations
@@ -32,6 +41,9 @@ from exotherm.task.config import TaskConfig
 
 Array = Any
 Integrator = Callable[[Array, Array, Array], tuple[Array, Array]]
+
+CA_TOL = 1e-3  # tolerance on the C_A bounds of the reachable region, in units of C_Af
+T_TOL = 0.1  # tolerance on the lower T bound of the reachable region [K]
 
 
 class CSTRState(NamedTuple):
@@ -85,19 +97,21 @@ def transition(state: CSTRState, action: Array, integrate: Integrator, params: C
 
     Returns (next_state, reward, cost, terminated, truncated, info).
     """
-    a = xp.clip(action, -1.0, 1.0)
+    invalid = xp.logical_not(xp.isfinite(action))
+    a = xp.where(invalid, state.prev_action, xp.clip(xp.where(invalid, 0.0, action), -1.0, 1.0))
     Tc = coolant_temperature(a, params)
     T0 = state.T + xp.where(state.t == state.disturbance_step, task.disturbance_magnitude, 0.0)
     ca1, T1 = integrate(state.ca, T0, Tc)
+    tol_ca = CA_TOL * params.C_Af
     diverged = xp.logical_not(
         xp.isfinite(ca1) & xp.isfinite(T1)
-        & (ca1 >= -params.C_Af) & (ca1 <= 2.0 * params.C_Af)
-        & (T1 > 0.0) & (T1 <= task.divergence_temperature)
+        & (ca1 >= -tol_ca) & (ca1 <= xp.maximum(state.ca, params.C_Af) + tol_ca)
+        & (T1 >= xp.minimum(xp.minimum(T0, Tc), params.T_f) - T_TOL) & (T1 <= task.divergence_temperature)
     )
     ca1 = xp.where(diverged, state.ca, ca1)
     T1 = xp.where(diverged, T0, T1)
     hard = T1 > task.hard_limit
-    terminated = diverged | (hard & task.terminates_early)
+    terminated = diverged | invalid | (hard & task.terminates_early)
     r = reward(ca1, T1, a, state.prev_action, state.t == 0, task, xp)
     r = r - task.termination_penalty * terminated
     c = cost(T1, task, xp)
@@ -110,5 +124,6 @@ def transition(state: CSTRState, action: Array, integrate: Integrator, params: C
         "violation": T1 > task.soft_limit,
         "hard_violation": hard,
         "diverged": diverged,
+        "invalid_action": invalid,
     }
     return nxt, r, c, terminated, truncated, info
