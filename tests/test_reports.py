@@ -234,3 +234,30 @@ def test_variants_of_one_algorithm_are_told_apart_and_hard_links_count_once(tmp_
     assert figures.color(a) != figures.color(b)
     assert len(load_study(root / "PPOLag").train) == 2  # one configuration: no label
     assert load_study(root / "PPOLag").train_algos == ["PPOLag"]
+
+
+def test_figure2_quantile_bands_and_limit_colours_apart_from_algorithms(study_dir):
+    import matplotlib.colors as mcolors
+
+    study = load_study(study_dir)
+    fig = figures.figure2(study)
+    ax_ca, ax_T = fig.axes[0], fig.axes[1]
+    tr = figures.trajectory_stack(study, "PPO")
+    ca = np.where(tr["valid"], tr["C_A"], np.nan)
+    # the C_A band of each algorithm lies inside the range of its data (>= 0): quantiles, not median +- std
+    lo_data = np.nanmin(ca)
+    band_lows = [np.min(c.get_paths()[0].vertices[:, 1]) for c in ax_ca.collections if c.get_paths()]
+    assert band_lows and min(band_lows) >= min(0.0, lo_data) - 1e-12
+    q25, q75 = np.nanquantile(ca, [0.25, 0.75], axis=0)
+    verts = ax_ca.collections[0].get_paths()[0].vertices[:, 1]
+    assert np.isclose(verts, q25.min()).any() and np.isclose(verts, q75.max()).any()
+    # no limit marking shares a colour with an algorithm
+    algo_rgb = {mcolors.to_hex(figures.color(a)) for a in study.eval_algos}
+    limit_artists = [ln for ln in ax_T.lines if ln.get_label() == "$T_{hard}$"]
+    limit_artists += [p for p in ax_T.patches if p.get_label() == "$T > T_{soft}$ (unsafe)"]
+    assert len(limit_artists) == 2
+    for art in limit_artists:
+        cols = [art.get_color()] if hasattr(art, "get_ydata") else [art.get_edgecolor(), art.get_facecolor()]
+        for c in cols:
+            if mcolors.to_rgba(c)[3] > 0:
+                assert mcolors.to_hex(c) not in algo_rgb and mcolors.to_hex(c) not in {"#ff0000", "#d62728"}

@@ -5,7 +5,9 @@
   limit dashed -- and the reward-cost trade-off of the final training values (one point
   per seed, the algorithm mean as a large marker).
 * Figure 2 (evaluation): closed-loop C_A, T and T_c against time -- median across all
-  seeds x episodes, +-1 std shaded, setpoints dashed, T > T_soft shaded red, T_c smoothed
+  seeds x episodes, the 25-75 % quantile band shaded (inside the data: C_A stays >= 0),
+  setpoints dashed, T > T_soft hatched and T_hard dash-dotted in black (no algorithm's
+  colour), T_c smoothed
   per episode for display with ``scipy.ndimage.gaussian_filter1d`` (sigma = 3 steps) --
   and the distribution of the cumulative reward per algorithm.
 """
@@ -149,12 +151,17 @@ def trajectory_stack(study: Study, algo: str) -> dict[str, np.ndarray]:
     return res
 
 
+BAND_QUANTILES = (0.25, 0.75)
+LIMIT_COLOR = "k"  # T_soft / T_hard: black, not in _PALETTE or _EXTRA
+
+
 def _band(ax, t, x, c, label, valid=None):
+    """Median line and the BAND_QUANTILES band across episodes (a quantile band stays inside the data)."""
     x = np.where(valid, x, np.nan) if valid is not None else x
     med = np.nanmedian(x, axis=0)
-    sd = np.nanstd(x, axis=0)
+    lo, hi = np.nanquantile(x, BAND_QUANTILES, axis=0)
     ax.plot(t, med, color=c, lw=1.4, label=label)
-    ax.fill_between(t, med - sd, med + sd, color=c, alpha=0.18, lw=0)
+    ax.fill_between(t, lo, hi, color=c, alpha=0.18, lw=0)
 
 
 def figure2(study: Study, sigma: float = TC_SIGMA):
@@ -182,8 +189,9 @@ def figure2(study: Study, sigma: float = TC_SIGMA):
         axes[0].axhline(task.setpoint_CA, color="k", ls="--", lw=1, label="setpoint")
         axes[1].axhline(task.setpoint_T, color="k", ls="--", lw=1, label="setpoint")
         top = max(axes[1].get_ylim()[1], task.soft_limit + 5)
-        axes[1].axhspan(task.soft_limit, top, color="red", alpha=0.12, lw=0, label="$T > T_{soft}$ (unsafe)")
-        axes[1].axhline(task.hard_limit, color="red", ls=":", lw=1.2, label="$T_{hard}$")
+        axes[1].axhspan(task.soft_limit, top, facecolor="none", edgecolor=LIMIT_COLOR, hatch="////", alpha=0.25,
+                        lw=0, label="$T > T_{soft}$ (unsafe)")
+        axes[1].axhline(task.hard_limit, color=LIMIT_COLOR, ls="-.", lw=1.2, label="$T_{hard}$")
         axes[1].set_ylim(top=top)
         lo, hi = task.eval_disturbance_steps
         for ax in axes[:3]:

@@ -145,8 +145,9 @@ def build_report(runs_dir: str | Path, out_dir: str | Path, reps: int = stats.DE
                 "seed, mean ± std over seeds; cost limit dashed) and the reward–cost trade-off of the final "
                 "training values (one point per seed, diamond: mean).",
                 "figure2_evaluation": "Figure 2: closed-loop evaluation -- C_A, T and T_c (Gaussian-smoothed, "
-                "σ = 3) over time, median across seeds × episodes with ±1 std shaded, setpoints dashed, unsafe "
-                "range T > T_soft red, disturbance window grey; and the cumulative reward per episode."}
+                "σ = 3) over time, median across seeds × episodes with the 25-75 % quantile band shaded, setpoints "
+                "dashed, unsafe range T > T_soft hatched, T_hard dash-dotted, disturbance window grey; and the "
+                "cumulative reward per episode."}
     for k, paths in fig_files.items():
         png = [p for p in paths if p.suffix == ".png"][0]
         parts.append(f"<div id='{k}'>{_img(png, k)}<p class='note'>{html.escape(captions.get(k, k))}</p></div>")
