@@ -161,8 +161,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except ValueError as exc:  # bad input: a clear message, no traceback
-        print(f"exotherm {args.command}: error: {exc}", file=sys.stderr)
+        print(f"exotherm {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except OSError as exc:  # the filesystem refused (read-only, full, a file where a folder goes): one line
+        where = " ".join(str(f) for f in (exc.filename, exc.filename2) if f)
+        print(f"exotherm {args.command}: error: {exc.strerror or exc}{': ' + where if where else ''}",
+              file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        resumable = args.command in RESUMABLE
+        print(f"exotherm {args.command}: interrupted" + ("; rerun the same command to resume from the last "
+              "checkpoint (finished work is kept)" if resumable else ""), file=sys.stderr)
+        return 130
+
+
+#: Subcommands whose rerun resumes where a killed run stopped.
+RESUMABLE = ("train", "sweep", "reproduce", "evaluate")
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
 
 
 if __name__ == "__main__":

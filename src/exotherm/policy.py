@@ -13,12 +13,36 @@ deterministic=False, rng=...)`` samples from the Gaussian instead.  It reads
 
 from __future__ import annotations
 
+import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 POLICY_FILE = "policy.npz"
+
+#: What np.load and reading the members of a truncated or corrupt .npz raise.
+NPZ_ERRORS = (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, zlib.error)
+
+
+class DamagedFileError(ValueError):
+    """A file of a run folder that cannot be read back (truncated or corrupt)."""
+
+
+def read_npz(path: str | Path, what: str = "file") -> dict[str, np.ndarray]:
+    """Every array of the ``.npz`` at ``path`` (each member read whole, so its CRC is checked).
+
+    Raises :class:`DamagedFileError` (a ValueError) in one line naming ``what`` and the file.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise
+    except NPZ_ERRORS as exc:
+        detail = " ".join(f"{type(exc).__name__}: {exc}".split())
+        raise DamagedFileError(f"{what} {path} is damaged (truncated or corrupt; {detail})") from None
 
 _ACT = {
     "tanh": np.tanh,
@@ -106,5 +130,4 @@ def load_policy(run_dir: str | Path) -> Policy:
         path = path / POLICY_FILE
     if not path.exists():
         raise FileNotFoundError(f"no trained policy at {path} (is {run_dir} a run folder with a checkpoint?)")
-    with np.load(path, allow_pickle=False) as z:
-        return Policy({k: z[k] for k in z.files}, source=str(Path(run_dir)))
+    return Policy(read_npz(path, "policy"), source=str(Path(run_dir)))

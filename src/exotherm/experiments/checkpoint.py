@@ -18,6 +18,7 @@ import jax
 import numpy as np
 
 from exotherm.experiments.run_dir import atomic_write_bytes
+from exotherm.policy import DamagedFileError, read_npz
 
 CKPT_DIR = "checkpoints"
 _NAME = re.compile(r"^epoch-(\d+)\.npz$")
@@ -45,6 +46,28 @@ def latest(run: Path) -> tuple[int, Path] | None:
     return c[-1] if c else None
 
 
+def check_intact(path: Path, epoch: int | None = None) -> None:
+    """Raise DamagedFileError (one line, naming the file) unless ``path`` reads back whole."""
+    z = read_npz(path, "checkpoint")
+    if "__epoch__" not in z or "__treedef__" not in z:
+        raise DamagedFileError(f"checkpoint {path} is damaged (no epoch or tree structure in it)")
+    if epoch is not None and int(z["__epoch__"]) != epoch:
+        raise DamagedFileError(f"checkpoint {path} says epoch {int(z['__epoch__'])}, its name says {epoch}")
+
+
+def intact_checkpoints(run: Path) -> tuple[list[tuple[int, Path]], list[tuple[Path, str]]]:
+    """(the checkpoints that read back whole, oldest first; (path, reason) of the damaged ones)."""
+    good, bad = [], []
+    for epoch, path in list_checkpoints(run):
+        try:
+            check_intact(path, epoch)
+        except DamagedFileError as exc:
+            bad.append((path, str(exc)))
+        else:
+            good.append((epoch, path))
+    return good, bad
+
+
 def save(run: Path, epoch: int, carry_one: Any) -> Path:
     """Write one seed's carry (no seed axis) after ``epoch`` epochs; keep the last KEEP files."""
     leaves, treedef = jax.tree_util.tree_flatten(carry_one)
@@ -63,16 +86,16 @@ def save(run: Path, epoch: int, carry_one: Any) -> Path:
 def load(path: Path, template_one: Any) -> tuple[int, Any]:
     """(epoch, carry) from ``path``, shaped like ``template_one`` (no seed axis)."""
     leaves, treedef = jax.tree_util.tree_flatten(template_one)
-    with np.load(path, allow_pickle=False) as z:
-        if str(z["__treedef__"]) != str(treedef):
-            raise ValueError(f"checkpoint {path} does not match this algorithm/config (tree structure)")
-        got = []
-        for i, t in enumerate(leaves):
-            a = z[f"leaf_{i:04d}"]
-            t = np.asarray(t)
-            if a.shape != t.shape or a.dtype != t.dtype:
-                raise ValueError(f"checkpoint {path}: leaf {i} has shape/dtype {a.shape}/{a.dtype}, "
-                                 f"expected {t.shape}/{t.dtype}")
-            got.append(a)
-        epoch = int(z["__epoch__"])
+    z = read_npz(path, "checkpoint")
+    if "__treedef__" not in z or str(z["__treedef__"]) != str(treedef):
+        raise ValueError(f"checkpoint {path} does not match this algorithm/config (tree structure)")
+    got = []
+    for i, t in enumerate(leaves):
+        a = z.get(f"leaf_{i:04d}")
+        t = np.asarray(t)
+        if a is None or a.shape != t.shape or a.dtype != t.dtype:
+            found = "missing" if a is None else f"{a.shape}/{a.dtype}"
+            raise ValueError(f"checkpoint {path}: leaf {i} has shape/dtype {found}, expected {t.shape}/{t.dtype}")
+        got.append(a)
+    epoch = int(z["__epoch__"])
     return epoch, jax.tree_util.tree_unflatten(treedef, got)

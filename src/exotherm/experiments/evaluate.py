@@ -256,9 +256,10 @@ def load_jax_policy(run_dir: str | Path) -> JaxPolicy:
     path = Path(run_dir) / POLICY_FILE
     if not path.exists():
         raise ValueError(f"no trained policy in run folder {run_dir} (missing {POLICY_FILE})")
+    from exotherm.policy import read_npz
+
+    arrays = read_npz(path, "policy")  # a damaged file: one line naming it
     try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
         n = int(arrays["n_layers"])
         layers = [{"w": jnp.asarray(arrays[f"w{i}"], jnp.float32), "b": jnp.asarray(arrays[f"b{i}"], jnp.float32)}
                   for i in range(n)]
@@ -560,6 +561,15 @@ def _task_dict(task: TaskConfig) -> dict:
     return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(task).items()}
 
 
+def training_finished(run: Path) -> bool | None:
+    """Whether the run's training finished (``done.json``); None for a folder that is no engine
+    run (no ``meta.json``: nothing says whether it is complete)."""
+    run = Path(run)
+    if (run / "done.json").exists():
+        return True
+    return False if (run / "meta.json").exists() else None
+
+
 def write_eval(folder: Path, rows: dict[str, np.ndarray], scen: Scenarios, task: TaskConfig, model: CSTRParams,
                algo: str, seed: int, meta_extra: dict) -> pd.DataFrame:
     """Write ``<folder>/eval/{episodes,trajectories}.parquet`` and ``meta.json``; return the episodes."""
@@ -594,6 +604,7 @@ class EvalSummary:
     baseline: list[Path]
     wall_s: dict[str, float]  # per algorithm (and baseline): rollout + writing
     episodes: pd.DataFrame
+    unfinished: list[Path] = dataclasses.field(default_factory=list)  # training not finished (no done.json)
 
     def summary(self) -> str:
         lines = [f"evaluated {len(self.runs)} run(s), skipped {len(self.skipped)} already evaluated"]
@@ -610,6 +621,9 @@ class EvalSummary:
             lines.append(f"  wall time {k}: {v:.2f} s")
         for b in self.baseline:
             lines.append(f"  baseline: {b}")
+        if self.unfinished:
+            lines.append(f"  note: {len(self.unfinished)} run(s) had not finished training (no done.json; their "
+                         f"latest checkpoint was evaluated): {', '.join(str(r) for r in self.unfinished)}")
         return "\n".join(lines)
 
 
@@ -642,9 +656,21 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     if out is None:  # beside the runs: the folder given, or above it when it is a run folder itself
         first = Path(paths[0])
         out = first.parent if (first / PROGRESS_FILE).exists() else first
+    from exotherm.experiments.run_dir import check_writable_dir
+
     out = Path(out)
+    if baseline:  # every place this call writes to is checked before the first rollout
+        check_writable_dir(out, "--out")
     infos = [read_run(r) for r in runs]
     policies = [policy_loader(r) for r in runs]
+    fresh = []
+    for run, pol in zip(runs, policies, strict=True):
+        meta = read_eval_meta(run)
+        fresh.append(not force and meta is not None and (
+            meta.get("eval_seed"), meta.get("episodes"), meta.get("horizon"), meta.get("policy")) == (
+            eval_seed, episodes, horizon, pol.fingerprint))
+        if not fresh[-1]:
+            check_writable_dir(run / EVAL_DIR, "run folder")
     for run, info, pol in zip(runs, infos, policies, strict=True):
         if pol.obs_dim is not None and pol.obs_dim != info.task.obs_dim:
             raise ValueError(f"{run}: the policy takes {pol.obs_dim} observation entries but the run's task "
@@ -653,7 +679,8 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     for i, (info, pol) in enumerate(zip(infos, policies, strict=True)):
         groups.setdefault(_group_key(info, pol), []).append(i)
 
-    summary = EvalSummary(runs=[], skipped=[], baseline=[], wall_s={}, episodes=pd.DataFrame())
+    summary = EvalSummary(runs=[], skipped=[], baseline=[], wall_s={}, episodes=pd.DataFrame(),
+                          unfinished=[r for r in runs if training_finished(r) is False])
     frames: list[pd.DataFrame] = []
     bar = tqdm(total=len(runs) + (1 if baseline else 0), desc="evaluate", unit="run", disable=not progress)
     for key, idx in groups.items():
@@ -661,11 +688,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
         task = eval_task(info0.task, horizon)
         todo = []
         for i in idx:
-            meta = read_eval_meta(runs[i])
-            fresh = meta is not None and (meta.get("eval_seed"), meta.get("episodes"), meta.get("horizon"),
-                                          meta.get("policy")) == (eval_seed, episodes, horizon,
-                                                                  policies[i].fingerprint)
-            if fresh and not force:
+            if fresh[i]:
                 summary.skipped.append(runs[i])
                 frames.append(pd.read_parquet(runs[i] / EVAL_DIR / EPISODES_FILE))
                 bar.update(1)
@@ -689,7 +712,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
             frames.append(write_eval(runs[i], per_seed[j], scen, task, infos[i].model, infos[i].algo, infos[i].seed,
                                      {"policy": policies[i].fingerprint, "run": str(runs[i]),
                                       "policy_epoch": policies[i].epoch,
-                                      "training_finished": (runs[i] / "done.json").exists(),
+                                      "training_finished": training_finished(runs[i]),
                                       "rollout_wall_s_group": t_roll, "group_seeds": len(todo)}))
             summary.runs.append(runs[i])
             bar.update(1)

@@ -606,9 +606,9 @@ def reproduce(preset: str | Preset = "quick", out: str | os.PathLike | None = No
         p = validate_preset(preset)
     else:
         p = resolve_preset(str(preset), sets, algos, seeds, total_steps)
-    root = Path(out if out is not None else f"runs/{p.name}")
-    if root.exists() and not root.is_dir():
-        raise _err(f"{root} exists and is not a directory")
+    from exotherm.experiments.run_dir import check_writable_dir
+
+    root = check_writable_dir(out if out is not None else f"runs/{p.name}", "--out")
     spec, units = plan(p, ray=ray)
     ident = identity(p, units)
     old = None

@@ -32,12 +32,47 @@ def run_path(out: str | os.PathLike, algo: str, seed: int) -> Path:
     return Path(out) / algo / f"seed-{int(seed)}"
 
 
+def file_mode() -> int:
+    """The mode a plain ``open(path, "w")`` would give a new file: 0o666 minus the umask.
+
+    Every file exotherm writes gets it (``tempfile.mkstemp`` alone gives 0o600), so that
+    training, evaluation and report files share one umask-respecting policy.
+    """
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def check_writable_dir(path: str | os.PathLike, what: str = "--out") -> Path:
+    """Check, before any work, that ``path`` is (or can become) a folder we can write into.
+
+    Creates nothing (a probe file in the nearest existing ancestor is made and removed);
+    raises ValueError in one line naming ``what`` and the path.
+    """
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{what} {p} is a file, not a folder")
+    a = p
+    while not a.exists() and a != a.parent:
+        a = a.parent
+    if not a.is_dir():
+        raise ValueError(f"{what} {p}: {a} is a file, not a folder")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".exotherm-write-probe.", dir=a)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ValueError(f"{what} {p} is not writable ({exc.strerror or exc} in {a})") from None
+    return p
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to a temporary file next to ``path``, fsync, then ``os.replace``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, file_mode())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -136,6 +171,9 @@ def read_progress(path: str | os.PathLike) -> tuple[list[str], list[dict[str, An
         except StopIteration:
             return [], []
         rows = []
-        for line in r:
-            rows.append({c: (float(v) if v != "" else None) for c, v in zip(cols, line, strict=False)})
+        for n, line in enumerate(r, start=2):
+            try:
+                rows.append({c: (float(v) if v != "" else None) for c, v in zip(cols, line, strict=False)})
+            except ValueError:
+                raise ValueError(f"{path} is damaged: line {n} is not numbers") from None
     return cols, rows

@@ -30,9 +30,12 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` via a temporary file and ``os.replace``."""
+    from exotherm.experiments.run_dir import file_mode
+
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     try:
+        os.fchmod(fd, file_mode())
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
         os.replace(tmp, path)
@@ -84,6 +87,10 @@ def simulate_episode(controller: str = "pi", coolant: float | None = None, gain:
                      integral_time: float = 2.0, seed: int = 0, mode: str = "eval",
                      out_dir: str | os.PathLike | None = "runs/simulate", **overrides: Any) -> EpisodeResult:
     """Run one episode; write ``episode.png``, ``episode.pdf`` and ``trajectory.json`` to ``out_dir``."""
+    if out_dir is not None:  # before the episode: a bad --out is one line, nothing written
+        from exotherm.experiments.run_dir import check_writable_dir
+
+        check_writable_dir(out_dir, "--out")
     if controller not in ("pi", "p", "open-loop"):
         raise ValueError(f"controller must be 'pi', 'p' or 'open-loop', got {controller!r}")
     env = UnstableCSTREnv(mode=mode, **overrides)

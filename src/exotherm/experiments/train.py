@@ -6,11 +6,20 @@
 
 * Everything is validated before anything is written (algorithm, seeds, overrides, steps).
 * Each seed has its run folder ``<out>/<algo>/seed-<s>`` (see :mod:`run_dir`).  A seed
-  whose ``done.json`` exists is skipped; a seed with checkpoints resumes from the latest
-  one (its progress.csv is cut back to that epoch), so killing a job and rerunning the
-  same command ends with the same final parameters as an uninterrupted run.
+  whose ``done.json`` exists is skipped; a seed with checkpoints resumes from its newest
+  intact one (a truncated or corrupt newer one is named in one line, renamed
+  ``*.damaged`` and passed over; none intact is an error naming the files), and its
+  progress.csv is cut back to that epoch.  A progress.csv that lacks epochs before the
+  checkpoint (deleted, or cut short) is an error: the history cannot be rebuilt.
 * Seeds at the same epoch are trained together as one vmapped batch; checkpoints every
-  ``logger_cfgs.save_model_freq`` epochs and at the end.
+  ``logger_cfgs.save_model_freq`` epochs and at the end.  The vmap batch size changes
+  the float results in the last digits, so a seed's numbers depend on the seeds it is
+  batched with.  A kill between two seeds' checkpoint writes leaves the job's seeds at
+  different epochs; the rerun then rolls the seeds ahead back to the common epoch (their
+  previous checkpoint is kept) so that the job trains in one batch again, and killing a
+  job and rerunning the same command ends with the same final parameters, bit for bit, as
+  an uninterrupted run.  Where that checkpoint is gone, the seeds train in separate
+  batches and the rerun says that their numbers may differ in the last digits.
 """
 
 from __future__ import annotations
@@ -18,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+import sys
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -88,6 +98,8 @@ def resolve_config(algo: str, seeds: list[int], total_steps: Any = None,
 
     registry.check_name(algo)
     ov = parse_overrides(overrides)
+    if COST_LIMIT_ALIAS in ov:  # the vocabulary of `reproduce --set` and sweeps
+        ov[cost_limit_key(algo)] = ov.pop(COST_LIMIT_ALIAS)
     if total_steps is not None:
         ov["train_cfgs.total_steps"] = parse_steps(total_steps)
     cfg = load_config(algo, ov)
@@ -98,6 +110,21 @@ def resolve_config(algo: str, seeds: list[int], total_steps: Any = None,
         check_supported(cfg)
     return dataclasses.replace(cfg, seed=int(seeds[0]),
                                train_cfgs=dataclasses.replace(cfg.train_cfgs, seeds=tuple(seeds)))
+
+
+COST_LIMIT_ALIAS = "cost_limit"
+
+
+def cost_limit_key(algo: str) -> str:
+    """The dotted config key the alias ``cost_limit`` stands for in ``algo``'s config."""
+    from exotherm.algos.config import load_config
+
+    base = load_config(algo, {})
+    if base.lagrange_cfgs is not None:
+        return "lagrange_cfgs.cost_limit"
+    if base.algo_cfgs.cost_limit is not None:
+        return "algo_cfgs.cost_limit"
+    raise ValueError(f"cost_limit: {algo} has no cost limit (it is unconstrained)")
 
 
 @dataclasses.dataclass
@@ -160,6 +187,81 @@ def _row(metrics: dict[str, np.ndarray], i: int, prev: dict[str, Any] | None, co
     return {c: row.get(c, "") for c in columns}
 
 
+def _history_epochs(run: _Run, start: int) -> list[dict]:
+    """The progress rows of epochs 0..start-1; ValueError (one line) if any is missing."""
+    path = run.path / "progress.csv"
+    _, rows = rd.read_progress(path)
+    rows = [row for row in rows if row.get("Train/Epoch") is not None and row["Train/Epoch"] < start]
+    have = [int(row["Train/Epoch"]) for row in rows]
+    if have != list(range(start)):
+        what = "is missing" if not path.exists() else (
+            f"holds epochs {_ranges(have)}" if have else "holds no epoch")
+        raise ValueError(f"run folder {run.path}: progress.csv {what} but the checkpoint is at epoch {start} "
+                         f"(epochs 0-{start - 1} expected): the training history cannot be rebuilt; remove "
+                         f"{run.path} to train seed {run.seed} again")
+    return rows
+
+
+def _ranges(xs: list[int]) -> str:
+    out, i = [], 0
+    while i < len(xs):
+        j = i
+        while j + 1 < len(xs) and xs[j + 1] == xs[j] + 1:
+            j += 1
+        out.append(str(xs[i]) if i == j else f"{xs[i]}-{xs[j]}")
+        i = j + 1
+    return ",".join(out)
+
+
+def _plan_resume(todo: list[_Run], algo: str) -> list[Path]:
+    """Set each run's start epoch and checkpoint; return the damaged checkpoints to set aside.
+
+    Reads every checkpoint whole and checks every history before anything is written.
+    Seeds left at different epochs (a kill between two seeds' checkpoint writes) go back
+    to the earliest of them where every seed ahead still has a checkpoint there, so that
+    they train in one vmapped batch as in an uninterrupted run (bit-identical results).
+    """
+    damaged: list[Path] = []
+    intact: dict[int, dict[int, Path]] = {}
+    for run in todo:
+        good, bad = ckpt.intact_checkpoints(run.path)
+        intact[run.seed] = dict(good)
+        if bad and not good:
+            raise ValueError(f"run folder {run.path}: no intact checkpoint: " + "; ".join(m for _, m in bad))
+        for p, msg in bad:
+            damaged.append(p)
+            print(f"{algo} seed {run.seed}: {msg}; set aside as {p.name}.damaged, resuming from "
+                  f"{good[-1][1].name}", file=sys.stderr)
+        if good:
+            run.start_epoch, run.ckpt = good[-1]
+    starts = sorted({r.start_epoch for r in todo})
+    if len(starts) > 1:
+        m = starts[0]
+        if all(r.start_epoch == m or m == 0 or m in intact[r.seed] for r in todo):
+            for r in todo:
+                if r.start_epoch != m:
+                    print(f"{algo} seed {r.seed}: resuming from epoch {m} (not {r.start_epoch}) with the job's other "
+                          "seeds, so that they train in one vmapped batch as in an uninterrupted run")
+                    r.start_epoch, r.ckpt = m, intact[r.seed].get(m)
+        else:
+            at = ", ".join(f"seed {r.seed} at epoch {r.start_epoch}" for r in todo)
+            print(f"{algo}: the seeds resume at different epochs ({at}) and train in separate vmapped batches: "
+                  "their numbers may differ in the last digits from an uninterrupted run")
+    for run in todo:
+        run.rows = _history_epochs(run, run.start_epoch) if run.start_epoch > 0 else []
+    return damaged
+
+
+def _write_done(run: _Run, rows: list[dict], epochs: int, spe: int) -> None:
+    last = rows[-1] if rows else {}
+    rd.atomic_write_json(run.path / "done.json", {
+        "epochs": epochs, "total_env_steps": epochs * spe,
+        "final": {k: last.get(k) for k in ("Metrics/EpRet", "Metrics/EpCost", "Metrics/EpLen",
+                                           "Metrics/LagrangeMultiplier") if k in last},
+        "wall_time_s": last.get("Time/Total"),
+    })
+
+
 def _write_checkpoint(run: _Run, epoch: int, carry_one: Any, cfg: Any) -> None:
     from exotherm.policy import POLICY_FILE, policy_arrays
 
@@ -183,12 +285,13 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
     """
     seeds = parse_seeds(seeds)
     cfg = resolve_config(algo, seeds, total_steps, overrides)
-    out = Path(out)
+    out = rd.check_writable_dir(out, "--out")
     todo, finished = _prepare(cfg, seeds, out)
     if progress and finished:
         print(f"{algo}: {len(finished)} finished run(s) skipped: {', '.join(p.name for p in finished)}")
     if not todo:
         return [rd.run_path(out, algo, s) for s in seeds]
+    damaged = _plan_resume(todo, algo)  # every check before the first write
 
     import jax
 
@@ -197,10 +300,8 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
 
     engine = Engine(cfg)
     template = None
-    for run in todo:
-        c = ckpt.latest(run.path)
-        if c is not None:
-            run.start_epoch, run.ckpt = c
+    for path in damaged:  # passed over: keep the evidence, out of the way of pruning and of `latest`
+        path.replace(path.with_name(path.name + ".damaged"))
     groups: dict[int, list[_Run]] = {}
     for run in todo:
         groups.setdefault(run.start_epoch, []).append(run)
@@ -215,6 +316,10 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
 
     stop_budget = stop_after_epochs
     for start, group in sorted(groups.items()):
+        if start >= engine.epochs:  # killed after its final checkpoint, before done.json
+            for r in group:
+                _write_done(r, r.rows, engine.epochs, cfg.algo_cfgs.steps_per_epoch)
+            continue
         carry = engine.init([r.seed for r in group])
         if start > 0:
             if template is None:
@@ -227,9 +332,6 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
                 loaded.append(one)
             carry = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *loaded)
             carry = jax.device_put(carry)
-        for r in group:
-            _, rows = rd.read_progress(r.path / "progress.csv")
-            r.rows = [row for row in rows if row.get("Train/Epoch") is not None and row["Train/Epoch"] < start]
         stopped = _train_group(engine, cfg, group, carry, start, progress, stop_budget, csv_every_s)
         if stopped is not None:
             stop_budget = stopped
@@ -290,14 +392,8 @@ def _train_group(engine: Any, cfg: Any, group: list[_Run], carry: Any, start: in
                         writers[i].write()
                 last_csv = time.time()
             if done:
-                for i, r in enumerate(group):
-                    last = r.rows[-1]
-                    rd.atomic_write_json(r.path / "done.json", {
-                        "epochs": epochs, "total_env_steps": epochs * spe,
-                        "final": {k: last.get(k) for k in ("Metrics/EpRet", "Metrics/EpCost", "Metrics/EpLen",
-                                                           "Metrics/LagrangeMultiplier") if k in last},
-                        "wall_time_s": last.get("Time/Total"),
-                    })
+                for r in group:
+                    _write_done(r, r.rows, epochs, spe)
             if bar is not None:
                 post = {"steps/s": f"{n * spe / dt:,.0f}",
                         "EpRet": f"{np.nanmean(metrics['Metrics/EpRet']):.1f}",

@@ -99,11 +99,11 @@ def build_report(runs_dir: str | Path, out_dir: str | Path, reps: int = stats.DE
     """
     from tqdm.auto import tqdm
 
+    from exotherm.experiments.run_dir import check_writable_dir
+
     t0 = time.perf_counter()
+    out = check_writable_dir(out_dir, "report folder")
     study = load_study(runs_dir)
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"{out} exists and is not a directory")
     bar = tqdm(total=3, desc="report", disable=not progress)
     bar.set_postfix_str("tables")
     tables = tabs.all_tables(study, reps=reps)

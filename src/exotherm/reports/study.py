@@ -51,6 +51,13 @@ class TrainRun:
     meta: dict
     cost_limit: float | None
 
+    @property
+    def finished(self) -> bool | None:
+        """done.json exists: True; an engine run (meta.json) without it: False; otherwise unknown (None)."""
+        if (self.path / "done.json").exists():
+            return True
+        return False if self.meta else None
+
 
 @dataclass
 class EvalRun:
@@ -59,6 +66,11 @@ class EvalRun:
     seed: int
     meta: dict
     baseline: bool
+
+    @property
+    def training_finished(self) -> bool | None:
+        """Whether the evaluated run had finished training (recorded by evaluate; None: unknown)."""
+        return self.meta.get("training_finished")
 
     def trajectories(self) -> pd.DataFrame:
         return pd.read_parquet(self.path / ev.EVAL_DIR / ev.TRAJECTORIES_FILE)

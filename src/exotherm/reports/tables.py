@@ -187,26 +187,40 @@ def final_training(study: Study) -> pd.DataFrame:
                                        "cost_limit"])
 
 
+def _seeds_cell(text: str, unfinished: list[int]) -> str:
+    return f"{text} ({len(unfinished)} unfinished)" if unfinished else text
+
+
+def _unfinished_note(unfinished: dict[str, list[int]], what: str) -> str:
+    parts = [f"{display_name(a)} seed(s) {', '.join(map(str, s))}" for a, s in unfinished.items() if s]
+    return f" UNFINISHED {what} (no done.json): {'; '.join(parts)}." if parts else ""
+
+
 def table4(study: Study) -> Table:
     fin = final_training(study)
     num, disp = [], []
+    unfinished = {a: [r.seed for r in study.runs_of(a) if r.finished is False] for a in study.train_algos}
     for algo, g in fin.groupby("algo", sort=False):
         row = {"algo": algo, "seeds": len(g), "env_steps": _nanmean(g.TotalEnvSteps)}
         for col in ("EpRet", "EpCost", "EpLen"):
             row[f"{col}_mean"], row[f"{col}_std"] = _nanmean(g[col]), _std(g[col])
+        if any(unfinished.values()):
+            row["unfinished_seeds"] = len(unfinished.get(algo, []))
         num.append(row)
         disp.append({"Algorithm": display_name(algo),
                      "Reward (mean)": fmt_pm(row["EpRet_mean"], row["EpRet_std"]),
                      "Cost (mean)": fmt_pm(row["EpCost_mean"], row["EpCost_std"]),
                      "Length": fmt_pm(row["EpLen_mean"], row["EpLen_std"]),
-                     "Seeds": str(len(g)), "Env steps": fmt_int(row["env_steps"])})
+                     "Seeds": _seeds_cell(str(len(g)), unfinished.get(algo, [])),
+                     "Env steps": fmt_int(row["env_steps"])})
     return Table(name="table4_training", caption="Table 4: Training performance summary (final OmniSafe "
                  "EpRet/EpCost/EpLen, mean ± std over seeds)",
                  numeric=pd.DataFrame(num), display=pd.DataFrame(disp, columns=["Algorithm", "Reward (mean)",
                                                                                 "Cost (mean)", "Length", "Seeds",
                                                                                 "Env steps"]),
                  notes="Final = last epoch of progress.csv; each value is OmniSafe's window mean over the last "
-                       "finished training episodes. std: sample std over seeds (ddof=1).")
+                       "finished training episodes. std: sample std over seeds (ddof=1)."
+                       + _unfinished_note(unfinished, "training runs"))
 
 
 # ----------------------------------------------------------------------------- Table 5 (evaluation)
@@ -222,16 +236,20 @@ def table5(study: Study, spread: str = "seeds") -> Table:
         raise ValueError(f"spread must be 'seeds' or 'episodes', got {spread!r}")
     eps = study.episodes
     num, disp = [], []
+    unfinished = {a: sorted(e.seed for e in study.evals_of(a) if e.training_finished is False)
+                  for a in study.eval_algos}
     for algo in study.eval_algos:
         df = eps[eps.algo == algo]
         row = {"algo": algo, "seeds": df.seed.nunique(), "episodes_per_seed": df.groupby("seed").size().max()}
+        if any(unfinished.values()):
+            row["unfinished_seeds"] = len(unfinished[algo])
         cells = {"Algorithm": display_name(algo)}
         for col, label, _, stat, _ in TABLE5_METRICS:
             point = _STAT[stat](df[col])
             s = _std(_per_seed(df, col, stat)) if spread == "seeds" else _std(df[col])
             row[f"{col}_{stat}"], row[f"{col}_std"] = point, s
             cells[label] = fmt_pm(point, s)
-        cells["Seeds × episodes"] = f"{row['seeds']} × {row['episodes_per_seed']}"
+        cells["Seeds × episodes"] = _seeds_cell(f"{row['seeds']} × {row['episodes_per_seed']}", unfinished[algo])
         num.append(row)
         disp.append(cells)
     cols = ["Algorithm"] + [m[1] for m in TABLE5_METRICS] + ["Seeds × episodes"]
@@ -242,7 +260,8 @@ def table5(study: Study, spread: str = "seeds") -> Table:
                  f"otherwise; std over {over})", numeric=pd.DataFrame(num),
                  display=pd.DataFrame(disp, columns=cols), latex_header=latex,
                  notes="Deterministic rollouts, horizon 300, eval mode, one common scenario set. Point value over "
-                       "all seeds × episodes; |ΔT_c| = mean over steps of |T_c,k − T_c,k−1| [K].")
+                       "all seeds × episodes; |ΔT_c| = mean over steps of |T_c,k − T_c,k−1| [K]."
+                       + _unfinished_note(unfinished, "training when evaluated"))
 
 
 def table_extra(study: Study) -> Table:
