@@ -214,7 +214,7 @@ def _same_results(a: Path, b: Path) -> None:
 
 @pytest.mark.slow
 def test_tiny_sweep_end_to_end(clean):
-    from exotherm.experiments.evaluate import find_run_dirs
+    from exotherm.rundir.layout import find_run_dirs
 
     r = clean
     assert not r.failed, r.failed

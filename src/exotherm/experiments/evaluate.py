@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +41,7 @@ from exotherm.evaluation.scenarios import (
 from exotherm.evaluation.store import read_episodes, write_eval
 from exotherm.model.params import CSTRParams
 from exotherm.rundir import layout
+from exotherm.rundir.atomic import check_writable_dir
 from exotherm.rundir.layout import RunInfo, find_run_dirs, read_eval_meta, read_run
 from exotherm.rundir.policy_file import JaxPolicy, load_jax_policy
 from exotherm.task.config import TaskConfig
@@ -55,6 +56,7 @@ class EvalSummary:
     baseline: list[Path]
     wall_s: dict[str, float]  # per algorithm (and baseline): rollout + writing
     episodes: pd.DataFrame
+    unfinished: list[Path] = field(default_factory=list)  # training not finished (no done.json)
 
     def summary(self) -> str:
         lines = [f"evaluated {len(self.runs)} run(s), skipped {len(self.skipped)} already evaluated"]
@@ -71,6 +73,9 @@ class EvalSummary:
             lines.append(f"  wall time {k}: {v:.2f} s")
         for b in self.baseline:
             lines.append(f"  baseline: {b}")
+        if self.unfinished:
+            lines.append(f"  note: {len(self.unfinished)} run(s) had not finished training (no done.json; their "
+                         f"latest checkpoint was evaluated): {', '.join(str(r) for r in self.unfinished)}")
         return "\n".join(lines)
 
 
@@ -107,8 +112,18 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
         first = Path(paths[0])
         out = first.parent if layout.is_run_dir(first) else first
     out = Path(out)
+    if baseline:  # every place this call writes to is checked before the first rollout
+        check_writable_dir(out, "--out")
     infos = [read_run(r) for r in runs]
     policies = [policy_loader(r) for r in runs]
+    fresh = []
+    for run, pol in zip(runs, policies, strict=True):
+        meta = read_eval_meta(run)
+        fresh.append(not force and meta is not None and (
+            meta.get("eval_seed"), meta.get("episodes"), meta.get("horizon"), meta.get("policy")) == (
+            eval_seed, episodes, horizon, pol.fingerprint))
+        if not fresh[-1]:
+            check_writable_dir(run / layout.EVAL_DIR, "run folder")
     for run, info, pol in zip(runs, infos, policies, strict=True):
         if pol.obs_dim is not None and pol.obs_dim != info.task.obs_dim:
             raise ValueError(f"{run}: the policy takes {pol.obs_dim} observation entries but the run's task "
@@ -117,7 +132,8 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     for i, (info, pol) in enumerate(zip(infos, policies, strict=True)):
         groups.setdefault(_group_key(info, pol), []).append(i)
 
-    summary = EvalSummary(runs=[], skipped=[], baseline=[], wall_s={}, episodes=pd.DataFrame())
+    summary = EvalSummary(runs=[], skipped=[], baseline=[], wall_s={}, episodes=pd.DataFrame(),
+                          unfinished=[r for r in runs if layout.training_finished(r) is False])
     frames: list[pd.DataFrame] = []
     bar = tqdm(total=len(runs) + (1 if baseline else 0), desc="evaluate", unit="run", disable=not progress)
     for key, idx in groups.items():
@@ -125,11 +141,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
         task = eval_task(info0.task, horizon)
         todo = []
         for i in idx:
-            meta = read_eval_meta(runs[i])
-            fresh = meta is not None and (meta.get("eval_seed"), meta.get("episodes"), meta.get("horizon"),
-                                          meta.get("policy")) == (eval_seed, episodes, horizon,
-                                                                  policies[i].fingerprint)
-            if fresh and not force:
+            if fresh[i]:
                 summary.skipped.append(runs[i])
                 frames.append(read_episodes(runs[i]))
                 bar.update(1)
@@ -154,7 +166,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
             frames.append(write_eval(runs[i], per_seed[j], scen, task, infos[i].model, infos[i].algo, infos[i].seed,
                                      {"policy": policies[i].fingerprint, "run": str(runs[i]),
                                       "policy_epoch": policies[i].epoch,
-                                      "training_finished": layout.is_finished(runs[i]),
+                                      "training_finished": layout.training_finished(runs[i]),
                                       "rollout_wall_s_group": t_roll, "group_seeds": len(todo)}))
             summary.runs.append(runs[i])
             bar.update(1)

@@ -70,6 +70,10 @@ def simulate_episode(controller: str = "pi", coolant: float | None = None, gain:
                      integral_time: float = 2.0, seed: int = 0, mode: str = "eval",
                      out_dir: str | os.PathLike | None = "runs/simulate", **overrides: Any) -> EpisodeResult:
     """Run one episode; write ``episode.png``, ``episode.pdf`` and ``trajectory.json`` to ``out_dir``."""
+    if out_dir is not None:  # before the episode: a bad --out is one line, nothing written
+        from exotherm.rundir.atomic import check_writable_dir
+
+        check_writable_dir(out_dir, "--out")
     if controller not in ("pi", "p", "open-loop"):
         raise ValueError(f"controller must be 'pi', 'p' or 'open-loop', got {controller!r}")
     env = UnstableCSTREnv(mode=mode, **overrides)

@@ -42,7 +42,7 @@ requesting ``num_cpus`` CPUs (and ``num_gpus`` GPUs only if the cluster reports 
 
     <out>/sweep.json                              the units of the sweeps run into <out>
     <out>/runs/<algo>-<hash>/unit.json            algorithm, overrides, grid labels, resolved config
-    <out>/runs/<algo>-<hash>/<algo>/seed-<s>/     exotherm's run folder (run_dir.py), eval/ inside
+    <out>/runs/<algo>-<hash>/<algo>/seed-<s>/     exotherm's run folder (exotherm.rundir), eval/ inside
     <out>/runs/<algo>-<hash>/units/seeds-<..>.json  one unit's record: host, attempts, wall time
     <out>/runs/PI-baseline-<hash>/eval/           the PI baseline on one env variant's scenarios
     <out>/variants/<grid point>/                  hard links: every algorithm at that grid point

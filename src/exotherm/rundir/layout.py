@@ -68,6 +68,15 @@ def is_finished(run: str | os.PathLike) -> bool:
     return (Path(run) / DONE_FILE).exists()
 
 
+def training_finished(run: str | os.PathLike) -> bool | None:
+    """Whether the run's training finished (``done.json``); None for a folder that is no engine
+    run (no ``meta.json``: nothing says whether it is complete)."""
+    run = Path(run)
+    if (run / DONE_FILE).exists():
+        return True
+    return False if (run / META_FILE).exists() else None
+
+
 def read_done(run: str | os.PathLike) -> dict:
     return json.loads((Path(run) / DONE_FILE).read_text(encoding="utf-8"))
 
@@ -123,8 +132,11 @@ def read_progress(path: str | os.PathLike) -> tuple[list[str], list[dict[str, An
         except StopIteration:
             return [], []
         rows = []
-        for line in r:
-            rows.append({c: (float(v) if v != "" else None) for c, v in zip(cols, line, strict=False)})
+        for n, line in enumerate(r, start=2):
+            try:
+                rows.append({c: (float(v) if v != "" else None) for c, v in zip(cols, line, strict=False)})
+            except ValueError:
+                raise ValueError(f"{path} is damaged: line {n} is not numbers") from None
     return cols, rows
 
 

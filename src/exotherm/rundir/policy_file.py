@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from exotherm.rundir.atomic import atomic_write_bytes
+from exotherm.rundir.atomic import atomic_write_bytes, read_npz
 from exotherm.rundir.layout import POLICY_FILE
 
 Array = Any
@@ -90,12 +90,12 @@ def policy_path(run_or_file: str | Path) -> Path:
 
 
 def read_policy(run_or_file: str | Path) -> dict[str, np.ndarray]:
-    """The arrays of a run folder's ``policy.npz`` (or of that file); FileNotFoundError if missing."""
+    """The arrays of a run folder's ``policy.npz`` (or of that file); FileNotFoundError if missing,
+    :class:`~exotherm.rundir.atomic.DamagedFileError` (a ValueError, one line) if damaged."""
     path = policy_path(run_or_file)
     if not path.exists():
         raise FileNotFoundError(f"no trained policy at {path} (is {run_or_file} a run folder with a checkpoint?)")
-    with np.load(path, allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
+    return read_npz(path, "policy")  # a damaged file: one line naming it
 
 
 def fingerprint(arrays: dict[str, np.ndarray]) -> str:
@@ -205,8 +205,8 @@ def load_jax_policy(run_dir: str | Path) -> JaxPolicy:
     path = Path(run_dir) / POLICY_FILE
     if not path.exists():
         raise ValueError(f"no trained policy in run folder {run_dir} (missing {POLICY_FILE})")
+    arrays = read_policy(path)  # a damaged file: one line naming it
     try:
-        arrays = read_policy(path)
         n = int(arrays["n_layers"])
         layers = [{"w": jnp.asarray(arrays[f"w{i}"], jnp.float32), "b": jnp.asarray(arrays[f"b{i}"], jnp.float32)}
                   for i in range(n)]
