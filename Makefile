@@ -14,8 +14,10 @@ $(STAMP): pyproject.toml $(LOCK)
 	$(VENV)/bin/python -m pip install --quiet -c $(LOCK) -e '.[dev]'
 	touch $(STAMP)
 
+# ruff, and the layer contracts of pyproject.toml ([tool.importlinter]) on the package's imports.
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
+	$(VENV)/bin/lint-imports --no-cache
 
 # The fast suite: everything but the tests marked slow (pyproject's addopts deselects them).
 pytest: $(STAMP)

@@ -25,7 +25,7 @@ from exotherm.model.integrators import (
     RODAS4,
     adaptive_sample,
     effective_tolerances,
-    integrate_sample,
+    make,
     rk4_sample,
     rosenbrock_step,
 )
@@ -253,12 +253,11 @@ def test_jax_float32_close_to_float64(jax32, scenarios, per_sample_starts, numpy
 def test_jax_dispatcher(jax64, p):
     import jax.numpy as jnp
 
-    from exotherm.model import integrators_jax
 
     c0, t0, tc = jnp.array([0.8, 0.3]), jnp.array([355.0, 420.0]), jnp.array([300.0, 380.0])
     for task in (TaskConfig(), TaskConfig(integrator="paper", rk4_substeps=3)):
-        out = integrators_jax.integrate_sample(c0, t0, tc, p, task)
-        ref = integrate_sample(np.asarray(c0), np.asarray(t0), np.asarray(tc), p, task)
+        out = make(task.integrator_spec, p, task.dt, "jax")(c0, t0, tc)
+        ref = make(task.integrator_spec, p, task.dt)(np.asarray(c0), np.asarray(t0), np.asarray(tc))
         assert len(out) == 2
         np.testing.assert_allclose(np.asarray(out[1]), ref[1], rtol=1e-12)
         np.testing.assert_allclose(np.asarray(out[0]), ref[0], rtol=1e-10, atol=1e-14)
@@ -337,13 +336,21 @@ def test_vectorized_equals_scalar_calls(per_sample_starts, p, task):
 
 def test_dispatcher_selects_integrator(p):
     c0, t0, tc = np.array([0.8, 0.3]), np.array([355.0, 420.0]), np.array([300.0, 380.0])
-    ca, T = integrate_sample(c0, t0, tc, p, TaskConfig())
+    ca, T = make(TaskConfig().integrator_spec, p, DT)(c0, t0, tc)
     ca_a, T_a, _ = adaptive_sample(c0, t0, tc, DT, p, TaskConfig().rtol, TaskConfig().atol)
     np.testing.assert_array_equal(T, T_a)
     np.testing.assert_array_equal(ca, ca_a)
     paper = TaskConfig(integrator="paper", rk4_substeps=4)
-    ca_p, T_p = integrate_sample(c0, t0, tc, p, paper)
+    ca_p, T_p = make(paper.integrator_spec, p, DT)(c0, t0, tc)
     np.testing.assert_array_equal(T_p, rk4_sample(c0, t0, tc, DT, p, 4)[1])
+    # the scalar (Gymnasium) driver is the same arithmetic on Python floats
+    for spec in (TaskConfig().integrator_spec, paper.integrator_spec):
+        one = make(spec, p, DT, "scalar")(float(c0[0]), float(t0[0]), float(tc[0]))
+        np.testing.assert_allclose(one, [x[0] for x in make(spec, p, DT)(c0, t0, tc)], rtol=1e-12)
+    with pytest.raises(ValueError, match="integrator must be one of"):
+        make(type(paper.integrator_spec)(kind="euler"), p, DT)
+    with pytest.raises(ValueError, match="backend"):
+        make(paper.integrator_spec, p, DT, "torch")
 
 
 # -- why not the paper's RK4 ------------------------------------------------------

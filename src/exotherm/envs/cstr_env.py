@@ -23,7 +23,6 @@ and the task logic are the shared functions of :mod:`exotherm.task.core`.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import gymnasium as gym
@@ -31,37 +30,20 @@ import numpy as np
 from gymnasium import spaces
 
 from exotherm.envs.config import build_configs, check_disturbance_step, check_initial_state, check_reset_options
-from exotherm.model import scalar_math
-from exotherm.model.integrators import adaptive_sample_scalar, rk4_sample
+from exotherm.model import integrators, scalar_math
 from exotherm.model.params import CSTRParams
 from exotherm.task import core
 from exotherm.task.config import TaskConfig
 
 
 def numpy_integrator(params: CSTRParams, task: TaskConfig):
-    """The sample integrator selected by ``task.integrator``, for NumPy arrays or scalars."""
-    if task.integrator == "paper":
-        def paper(ca, T, Tc):
-            with np.errstate(over="ignore", invalid="ignore"):  # divergence is detected downstream
-                return rk4_sample(ca, T, Tc, task.dt, params, task.rk4_substeps, np)
-
-        return paper
-    from exotherm.model.integrators import integrate_sample
-
-    return lambda ca, T, Tc: integrate_sample(ca, T, Tc, params, task)
+    """The sample integrator the task selects, for NumPy arrays or scalars."""
+    return integrators.make(task.integrator_spec, params, task.dt, "numpy")
 
 
 def scalar_integrator(params: CSTRParams, task: TaskConfig):
     """The sample integrator for one reactor on Python floats (the Gymnasium env's hot path)."""
-    if task.integrator == "paper":
-        def paper(ca, T, Tc):
-            try:
-                return rk4_sample(ca, T, Tc, task.dt, params, task.rk4_substeps, scalar_math)
-            except ArithmeticError:  # overflow: a divergence, detected downstream
-                return math.nan, math.nan
-
-        return paper
-    return lambda ca, T, Tc: adaptive_sample_scalar(ca, T, Tc, task.dt, params, task.rtol, task.atol)[:2]
+    return integrators.make(task.integrator_spec, params, task.dt, "scalar")
 
 
 def observation_space(params: CSTRParams, task: TaskConfig, shape: tuple[int, ...] = ()) -> spaces.Box:

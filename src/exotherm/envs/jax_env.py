@@ -26,7 +26,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from exotherm.model.integrators import rk4_sample
+from exotherm.model import integrators
 from exotherm.model.params import CSTRParams
 from exotherm.task import core
 from exotherm.task.config import TaskConfig
@@ -45,12 +45,7 @@ class EnvParams:
 
 def make_integrator(params: EnvParams) -> Callable[[Array, Array, Array], tuple[Array, Array]]:
     """The sample integrator selected by ``params.task.integrator``, for JAX arrays."""
-    p, task = params.model, params.task
-    if task.integrator == "paper":
-        return lambda ca, T, Tc: rk4_sample(ca, T, Tc, task.dt, p, task.rk4_substeps, jnp)
-    from exotherm.model.integrators_jax import integrate_sample
-
-    return lambda ca, T, Tc: integrate_sample(ca, T, Tc, p, task)
+    return integrators.make(params.task.integrator_spec, params.model, params.task.dt, "jax")
 
 
 class CSTRJaxEnv:

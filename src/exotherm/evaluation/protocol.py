@@ -23,6 +23,7 @@ import pandas as pd
 
 from exotherm.evaluation import controllers as ctl
 from exotherm.evaluation.scenarios import Scenarios, eval_task
+from exotherm.model import integrators
 from exotherm.model.params import CSTRParams
 from exotherm.task import core
 from exotherm.task.config import TaskConfig
@@ -53,16 +54,13 @@ ROW_KEYS = ("C_A", "T", "T_c", "action", "reward", "cost", "valid", "diverged")
 # ----------------------------------------------------------------------------- JAX rollout
 
 
-def _episode(step: Callable, observes: str, env_params: Any, params: Any, carry0: Any, ca0: Array, T0: Array,
-             k: Array, noise: Array) -> dict:
-    """One deterministic episode of ``env_params.task.horizon`` steps; frozen after a divergence."""
+def _episode(step: Callable, observes: str, model: CSTRParams, task: TaskConfig, params: Any, carry0: Any,
+             ca0: Array, T0: Array, k: Array, noise: Array) -> dict:
+    """One deterministic episode of ``task.horizon`` steps; frozen after a divergence."""
     import jax
     import jax.numpy as jnp
 
-    from exotherm.envs.jax_env import make_integrator
-
-    task, model = env_params.task, env_params.model
-    integrate = make_integrator(env_params)
+    integrate = integrators.make(task.integrator_spec, model, task.dt, "jax")
     dtype = jnp.result_type(float)
     state = core.CSTRState(ca=ca0.astype(dtype), T=T0.astype(dtype), prev_action=jnp.zeros((), dtype),
                            t=jnp.zeros((), jnp.int32), disturbance_step=k.astype(jnp.int32))
@@ -88,13 +86,13 @@ def _episode(step: Callable, observes: str, env_params: Any, params: Any, carry0
 _ROLLOUT_CACHE: dict[Any, Callable] = {}
 
 
-def _rollout_fn(step: Callable, observes: str, env_params: Any, stacked: bool) -> Callable:
+def _rollout_fn(step: Callable, observes: str, model: CSTRParams, task: TaskConfig, stacked: bool) -> Callable:
     """jit(vmap over episodes [, vmap over seeds]) of :func:`_episode`, cached per (step, env, stacked)."""
     import jax
 
-    key = (step, observes, env_params, stacked)
+    key = (step, observes, model, task, stacked)
     if key not in _ROLLOUT_CACHE:
-        ep = partial(_episode, step, observes, env_params)
+        ep = partial(_episode, step, observes, model, task)
         over_eps = jax.vmap(ep, in_axes=(None, None, 0, 0, 0, 0))
         fn = jax.vmap(over_eps, in_axes=(0, None, None, None, None, None)) if stacked else over_eps
         _ROLLOUT_CACHE[key] = jax.jit(fn)
@@ -105,11 +103,8 @@ def rollout_jax(controller: ctl.JaxController, scen: Scenarios, model: CSTRParam
                 task: TaskConfig) -> dict[str, np.ndarray]:
     import jax.numpy as jnp
 
-    from exotherm.envs.jax_env import EnvParams
-
     task = eval_task(task, scen.horizon)
-    fn = _rollout_fn(controller.step, controller.observes, EnvParams(model=model, task=task),
-                     controller.n_seeds is not None)
+    fn = _rollout_fn(controller.step, controller.observes, model, task, controller.n_seeds is not None)
     rows = fn(controller.params, controller.carry0, jnp.asarray(scen.ca0), jnp.asarray(scen.T0),
               jnp.asarray(scen.disturbance_step), jnp.asarray(scen.noise))
     return {k: np.asarray(v) for k, v in rows.items()}
@@ -137,12 +132,11 @@ def rollout_python(controller: Any, scen: Scenarios, model: CSTRParams, task: Ta
 
     After a divergence the rest of the episode repeats the last row with ``valid`` False.
     """
-    from exotherm.envs.cstr_env import scalar_integrator
     from exotherm.model import scalar_math
 
     task = eval_task(task, scen.horizon)
     observes = ctl.observes_of(controller)
-    integrate = scalar_integrator(model, task)
+    integrate = integrators.make(task.integrator_spec, model, task.dt, "scalar")
     n, H = scen.n_episodes, scen.horizon
     out = {k: np.zeros((n, H), bool if k in ("valid", "diverged") else np.float64) for k in ROW_KEYS}
     for i in range(n):

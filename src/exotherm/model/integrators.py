@@ -18,8 +18,10 @@ This module never imports JAX (it must run on Python 3.10 with numpy 1.x).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 from types import ModuleType
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -27,10 +29,60 @@ from exotherm.model import scalar_math
 from exotherm.model.dynamics import jacobian, rhs
 from exotherm.model.params import CSTRParams
 
-if TYPE_CHECKING:  # pragma: no cover
-    from exotherm.task.config import TaskConfig
-
 Array = Any
+#: ``integrate(ca, T, Tc) -> (ca, T)`` over one sample (T_c held).
+SampleIntegrator = Callable[[Array, Array, Array], tuple[Array, Array]]
+
+#: "adaptive": RODAS4 with error control (the accurate default); "paper": plain RK4 (may diverge).
+KINDS = ("adaptive", "paper")
+#: "numpy": NumPy arrays (or scalars) of reactors; "scalar": one reactor on Python floats (the
+#: Gymnasium env's hot path); "jax": JAX arrays (jit/vmap-able; :mod:`exotherm.model.integrators_jax`).
+BACKENDS = ("numpy", "scalar", "jax")
+
+
+@dataclass(frozen=True)
+class IntegratorSpec:
+    """The integrator settings of a simulation; the task holds them (``TaskConfig.integrator_spec``)."""
+
+    kind: str = "adaptive"
+    rtol: float = 1e-7  # relative tolerance of the adaptive integrator
+    atol: float = 1e-7  # absolute tolerance of the adaptive integrator (state units)
+    rk4_substeps: int = 1  # RK4 steps per sample for kind="paper"
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"integrator must be one of {KINDS}, got {self.kind!r}")
+
+
+def make(spec: IntegratorSpec, p: CSTRParams, dt: float, backend: str = "numpy") -> SampleIntegrator:
+    """The one-sample integrator of ``spec`` over dt [min] for ``backend`` (see :data:`BACKENDS`).
+
+    The one place where an integrator is chosen; every environment and the evaluator call it.
+    """
+    if backend == "jax":
+        from exotherm.model import integrators_jax
+
+        return integrators_jax.make(spec, p, dt)
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if spec.kind == "paper":
+        if backend == "scalar":
+            def paper_scalar(ca, T, Tc):
+                try:
+                    return rk4_sample(ca, T, Tc, dt, p, spec.rk4_substeps, scalar_math)
+                except ArithmeticError:  # overflow: a divergence, detected downstream
+                    return math.nan, math.nan
+
+            return paper_scalar
+
+        def paper(ca, T, Tc):
+            with np.errstate(over="ignore", invalid="ignore"):  # divergence is detected downstream
+                return rk4_sample(ca, T, Tc, dt, p, spec.rk4_substeps, np)
+
+        return paper
+    if backend == "scalar":
+        return lambda ca, T, Tc: adaptive_sample_scalar(ca, T, Tc, dt, p, spec.rtol, spec.atol)[:2]
+    return lambda ca, T, Tc: adaptive_sample(ca, T, Tc, dt, p, spec.rtol, spec.atol)[:2]
 
 
 def rk4_step(ca: Array, T: Array, Tc: Array, h: float, p: CSTRParams, xp: ModuleType = np) -> tuple[Array, Array]:
@@ -372,17 +424,3 @@ def adaptive_sample_scalar(
             if last:
                 return ca, T, nfev
     return math.nan, math.nan, nfev
-
-
-def integrate_sample(ca: Array, T: Array, Tc: Array, p: CSTRParams, task: TaskConfig) -> tuple[Array, Array]:
-    """One sample of task.dt with the integrator the task selects (NumPy).
-
-    ``"adaptive"``: :func:`adaptive_sample` with task.rtol/atol;
-    ``"paper"``: :func:`rk4_sample` with task.rk4_substeps (may diverge).
-    """
-    if task.integrator == "adaptive":
-        ca1, T1, _ = adaptive_sample(ca, T, Tc, task.dt, p, task.rtol, task.atol)
-        return ca1, T1
-    if task.integrator == "paper":
-        return rk4_sample(ca, T, Tc, task.dt, p, task.rk4_substeps)
-    raise ValueError(f"unknown integrator {task.integrator!r}")

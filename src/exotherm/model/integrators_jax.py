@@ -20,7 +20,7 @@ float32-versus-float64 differences.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 from jax import lax
@@ -29,16 +29,15 @@ from exotherm.model.integrators import (
     DEFAULT_TABLEAU,
     LAST_STRETCH,
     MAX_ATTEMPTS,
+    IntegratorSpec,
     RosenbrockTableau,
+    SampleIntegrator,
     control_step,
     effective_tolerances,
     rk4_sample,
     rosenbrock_step,
 )
 from exotherm.model.params import CSTRParams
-
-if TYPE_CHECKING:  # pragma: no cover
-    from exotherm.task.config import TaskConfig
 
 Array = Any
 
@@ -115,14 +114,11 @@ def adaptive_sample(
     return jnp.where(out.active, nan, out.ca), jnp.where(out.active, nan, out.T), out.nfev
 
 
-def integrate_sample(ca: Array, T: Array, Tc: Array, p: CSTRParams, task: TaskConfig) -> tuple[Array, Array]:
-    """JAX twin of :func:`exotherm.model.integrators.integrate_sample` (task is static)."""
-    if task.integrator == "adaptive":
-        ca1, T1, _ = adaptive_sample(ca, T, Tc, task.dt, p, task.rtol, task.atol)
-        return ca1, T1
-    if task.integrator == "paper":
-        return rk4_sample(ca, T, Tc, task.dt, p, task.rk4_substeps, jnp)
-    raise ValueError(f"unknown integrator {task.integrator!r}")
+def make(spec: IntegratorSpec, p: CSTRParams, dt: float) -> SampleIntegrator:
+    """JAX twin of :func:`exotherm.model.integrators.make` (``spec`` is static)."""
+    if spec.kind == "adaptive":
+        return lambda ca, T, Tc: adaptive_sample(ca, T, Tc, dt, p, spec.rtol, spec.atol)[:2]
+    return lambda ca, T, Tc: rk4_sample(ca, T, Tc, dt, p, spec.rk4_substeps, jnp)
 
 
-__all__ = ["adaptive_sample", "integrate_sample"]
+__all__ = ["adaptive_sample", "make"]

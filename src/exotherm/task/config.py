@@ -13,8 +13,10 @@ from typing import Any
 
 import numpy as np
 
+from exotherm.model.integrators import KINDS as INTEGRATORS
+from exotherm.model.integrators import IntegratorSpec
+
 MODES = ("train", "eval")
-INTEGRATORS = ("adaptive", "paper")
 
 
 def _is_number(v: Any) -> bool:
@@ -138,6 +140,11 @@ class TaskConfig:
     @property
     def obs_dim(self) -> int:
         return 3 if self.observe_previous_action else 2
+
+    @property
+    def integrator_spec(self) -> IntegratorSpec:
+        """The model's integrator settings held by this task (``integrators.make(spec, params, dt)``)."""
+        return IntegratorSpec(kind=self.integrator, rtol=self.rtol, atol=self.atol, rk4_substeps=self.rk4_substeps)
 
     def replace(self, **changes: Any) -> TaskConfig:
         """A copy with some fields changed (validated again)."""
