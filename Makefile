@@ -6,7 +6,7 @@ VENV ?= .venv
 LOCK := requirements/lock-py311.txt
 STAMP := $(VENV)/.installed
 
-.PHONY: test lint pytest compat310 quick simulate bench clean omnisafe test-omnisafe
+.PHONY: test test-slow lint pytest compat310 quick simulate bench clean omnisafe test-omnisafe
 
 $(STAMP): pyproject.toml $(LOCK)
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -14,11 +14,18 @@ $(STAMP): pyproject.toml $(LOCK)
 	$(VENV)/bin/python -m pip install --quiet -c $(LOCK) -e '.[dev]'
 	touch $(STAMP)
 
+# ruff, and the layer contracts of pyproject.toml ([tool.importlinter]) on the package's imports.
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
+	$(VENV)/bin/lint-imports --no-cache
 
+# The fast suite: everything but the tests marked slow (pyproject's addopts deselects them).
 pytest: $(STAMP)
 	$(VENV)/bin/python -m pytest
+
+# The slow end-to-end tests only (sweeps on Ray with a killed worker, reproduce, learning).
+test-slow: $(STAMP)
+	$(VENV)/bin/python -m pytest -m slow
 
 # The model, task and Gymnasium env must also run on Python 3.10 + numpy 1.x + gymnasium 0.28.1.
 VENV310 ?= .venv-py310
