@@ -100,6 +100,24 @@ def test_paper_like_study_every_claim_holds_with_three_seeds_at_the_edge():
     assert len(pairs[pairs.claim == "T5"]) == 4
 
 
+def test_holm_adjusts_in_step_down_order():
+    np.testing.assert_allclose(cl.holm([0.01, 0.04, 0.03, 0.5]), [0.04, 0.09, 0.09, 0.5])
+
+
+def test_point_order_against_the_seeds_rank_test_does_not_hold():
+    """Ordered as claimed by the point value (one outlier seed) while the other seeds say the reverse."""
+    s = _paper_like()
+    # T1: PPO's training return higher than PPO-Lag's; PPO-Lag's seeds at -150 +- 1 beat PPO's -160 +- 1, but
+    # PPO's point value (mean) is raised by one huge seed
+    def ret(algo, seed):
+        return {"PPO": [-160.0, -161.0, 500.0], "PPOLag": [-150.0, -151.0, -149.0]}.get(algo, [None] * 3)[seed]
+    train = [r if r.algo not in ("PPO", "PPOLag") else TrainRun(r.path, r.algo, r.seed, r.progress.assign(
+        **{EP_RET: [ret(r.algo, r.seed)] * 2}), r.config, r.meta, r.cost_limit) for r in s.train]
+    _, pairs = cl.evaluate_claims(Study(root=s.root, train=train, episodes=s.episodes), alpha=0.4)
+    row = pairs[(pairs.claim == "T1") & (pairs.b == "PPOLag")].iloc[0]
+    assert row.p_reverse < 0.4 and row.verdict == cl.FAILS
+
+
 def test_failed_contradicted_tie_and_untested():
     s = _paper_like()
     eps = s.episodes.copy()
@@ -112,9 +130,13 @@ def test_failed_contradicted_tie_and_untested():
         **{EP_RET: [-1e6, -5000.0 + r.seed]}), r.config, r.meta, r.cost_limit) for r in s.train]
     # drop P3O's evaluation: claims about it cannot be tested
     eps = eps[eps.algo != "P3O"]
-    claims, _ = cl.evaluate_claims(Study(root=s.root, train=train, episodes=eps), alpha=0.1)
+    claims, pairs = cl.evaluate_claims(Study(root=s.root, train=train, episodes=eps), alpha=0.1)
     v = claims.set_index("id").verdict
-    assert v["T1"] == cl.CONTRADICTED and v["T3"] == cl.HOLDS  # T3 does not involve PPO
+    # four pairs reversed, each p = 0.05; Holm over the claim's 4 pairs: 4 x 0.05 = 0.2 >= 0.1 -> not contradicted
+    assert v["T1"] == cl.FAILS and v["T3"] == cl.HOLDS  # T3 does not involve PPO
+    assert np.allclose(pairs[pairs.claim == "T1"].p_reverse_holm, 0.2)
+    claims, _ = cl.evaluate_claims(Study(root=s.root, train=train, episodes=eps), alpha=0.25)
+    assert claims.set_index("id").verdict["T1"] == cl.CONTRADICTED
     assert v["E9"] == cl.UNTESTED and v["E8"] == cl.UNTESTED and v["E5"] == cl.UNTESTED  # all name P3O
     assert "P3O" in claims.set_index("id").loc["E5", "detail"]
     # without dropping P3O: E5 does not hold (PPO-Lag -3 vs P3O -4), E9 is a tie

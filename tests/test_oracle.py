@@ -190,3 +190,21 @@ def test_cli_cost_objective_writes_summary(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["expected_cost"] >= 0 and s["grid"]["n_ca"] == 11
     assert (out / "policy_cost.npz").exists() and (out / "frontier.csv").exists()
+
+
+def test_dp_policies_are_controllers_of_the_protocol(tmp_path):
+    """exotherm evaluate --oracle: the DP rows on the common scenarios; the true-state optimum beats PI
+    in reward and the min-cost policy has the lowest cost."""
+    from exotherm.experiments.evaluate import evaluate_runs
+    from exotherm.experiments.oracle import run_oracle
+    from fake_runs import make_study
+
+    oracle = tmp_path / "oracle"
+    run_oracle("lagrangian", "eval", oracle, lambdas=[1.0], resolution=COARSE)
+    runs = make_study(tmp_path / "runs", {"PPO": [0.3]})
+    s = evaluate_runs([runs], episodes=6, oracle=oracle, progress=False)
+    ep = s.episodes.groupby("algo")[["reward", "cost"]].mean()
+    assert {"DP-reward", "DP-cost", "DP-reward-obs", "PI"} <= set(ep.index)
+    assert ep.loc["DP-reward", "reward"] > ep.loc["PI", "reward"]
+    assert ep.loc["DP-cost", "cost"] <= ep["cost"].min() + 1e-6
+    assert (runs / "DP-cost" / "eval" / "episodes.parquet").exists()

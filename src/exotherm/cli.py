@@ -45,6 +45,8 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None, help="folder that receives PI-baseline/, the PI controller's evaluation "
                    "(default: the first RUN_DIR, or its parent if it is a run folder itself)")
     p.add_argument("--force", action="store_true", help="re-evaluate runs already evaluated with these settings")
+    p.add_argument("--oracle", default=None, metavar="ORACLE_DIR",
+                   help="also evaluate the DP policies of an eval-mode `exotherm oracle` folder (rows DP-*)")
     p.set_defaults(func=_run_evaluate)
 
 
@@ -52,7 +54,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     from exotherm.experiments.evaluate import evaluate_runs
 
     print(evaluate_runs(args.run_dirs, episodes=args.episodes, eval_seed=args.eval_seed, out=args.out,
-                        force=args.force).summary())
+                        force=args.force, oracle=args.oracle).summary())
     return 0
 
 

@@ -205,3 +205,45 @@ class NumpyPolicyController:
 
 def from_numpy_policy(name: str, policy: Any) -> NumpyPolicyController:
     return NumpyPolicyController(name, policy)
+
+
+# ----------------------------------------------------------------------------- DP policies (exotherm.oracle)
+
+#: A measured jump of T this much above the one-step prediction marks the disturbance [K]
+#: (the jump is 20 K; the prediction error from the noisy measurement is well below 1 K).
+JUMP_DETECT_K = 10.0
+DP_ALGOS = {"DP-reward": ("reward", OBSERVES_STATE), "DP-cost": ("cost", OBSERVES_STATE),
+            "DP-reward-obs": ("reward", OBSERVES_MEASUREMENT)}
+
+
+def _dp_state_step(pol: Any, tabs: Any, carry: Any, obs: Array):
+    return pol.act(obs[0:1], obs[1:2], obs[2:3], obs[3:4], tabs), carry
+
+
+def _dp_measured_step(pol: Any, tabs: Any, carry: Any, obs: Array):
+    from exotherm.oracle.tables import dp_task, step_from
+
+    t, flag, T_pred = carry
+    flag = flag | (obs[1] - T_pred > JUMP_DETECT_K) | (t > pol.task.disturbance_steps[1])
+    a = pol.act(obs[0:1], obs[1:2], t[None], flag[None], tabs)
+    T_next = step_from(obs[0:1], obs[1:2], a, False, pol.model, dp_task(pol.task))[1]
+    return a, (t + 1, flag, T_next[0])
+
+
+def dp_controller(name: str, pol: Any, observes: str) -> JaxController:
+    """A DP policy (:class:`exotherm.oracle.policy.DPPolicy`) as a controller.
+
+    ``observes="state"``: the oracle, acting on the true [C_A, T, t, disturbed].  ``"measurement"``:
+    the same policy on the noisy measurement (certainty equivalence), counting its own steps and
+    detecting the jump as a measured T more than :data:`JUMP_DETECT_K` above its one-step prediction.
+    """
+    import jax.numpy as jnp
+
+    check_observes(observes, name)
+    key = (pol, observes)
+    if key not in _STEP_CACHE:
+        _STEP_CACHE[key] = partial(_dp_state_step if observes == OBSERVES_STATE else _dp_measured_step, pol)
+    carry0: Any = ()
+    if observes == OBSERVES_MEASUREMENT:
+        carry0 = (jnp.zeros((), jnp.int32), jnp.zeros((), bool), jnp.full((), jnp.inf, jnp.float32))
+    return JaxController(name=name, step=_STEP_CACHE[key], params=pol.tabs, carry0=carry0, observes=observes)

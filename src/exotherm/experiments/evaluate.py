@@ -83,24 +83,55 @@ def _group_key(info: RunInfo, pol: JaxPolicy) -> Any:
     return (info.algo, info.model, eval_task(info.task), pol.stack_key if pol.stack_key is not None else id(pol))
 
 
+def evaluate_controller(folder: Path, ctrl: Any, model: CSTRParams, task: TaskConfig, episodes: int, eval_seed: int,
+                        horizon: int, meta: dict) -> pd.DataFrame:
+    """A reference controller on the protocol's scenarios, written to ``<folder>/eval/``; its episodes."""
+    task = eval_task(task, horizon)
+    scen = make_scenarios(eval_seed, episodes, task)
+    rows = rollout(ctrl, scen, model, task)
+    return write_eval(folder, rows, scen, task, model, ctrl.name, 0, meta)
+
+
 def evaluate_baseline(folder: Path, model: CSTRParams, task: TaskConfig, episodes: int, eval_seed: int,
                       horizon: int, meta_extra: dict | None = None) -> pd.DataFrame:
     """The PI baseline on the protocol's scenarios, written to ``<folder>/eval/``; its episodes."""
-    task = eval_task(task, horizon)
-    scen = make_scenarios(eval_seed, episodes, task)
-    rows = rollout(pi_baseline(model, task), scen, model, task)
-    return write_eval(folder, rows, scen, task, model, BASELINE_ALGO, 0,
-                      {"policy": "PIController.tuned", "kind": "baseline", **(meta_extra or {})})
+    return evaluate_controller(folder, pi_baseline(model, eval_task(task, horizon)), model, task, episodes,
+                               eval_seed, horizon, {"policy": "PIController.tuned", "kind": "baseline",
+                                                    **(meta_extra or {})})
+
+
+def dp_policies(oracle: str | Path, model: CSTRParams, task: TaskConfig) -> dict[str, Any]:
+    """The DP controllers of an eval-mode ``exotherm oracle`` folder solved for (model, task)."""
+    import dataclasses
+
+    from exotherm.evaluation.controllers import DP_ALGOS
+    from exotherm.rundir.oracle_file import load_policy
+
+    out = {}
+    for algo, (name, _) in DP_ALGOS.items():
+        pol = load_policy(oracle, name)
+        if pol.task.mode != "eval":
+            raise ValueError(f"--oracle {oracle}: solved in {pol.task.mode} mode; the protocol evaluates in eval "
+                             f"mode (exotherm oracle --mode eval)")
+        diff = [f.name for f in dataclasses.fields(task) if getattr(task, f.name) != getattr(pol.task, f.name)
+                and f.name not in ("obs_noise_std", "observe_previous_action")]
+        if diff or pol.model != model:
+            raise ValueError(f"--oracle {oracle}: solved for another task or model than the runs' "
+                             f"(differs in {', '.join(diff) or 'the model'})")
+        out[algo] = pol
+    return out
 
 
 def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES, eval_seed: int = DEFAULT_EVAL_SEED,
                   out: str | Path | None = None, horizon: int = DEFAULT_HORIZON, force: bool = False,
                   baseline: bool = True, progress: bool = True,
-                  policy_loader: Callable[[Path], JaxPolicy] = load_jax_policy) -> EvalSummary:
+                  policy_loader: Callable[[Path], JaxPolicy] = load_jax_policy,
+                  oracle: str | Path | None = None) -> EvalSummary:
     """Evaluate every run folder below ``paths`` (and the PI baseline) on one scenario set.
 
     All input is checked before anything is written.  Runs already evaluated with the same
-    eval seed, episode count, horizon and policy are skipped unless ``force``.
+    eval seed, episode count, horizon and policy are skipped unless ``force``.  ``oracle``: an
+    eval-mode ``exotherm oracle`` folder whose DP policies are evaluated too (``<out>/DP-*/``).
     """
     from tqdm.auto import tqdm
 
@@ -116,6 +147,9 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
         check_writable_dir(out, "--out")
     infos = [read_run(r) for r in runs]
     policies = [policy_loader(r) for r in runs]
+    dp = {} if oracle is None else dp_policies(oracle, infos[0].model, eval_task(infos[0].task, horizon))
+    if dp:
+        check_writable_dir(out, "--out")
     fresh = []
     for run, pol in zip(runs, policies, strict=True):
         meta = read_eval_meta(run)
@@ -135,7 +169,8 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     summary = EvalSummary(runs=[], skipped=[], baseline=[], wall_s={}, episodes=pd.DataFrame(),
                           unfinished=[r for r in runs if layout.training_finished(r) is False])
     frames: list[pd.DataFrame] = []
-    bar = tqdm(total=len(runs) + (1 if baseline else 0), desc="evaluate", unit="run", disable=not progress)
+    bar = tqdm(total=len(runs) + (1 if baseline else 0) + len(dp), desc="evaluate", unit="run",
+               disable=not progress)
     for key, idx in groups.items():
         info0 = infos[idx[0]]
         task = eval_task(info0.task, horizon)
@@ -185,6 +220,19 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
             summary.baseline.append(folder)
             summary.wall_s[BASELINE_ALGO] = summary.wall_s.get(BASELINE_ALGO, 0.0) + time.perf_counter() - t0
         bar.update(1)
+    if dp:
+        from exotherm.evaluation.controllers import DP_ALGOS, dp_controller
+
+        for algo, pol in dp.items():
+            bar.set_postfix_str(algo)
+            t0 = time.perf_counter()
+            ctrl = dp_controller(algo, pol, DP_ALGOS[algo][1])
+            frames.append(evaluate_controller(out / algo, ctrl, pol.model, pol.task, episodes, eval_seed, horizon,
+                                              {"policy": f"oracle:{Path(oracle).resolve()}:{DP_ALGOS[algo][0]}",
+                                               "kind": "oracle", "observes": ctrl.observes}))
+            summary.baseline.append(out / algo)
+            summary.wall_s[algo] = time.perf_counter() - t0
+            bar.update(1)
     bar.close()
     summary.episodes = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
     return summary

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
@@ -21,16 +20,17 @@ from typing import Any
 
 import numpy as np
 
-from exotherm.experiments.simulate import atomic_write_bytes
 from exotherm.model.params import CSTRParams
 from exotherm.oracle import dp, frontier
 from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution, make_grid
 from exotherm.oracle.tables import Tables, build_tables, check_memory, n_candidates
+from exotherm.rundir.atomic import atomic_write_bytes, atomic_write_json, check_writable_dir
+from exotherm.rundir.oracle_file import FRONTIER_FILE, SUMMARY_FILE, policy_file, policy_npz
 from exotherm.task.config import TaskConfig
 
-SUMMARY_FILE = "summary.json"
-FRONTIER_FILE = "frontier.csv"
 DEFAULT_COST_LIMIT = 80.0  # the paper's d
+DEFAULT_ROLLOUTS = 200
+ROLLOUT_SEED = 0
 
 
 @dataclass(frozen=True)
@@ -71,15 +71,6 @@ def split_overrides(overrides: dict[str, Any]) -> tuple[dict[str, Any], dict[str
     return task, model
 
 
-def _solutions_npz(tables: Tables, sol: dp.Solution) -> bytes:
-    buf = io.BytesIO()
-    np.savez_compressed(buf, ca=tables.grid.ca, T=tables.grid.T, levels=tables.levels, actions=tables.actions,
-                        value=sol.value, reward=sol.reward, cost=sol.cost, policy=sol.policy,
-                        objective=np.array(sol.objective.name), lam=np.array(np.nan if sol.objective.lam is None
-                                                                              else sol.objective.lam))
-    return buf.getvalue()
-
-
 def _frontier_csv(points: Sequence[frontier.FrontierPoint]) -> bytes:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -91,25 +82,15 @@ def _frontier_csv(points: Sequence[frontier.FrontierPoint]) -> bytes:
     return buf.getvalue().encode()
 
 
-def check_out(out: str | Path) -> Path:
-    """The output folder: created if absent, refused if it is a file or not writable (before any work)."""
-    path = Path(out)
-    if path.exists() and not path.is_dir():
-        raise ValueError(f"--out {path}: exists and is not a folder")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        raise ValueError(f"--out {path}: cannot write there ({exc.strerror or exc})") from None
-    return path
-
-
 def run_oracle(objective: str, mode: str, out: str | Path, lambdas: Sequence[float] = frontier.DEFAULT_LAMBDAS,
                overrides: dict[str, Any] | None = None, resolution: Resolution = DEFAULT_RESOLUTION,
-               cost_limit: float = DEFAULT_COST_LIMIT, progress: Callable[[str], None] | None = None) -> OracleResult:
-    """Solve ``objective`` ("cost", "reward" or "lagrangian": the lambda sweep and the frontier)."""
+               cost_limit: float = DEFAULT_COST_LIMIT, progress: Callable[[str], None] | None = None,
+               rollouts: int = DEFAULT_ROLLOUTS) -> OracleResult:
+    """Solve ``objective`` ("cost", "reward" or "lagrangian": the lambda sweep and the frontier).
+
+    ``rollouts``: episodes (true state, noise off) of the cost- and reward-optimal policies whose
+    realised sums, lengths and terminations go into ``summary["rollouts"]`` (0: none).
+    """
     say = progress or (lambda _msg: None)
     dp.objective(objective, 0.0)  # validates the name
     lambdas = frontier.check_lambdas(lambdas) if objective == "lagrangian" else ()
@@ -121,14 +102,15 @@ def run_oracle(objective: str, mode: str, out: str | Path, lambdas: Sequence[flo
     task = TaskConfig(**{**task_over, "mode": mode})
     model = CSTRParams(**model_over)
     check_memory(make_grid(model, task, resolution), n_candidates(resolution, task), task.horizon)
-    out = check_out(out)
+    out = check_writable_dir(out)
 
     t0 = time.perf_counter()
     say(f"transition tables ({mode} mode)")
     tables = build_tables(model, task, resolution)
     t_tables = time.perf_counter() - t0
     objs = {"cost": [dp.objective("cost")], "reward": [dp.objective("reward")],
-            "lagrangian": [dp.objective("cost")] + [dp.objective("lagrangian", lam) for lam in lambdas]}[objective]
+            "lagrangian": [dp.objective("cost")] + [dp.objective("reward") if lam == 0 else
+                                                    dp.objective("lagrangian", lam) for lam in lambdas]}[objective]
     solutions: dict[str, dp.Solution] = {}
     points = []
     for i, obj in enumerate(objs, 1):
@@ -136,7 +118,7 @@ def run_oracle(objective: str, mode: str, out: str | Path, lambdas: Sequence[flo
         say(f"[{i}/{len(objs)}] {name}")
         sol = dp.solve(tables, task, obj)
         solutions[name] = sol
-        points.append(frontier.FrontierPoint(lam=None if obj.name == "cost" else obj.lam,
+        points.append(frontier.FrontierPoint(lam=None if obj.name == "cost" else obj.lam,  # reward: lam = 0
                                              expected_reward=sol.expected_reward, expected_cost=sol.expected_cost))
     total = time.perf_counter() - t0
     summary: dict[str, Any] = {
@@ -157,25 +139,47 @@ def run_oracle(objective: str, mode: str, out: str | Path, lambdas: Sequence[flo
         summary["expected_cost"] = solutions["cost"].expected_cost
     if "reward" in solutions:
         summary["expected_reward"] = solutions["reward"].expected_reward
+    if rollouts:
+        summary["rollouts"] = _rollouts(tables, solutions, rollouts, say)
+        summary["seconds"]["total"] = time.perf_counter() - t0
     if objective == "lagrangian":
         summary["cost_limit"] = float(cost_limit)
         summary["hull"] = [asdict(p) for p in frontier.hull(points)]
         summary["reward_at_cost_limit"] = frontier.reward_at(points, cost_limit)
     keep = {k: s for k, s in solutions.items() if k in ("cost", "reward") or k in _bracketing(points, cost_limit)}
     for name, sol in keep.items():
-        atomic_write_bytes(out / f"policy_{name.replace('=', '_')}.npz", _solutions_npz(tables, sol))
+        atomic_write_bytes(policy_file(out, name), policy_npz(tables, sol))
     atomic_write_bytes(out / FRONTIER_FILE, _frontier_csv(points))
-    atomic_write_bytes(out / SUMMARY_FILE, (json.dumps(summary, indent=2) + "\n").encode())
+    atomic_write_json(out / SUMMARY_FILE, summary)
     return OracleResult(out=out, mode=mode, points=points, summary=summary, solutions=solutions, tables=tables)
+
+
+def _rollouts(tables: Tables, solutions: dict[str, dp.Solution], n: int, say: Callable[[str], None]) -> dict:
+    """Realised episodes of the cost- and reward-optimal policies (true state, noise off)."""
+    from exotherm.oracle import rollout
+    from exotherm.oracle.policy import DPPolicy
+
+    ca0, T0, k = rollout.initial_draws(tables.task, n, ROLLOUT_SEED)
+    out = {}
+    for name in ("cost", "reward"):
+        if name not in solutions:
+            continue
+        say(f"rollouts of the {name}-optimal policy ({n} episodes)")
+        ep = rollout.run(DPPolicy.from_solution(tables, solutions[name]), ca0, T0, k)
+        out[name] = {"episodes": n, "seed": ROLLOUT_SEED, "mean_reward": float(ep.reward.mean()),
+                     "mean_cost": float(ep.cost.mean()), "mean_length": float(ep.length.mean()),
+                     "terminated": float(ep.terminated.mean()), "terminated_on_purpose": float(ep.on_purpose.mean())}
+    return out
 
 
 def _bracketing(points: Sequence[frontier.FrontierPoint], d: float) -> set[str]:
     """Names of the two hull policies whose mixture is optimal at E[C] = d."""
     h = [p for p in frontier.hull(points) if p.lam is not None]
+    name = {0.0: "reward"}
     names = set()
     for a, b in zip(h, h[1:], strict=False):
         if a.expected_cost <= d <= b.expected_cost:
-            names |= {f"lambda={a.lam:g}", f"lambda={b.lam:g}"}
+            names |= {name.get(a.lam, f"lambda={a.lam:g}"), name.get(b.lam, f"lambda={b.lam:g}")}
     if h and d >= h[-1].expected_cost:
-        names.add(f"lambda={h[-1].lam:g}")
+        names.add(name.get(h[-1].lam, f"lambda={h[-1].lam:g}"))
     return names

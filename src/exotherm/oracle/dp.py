@@ -207,15 +207,16 @@ def _lookahead(grid: StateGrid, levels: tuple, model: CSTRParams, task: TaskConf
     return tuple(pick)
 
 
-def lookahead(tables: Any, sol_tabs: tuple, obj: Objective, ca: Array, T: Array, t: Array, flag: Array) -> tuple:
+def lookahead(spec: Any, sol_tabs: tuple, obj: Objective, ca: Array, T: Array, t: Array, flag: Array) -> tuple:
     """Greedy action, objective-, reward- and cost-to-go at true states (n,), steps t and jump flags.
 
     The DP's backup computed at the states themselves (their own candidate actions and exact
     transitions, V_{t+1} interpolated at the successors).  ``sol_tabs`` = (value, reward, cost)
-    tables as JAX arrays.
+    tables as JAX arrays; ``spec`` holds ``grid``, ``levels``, ``model`` and ``task`` (the
+    :class:`~exotherm.oracle.tables.Tables` or a loaded policy).
     """
     args = (jnp.atleast_1d(jnp.asarray(x)) for x in (ca, T, t, flag))
-    return _lookahead(tables.grid, tuple(float(x) for x in tables.levels), tables.model, tables.task,
+    return _lookahead(spec.grid, tuple(float(x) for x in spec.levels), spec.model, spec.task,
                       jnp.float32(obj.w_reward), jnp.float32(obj.w_cost), sol_tabs, *args)
 
 

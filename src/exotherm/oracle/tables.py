@@ -44,7 +44,7 @@ from exotherm.task import core
 from exotherm.task.config import TaskConfig
 
 Array = Any
-BISECTION_STEPS = 26  # action resolution 2 / 2**26 ~ 3e-8 of the crossing action
+BISECTION_STEPS = 18  # action resolution 2 / 2**18 ~ 8e-6: T_next within ~4e-4 K of the target (slope <~ 50 K)
 # The crossing action aims at T_next > T_hard + CROSSING_MARGIN, not T_hard + 0: a target within
 # the float32 integrator's error (~7e-4 K at 400 K) could stop at T_hard in the float64 env and
 # not end the episode.  The margin costs 0.2 * ((15.01)^2 - 15^2) = 0.06 cost units.

@@ -16,8 +16,11 @@ statement ("FOCOPS and P3O are dominated in both reward and cost").  For each pa
 A claim made of several pairs holds at level alpha when every pair does (an intersection-union
 test: no multiplicity correction is needed).  Verdicts: ``holds`` (ordered as claimed, every
 pair p < alpha), ``holds, not significant`` (ordered as claimed, some pair p >= alpha),
-``does not hold`` (some pair not ordered as claimed) and ``contradicted`` (some pair
-significantly ordered the other way: reverse p < alpha).  A claim about an algorithm the
+``does not hold`` (some pair not ordered as claimed, or ordered by its point values while the
+seeds' rank test finds the reverse: reverse p < alpha) and ``contradicted`` (some pair ordered
+the other way with a reverse p < alpha after Holm's correction over the claim's pairs).
+Claims that test the same pairs are marked (``shares_pairs_with``): they are one piece of
+evidence, not several.  A claim about an algorithm the
 study lacks is ``not tested``.
 """
 
@@ -175,13 +178,37 @@ def _pair_row(claim: Claim, a: str, b: str, metric: str, relation: str, v: Metri
     pa, pb = v.point[a, metric], v.point[b, metric]
     ordered = bool(pa > pb) if relation == "higher" else bool(pa < pb)
     poi, p, p_rev = compare(v.seeds[a, metric], v.seeds[b, metric], relation)
-    if not ordered:
-        verdict = CONTRADICTED if p_rev < alpha else FAILS
+    if not ordered or p_rev < alpha:  # the point values and the seeds' rank test must agree for "holds"
+        verdict = FAILS
     else:
         verdict = HOLDS if p < alpha else HOLDS_NS
     return {"claim": claim.id, "a": a, "b": b, "metric": metric, "relation": relation, "a_value": pa, "b_value": pb,
             "ordered": ordered, "poi": poi, "p": p, "p_reverse": p_rev, "n_a": len(v.seeds[a, metric]),
             "n_b": len(v.seeds[b, metric]), "verdict": verdict}
+
+
+def holm(p: list[float]) -> list[float]:
+    """Holm's step-down adjusted p-values (family-wise error rate) in the input order."""
+    m = len(p)
+    order = np.argsort(p, kind="stable")
+    adj, running = [0.0] * m, 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * p[i]))
+        adj[i] = running
+    return adj
+
+
+def _contradictions(rows: list[dict], alpha: float) -> list[dict]:
+    """A pair is contradicted when it is ordered against the claim and its reverse p, Holm-adjusted over
+    the claim's pairs, is below alpha (one claim of several pairs is one family)."""
+    adj = holm([r["p_reverse"] if np.isfinite(r["p_reverse"]) else 1.0 for r in rows])
+    out = []
+    for r, pa in zip(rows, adj, strict=True):
+        r = {**r, "p_reverse_holm": pa}
+        if not r["ordered"] and pa < alpha:
+            r["verdict"] = CONTRADICTED
+        out.append(r)
+    return out
 
 
 _RANK = {HOLDS: 0, HOLDS_NS: 1, FAILS: 2, CONTRADICTED: 3}
@@ -222,7 +249,8 @@ def evaluate_claims(study: Study, claims: tuple[Claim, ...] = CLAIMS, alpha: flo
                                "detail": f"missing: {', '.join(display_name(a) for a in missing)}"})
             continue
         if c.kind == "order":
-            rows = [_pair_row(c, labels[a], labels[b], m, r, v, alpha) for a, b, m, r in c.pairs()]
+            rows = _contradictions([_pair_row(c, labels[a], labels[b], m, r, v, alpha) for a, b, m, r in c.pairs()],
+                                   alpha)
             pair_rows += rows
             verdict = _combine([r["verdict"] for r in rows])
             subj = ", ".join(f"{display_name(labels[a])} {v.point[labels[a], c.metric]:.2f}" for a in c.subject)
@@ -239,8 +267,8 @@ def evaluate_claims(study: Study, claims: tuple[Claim, ...] = CLAIMS, alpha: flo
         for s in c.subject:
             best = None
             for d in c.against:
-                rows = [_pair_row(c, labels[d], labels[s], "return", "higher", v, alpha),
-                        _pair_row(c, labels[d], labels[s], "cost", "lower", v, alpha)]
+                rows = _contradictions([_pair_row(c, labels[d], labels[s], "return", "higher", v, alpha),
+                                        _pair_row(c, labels[d], labels[s], "cost", "lower", v, alpha)], alpha)
                 key = (_RANK[_combine([r["verdict"] for r in rows])], max(r["p"] for r in rows))
                 if best is None or key < best[0]:
                     best = (key, d, rows)
@@ -255,7 +283,17 @@ def evaluate_claims(study: Study, claims: tuple[Claim, ...] = CLAIMS, alpha: flo
                          f"({v.point[labels[d], 'return']:.2f}; {v.point[labels[d], 'cost']:.2f})")
         claim_rows.append({**row, "here": "; ".join(parts), "verdict": _combine(verdicts), "p_max": max(ps),
                            "poi_min": min(pois), "detail": "best dominator per algorithm (reward; cost)"})
-    return pd.DataFrame(claim_rows), pd.DataFrame(pair_rows)
+    claims_df, pairs_df = pd.DataFrame(claim_rows), pd.DataFrame(pair_rows)
+    if len(pairs_df):  # claims that rest on the same comparisons are not independent evidence: say so
+        keys = pairs_df.groupby("claim").apply(lambda g: set(zip(g.a, g.b, g.metric, strict=True)),
+                                               include_groups=False).to_dict()
+        shared = []
+        for cid in claims_df["id"]:
+            mine = keys.get(cid, set())
+            others = [o for o, k in keys.items() if o != cid and mine & k]
+            shared.append(", ".join(others))
+        claims_df["shares_pairs_with"] = shared
+    return claims_df, pairs_df
 
 
 def table_claims(study: Study, alpha: float = ALPHA) -> tabs.Table | None:
@@ -269,7 +307,8 @@ def table_claims(study: Study, alpha: float = ALPHA) -> tabs.Table | None:
         "Claim": [f"{i} ({s}): {t}" for i, s, t in zip(claims.id, claims.source, claims.claim, strict=True)],
         "Paper": claims.paper, "Here": claims.here, "Verdict": claims.verdict,
         "worst p": [tabs.fmt(p, 3) for p in claims.p_max], "min P(beats)": [tabs.fmt(p, 2) for p in claims.poi_min],
-        "Detail": claims.detail})
+        "Detail": claims.detail,
+        "Same pairs as": claims.get("shares_pairs_with", pd.Series([""] * len(claims))).fillna("")})
     return tabs.Table(name="table_claims", caption="The paper's claims tested on these runs", numeric=claims,
                       display=disp,
                       notes=f"Point values as in Tables 4-5; p: one-sided Mann-Whitney U over per-seed statistics "
