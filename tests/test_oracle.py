@@ -11,7 +11,7 @@ import pytest
 from exotherm.cli import main
 from exotherm.envs.vector_env import CSTRVectorEnv
 from exotherm.model.dynamics import coolant_temperature
-from exotherm.model.integrators import integrate_sample
+from exotherm.model import integrators
 from exotherm.model.params import CSTRParams
 from exotherm.oracle import dp, frontier
 from exotherm.oracle.grid import Resolution, StateGrid, bilinear, make_grid, reachable
@@ -20,6 +20,12 @@ from exotherm.oracle.tables import CROSSING_MARGIN, build_tables, crossing_actio
 from exotherm.task.config import TaskConfig
 
 COARSE = Resolution(n_ca=21, dT=2.0, dT_hot=6.0, n_actions=11)
+
+
+def integrate_sample(ca, T, Tc, model, task):
+    """The environment's NumPy (float64) sample integrator."""
+    return integrators.make(task.integrator_spec, model, task.dt)(np.asarray(ca, float), np.asarray(T, float),
+                                                                   np.asarray(Tc, float))
 
 
 def test_hazards_give_the_uniform_step_distribution():

@@ -100,8 +100,8 @@ def evaluate_baseline(folder: Path, model: CSTRParams, task: TaskConfig, episode
                                                     **(meta_extra or {})})
 
 
-def dp_policies(oracle: str | Path, model: CSTRParams, task: TaskConfig) -> dict[str, Any]:
-    """The DP controllers of an eval-mode ``exotherm oracle`` folder solved for (model, task)."""
+def dp_policies(oracle: str | Path, model: CSTRParams | None = None, task: TaskConfig | None = None) -> dict[str, Any]:
+    """The DP controllers of an eval-mode ``exotherm oracle`` folder (checked against (model, task) if given)."""
     import dataclasses
 
     from exotherm.evaluation.controllers import DP_ALGOS
@@ -113,13 +113,51 @@ def dp_policies(oracle: str | Path, model: CSTRParams, task: TaskConfig) -> dict
         if pol.task.mode != "eval":
             raise ValueError(f"--oracle {oracle}: solved in {pol.task.mode} mode; the protocol evaluates in eval "
                              f"mode (exotherm oracle --mode eval)")
-        diff = [f.name for f in dataclasses.fields(task) if getattr(task, f.name) != getattr(pol.task, f.name)
-                and f.name not in ("obs_noise_std", "observe_previous_action")]
-        if diff or pol.model != model:
-            raise ValueError(f"--oracle {oracle}: solved for another task or model than the runs' "
-                             f"(differs in {', '.join(diff) or 'the model'})")
+        if task is not None:
+            diff = [f.name for f in dataclasses.fields(task) if getattr(task, f.name) != getattr(pol.task, f.name)
+                    and f.name not in ("obs_noise_std", "observe_previous_action")]
+            if diff or pol.model != model:
+                raise ValueError(f"--oracle {oracle}: solved for another task or model than the runs' "
+                                 f"(differs in {', '.join(diff) or 'the model'})")
         out[algo] = pol
     return out
+
+
+def _dp_meta(oracle: str | Path, algo: str) -> str:
+    from exotherm.evaluation.controllers import DP_ALGOS
+
+    return f"oracle:{Path(oracle).resolve()}:{DP_ALGOS[algo][0]}"
+
+
+def oracle_evaluated(oracle: str | Path, out: str | Path, episodes: int, eval_seed: int, horizon: int) -> bool:
+    """Whether every DP controller of ``oracle`` was evaluated into ``out`` with these settings."""
+    from exotherm.evaluation.controllers import DP_ALGOS
+
+    for algo in DP_ALGOS:
+        meta = read_eval_meta(Path(out) / algo)
+        if meta is None or (meta.get("eval_seed"), meta.get("episodes"), meta.get("horizon"), meta.get("policy")) != (
+                eval_seed, episodes, horizon, _dp_meta(oracle, algo)):
+            return False
+    return True
+
+
+def evaluate_oracle(oracle: str | Path, out: str | Path, episodes: int = DEFAULT_EPISODES,
+                    eval_seed: int = DEFAULT_EVAL_SEED, horizon: int = DEFAULT_HORIZON, progress: bool = True,
+                    policies: dict[str, Any] | None = None) -> list[pd.DataFrame]:
+    """The DP controllers of an eval-mode oracle folder on the protocol's scenarios, into ``<out>/DP-*/eval``."""
+    from tqdm.auto import tqdm
+
+    from exotherm.evaluation.controllers import DP_ALGOS, dp_controller
+
+    policies = policies if policies is not None else dp_policies(oracle)
+    check_writable_dir(out, "--out")
+    frames = []
+    for algo, pol in tqdm(policies.items(), desc="evaluate DP", unit="policy", disable=not progress):
+        ctrl = dp_controller(algo, pol, DP_ALGOS[algo][1])
+        frames.append(evaluate_controller(Path(out) / algo, ctrl, pol.model, pol.task, episodes, eval_seed, horizon,
+                                          {"policy": _dp_meta(oracle, algo), "kind": "oracle",
+                                           "observes": ctrl.observes}))
+    return frames
 
 
 def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES, eval_seed: int = DEFAULT_EVAL_SEED,
@@ -221,18 +259,12 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
             summary.wall_s[BASELINE_ALGO] = summary.wall_s.get(BASELINE_ALGO, 0.0) + time.perf_counter() - t0
         bar.update(1)
     if dp:
-        from exotherm.evaluation.controllers import DP_ALGOS, dp_controller
-
-        for algo, pol in dp.items():
-            bar.set_postfix_str(algo)
-            t0 = time.perf_counter()
-            ctrl = dp_controller(algo, pol, DP_ALGOS[algo][1])
-            frames.append(evaluate_controller(out / algo, ctrl, pol.model, pol.task, episodes, eval_seed, horizon,
-                                              {"policy": f"oracle:{Path(oracle).resolve()}:{DP_ALGOS[algo][0]}",
-                                               "kind": "oracle", "observes": ctrl.observes}))
-            summary.baseline.append(out / algo)
-            summary.wall_s[algo] = time.perf_counter() - t0
-            bar.update(1)
+        bar.set_postfix_str("DP policies")
+        t0 = time.perf_counter()
+        frames += evaluate_oracle(oracle, out, episodes, eval_seed, horizon, progress=False, policies=dp)
+        summary.baseline += [out / algo for algo in dp]
+        summary.wall_s["DP"] = time.perf_counter() - t0
+        bar.update(len(dp))
     bar.close()
     summary.episodes = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
     return summary

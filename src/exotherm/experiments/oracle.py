@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
@@ -85,22 +86,25 @@ def _frontier_csv(points: Sequence[frontier.FrontierPoint]) -> bytes:
 def run_oracle(objective: str, mode: str, out: str | Path, lambdas: Sequence[float] = frontier.DEFAULT_LAMBDAS,
                overrides: dict[str, Any] | None = None, resolution: Resolution = DEFAULT_RESOLUTION,
                cost_limit: float = DEFAULT_COST_LIMIT, progress: Callable[[str], None] | None = None,
-               rollouts: int = DEFAULT_ROLLOUTS) -> OracleResult:
+               rollouts: int = DEFAULT_ROLLOUTS, task: TaskConfig | None = None,
+               model: CSTRParams | None = None) -> OracleResult:
     """Solve ``objective`` ("cost", "reward" or "lagrangian": the lambda sweep and the frontier).
 
     ``rollouts``: episodes (true state, noise off) of the cost- and reward-optimal policies whose
     realised sums, lengths and terminations go into ``summary["rollouts"]`` (0: none).
+    ``task``/``model``: start from these instead of the defaults (``overrides`` apply on top).
     """
     say = progress or (lambda _msg: None)
     dp.objective(objective, 0.0)  # validates the name
-    lambdas = frontier.check_lambdas(lambdas) if objective == "lagrangian" else ()
+    # the frontier always includes its two ends: lambda = 0 (max E[R]) and the cost objective
+    lambdas = frontier.check_lambdas([0.0, *lambdas]) if objective == "lagrangian" else ()
     if isinstance(cost_limit, bool) or not np.isfinite(cost_limit) or cost_limit < 0:
         raise ValueError(f"--cost-limit must be a finite number >= 0, got {cost_limit!r}")
     task_over, model_over = split_overrides(dict(overrides or {}))
     if "mode" in task_over:
         raise ValueError("give the mode with --mode, not --set mode=...")
-    task = TaskConfig(**{**task_over, "mode": mode})
-    model = CSTRParams(**model_over)
+    task = (task or TaskConfig()).replace(**{**task_over, "mode": mode})
+    model = (model or CSTRParams()).replace(**model_over)
     check_memory(make_grid(model, task, resolution), n_candidates(resolution, task), task.horizon)
     out = check_writable_dir(out)
 
@@ -123,7 +127,7 @@ def run_oracle(objective: str, mode: str, out: str | Path, lambdas: Sequence[flo
     total = time.perf_counter() - t0
     summary: dict[str, Any] = {
         "mode": mode, "objective": objective, "task": asdict(task), "model": asdict(model),
-        "resolution": asdict(resolution),
+        "resolution": asdict(resolution), "lambdas": list(lambdas),
         "grid": {"n_ca": int(tables.grid.ca.size), "n_T": int(tables.grid.T.size),
                  "T_range": [float(tables.grid.T[0]), float(tables.grid.T[-1])],
                  "n_candidates": int(tables.actions.shape[1])},
@@ -152,6 +156,19 @@ def run_oracle(objective: str, mode: str, out: str | Path, lambdas: Sequence[flo
     atomic_write_bytes(out / FRONTIER_FILE, _frontier_csv(points))
     atomic_write_json(out / SUMMARY_FILE, summary)
     return OracleResult(out=out, mode=mode, points=points, summary=summary, solutions=solutions, tables=tables)
+
+
+def same_oracle(out: str | Path, task: TaskConfig, model: CSTRParams, resolution: Resolution,
+                lambdas: Sequence[float]) -> bool:
+    """Whether ``out`` holds a lagrangian oracle of exactly this task, model, grid and lambdas (resume)."""
+    path = Path(out) / SUMMARY_FILE
+    try:
+        s = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+    return (s.get("objective") == "lagrangian" and s.get("task") == json.loads(json.dumps(asdict(task)))
+            and s.get("model") == asdict(model) and s.get("resolution") == asdict(resolution)
+            and s.get("lambdas") == list(frontier.check_lambdas([0.0, *lambdas])))
 
 
 def _rollouts(tables: Tables, solutions: dict[str, dp.Solution], n: int, say: Callable[[str], None]) -> dict:

@@ -86,6 +86,7 @@ class Preset:
     reps: int = 2000  # bootstrap replications of the report's CIs
     seeds_per_unit: int | None = None  # --ray: seeds per Ray unit (None: all seeds of an algorithm)
     num_cpus: float = 1.0  # --ray: CPUs per unit
+    oracle: str = "full"  # the DP frontier of the runs' task: "full" (default grid, 25 lambdas), "coarse", "none"
     budget: str = ""  # what the budget is and what it measured (shown in the command's output)
 
 
@@ -110,10 +111,17 @@ PRESETS: dict[str, Preset] = {
     # of the process -- about 10-12 minutes on this machine with nothing else running.
     "quick": Preset(
         name="quick", algorithms=ALL_ALGOS, seeds=(0, 1, 2), total_steps=400_000, steps_per_epoch=5000,
-        save_model_freq=10,
+        save_model_freq=10, oracle="coarse",
         budget="7 algorithms x 3 seeds x 4e5 env steps (80 epochs of 5000 steps, Table 3 configs otherwise), "
                "100 evaluation episodes per seed; measured 14 min 13 s on this 2-core machine under a load "
                "average of 9 from other jobs (10 CPU-minutes; about 10-12 min with nothing else running)"),
+}
+
+#: The DP oracle's resolution per preset level: (C_A points, T spacing [K], action levels, lambdas).
+ORACLE_LEVELS: dict[str, tuple[int, float, int, tuple[float, ...]] | None] = {
+    "full": (61, 0.5, 41, ()),  # () = exotherm.oracle.frontier.DEFAULT_LAMBDAS
+    "coarse": (31, 1.0, 21, (0.0, 1.0, 10.0, 30.0, 100.0, 300.0, 1000.0, 10000.0)),
+    "none": None,
 }
 
 #: Preset fields ``--set FIELD=VALUE`` may override (``name`` and ``budget`` are descriptions).
@@ -240,6 +248,8 @@ def validate_preset(p: Mapping[str, Any] | Preset) -> Preset:
     if isinstance(ncpu, bool) or not isinstance(ncpu, (int, float)) or ncpu <= 0:
         raise _err(f"num_cpus must be a number > 0, got {ncpu!r}")
     p["num_cpus"] = float(ncpu)
+    if p.get("oracle", "full") not in ORACLE_LEVELS:
+        raise _err(f"oracle must be one of {', '.join(ORACLE_LEVELS)}, got {p.get('oracle')!r}")
     if p["steps_per_epoch"] is not None and p["total_steps"] < p["steps_per_epoch"]:
         raise _err(f"total_steps ({p['total_steps']}) is less than one epoch (steps_per_epoch "
                    f"{p['steps_per_epoch']}): nothing would be trained")
@@ -518,6 +528,51 @@ def _eval_stage(units: Sequence[Any], root: Path, rec: _Record, preset: Preset, 
             sweep.run_baseline(b, root)
         rec.inv["evaluated"].append(BASELINE_ALGO)
         rec.write()
+    _dp_eval(root, rec, preset, say, progress)
+
+
+def _dp_eval(root: Path, rec: _Record, preset: Preset, say: Callable[[str], None], progress: bool) -> None:
+    """The DP policies of the eval-mode oracle on the same scenarios (``runs/DP-*``), if it was solved."""
+    from exotherm.experiments import evaluate as ev
+
+    oracle = root / RUNS_DIR / "oracle" / "eval"
+    if ORACLE_LEVELS[preset.oracle] is None or not oracle.is_dir():
+        return
+    if ev.oracle_evaluated(oracle, root / RUNS_DIR, preset.episodes, preset.eval_seed, preset.horizon):
+        say("[reproduce] evaluate DP policies: evaluated before, skipped")
+        return
+    say(f"[reproduce] evaluate DP policies (true state and noisy observation) on the same {preset.episodes} scenarios")
+    with rec.timed("evaluate", "evaluate_s", "DP"):
+        ev.evaluate_oracle(oracle, root / RUNS_DIR, episodes=preset.episodes, eval_seed=preset.eval_seed,
+                           horizon=preset.horizon, progress=progress)
+    rec.write()
+
+
+def _oracle_stage(units: Sequence[Any], root: Path, rec: _Record, preset: Preset, say: Callable[[str], None]) -> None:
+    """The DP frontier of the runs' task, train and eval mode, into ``runs/oracle/{train,eval}`` (resumable)."""
+    level = ORACLE_LEVELS[preset.oracle]
+    if level is None:
+        return
+    from exotherm.experiments.oracle import run_oracle, same_oracle
+    from exotherm.oracle.frontier import DEFAULT_LAMBDAS
+    from exotherm.oracle.grid import Resolution
+    from exotherm.rundir.layout import read_run
+
+    n_ca, dT, n_a, lambdas = level
+    res = Resolution(n_ca=n_ca, dT=dT, dT_hot=3 * dT, n_actions=n_a)
+    info = read_run(units[0].run_dirs(root)[0])
+    for mode in ("train", "eval"):
+        task = info.task.replace(mode=mode, horizon=preset.horizon) if mode == "eval" else info.task
+        out = root / RUNS_DIR / "oracle" / mode
+        if same_oracle(out, task, info.model, res, lambdas or DEFAULT_LAMBDAS):
+            say(f"[reproduce] oracle {mode} mode: solved before, skipped")
+            continue
+        say(f"[reproduce] oracle {mode} mode: DP frontier on a {n_ca}-point C_A x {dT:g} K grid, "
+            f"{n_a} actions, {len(lambdas or DEFAULT_LAMBDAS)} lambdas")
+        with rec.timed("oracle", "oracle_s", mode):
+            run_oracle("lagrangian", mode, out, lambdas=lambdas or DEFAULT_LAMBDAS, task=task, model=info.model,
+                       resolution=res, progress=lambda m, mode=mode: say(f"[reproduce] oracle {mode}: {m}"))
+        rec.write()
 
 
 def _ray_stage(spec: Any, units: Sequence[Any], root: Path, rec: _Record, address: str | None,
@@ -634,9 +689,12 @@ def reproduce(preset: str | Preset = "quick", out: str | os.PathLike | None = No
     try:
         if ray:
             _ray_stage(spec, units, root, rec, address, say, progress)
+            _oracle_stage(units, root, rec, p, say)
+            _dp_eval(root, rec, p, say, progress)
         else:
             sweep.write_manifest(units, root, spec)
             _train_stage(units, root, rec, say, progress)
+            _oracle_stage(units, root, rec, p, say)
             _eval_stage(units, root, rec, p, say, progress)
         say(f"[reproduce] report -> {root / REPORT_DIR}")
         from exotherm.reports.report import build_report

@@ -1,11 +1,66 @@
-"""The reward-cost frontier of the DP oracle as a figure, with the algorithms placed against it."""
+"""The DP oracle's reward-cost frontier in a report: the figure, and each algorithm's distance to it.
+
+A study's oracle results live in ``<runs>/oracle/<mode>/summary.json`` (``exotherm oracle
+--mode MODE --out <runs>/oracle/MODE``; ``exotherm reproduce`` writes them).  Training points
+are each run's final EpCost and EpRet (train mode: the same quantities as the DP's E[C], E[R]
+over the initial-state distribution); evaluation points each seed's mean episode cost and
+reward on the protocol's scenarios (eval mode).  The DP leaves out the smoothness term
+(eq. 15); its largest total, ``summary["smoothness_error_bound"]`` (59.8 per episode), bounds
+the difference that makes.
+"""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
 
 from exotherm.oracle import frontier
 from exotherm.reports.figures import RC, _plt, color
+from exotherm.reports.study import Study, display_name
+from exotherm.reports.tables import Table, final_training, fmt
+from exotherm.rundir.oracle_file import SUMMARY_FILE
+
+ORACLE_DIR = "oracle"
+MODES = ("train", "eval")
+
+
+def load_frontiers(root: str | Path) -> dict[str, dict]:
+    """{mode: summary} of the oracle folders ``<root>/oracle/{train,eval}`` that exist."""
+    out = {}
+    for mode in MODES:
+        path = Path(root) / ORACLE_DIR / mode / SUMMARY_FILE
+        if path.is_file():
+            try:
+                s = json.loads(path.read_text())
+            except (OSError, json.JSONDecodeError) as exc:
+                raise ValueError(f"{path}: unreadable oracle summary ({exc})") from None
+            if s.get("mode") == mode and s.get("frontier"):
+                out[mode] = s
+    return out
+
+
+def points_of(summary: Mapping) -> list[frontier.FrontierPoint]:
+    return [frontier.FrontierPoint(**p) for p in summary["frontier"]]
+
+
+def algo_points(study: Study, mode: str) -> dict[str, list[tuple[float, float]]]:
+    """{algo: [(cost, reward) per seed]}: final training values (train) or evaluation means (eval)."""
+    out: dict[str, list[tuple[float, float]]] = {}
+    if mode == "train":
+        fin = final_training(study)
+        for algo, g in fin.groupby("algo", sort=False):
+            out[algo] = [(float(c), float(r)) for c, r in zip(g.EpCost, g.EpRet, strict=True)
+                         if np.isfinite(c) and np.isfinite(r)]
+    else:
+        eps = study.episodes
+        if not eps.empty:
+            for (algo, _), g in eps.groupby(["algo", "seed"], sort=False):
+                out.setdefault(algo, []).append((float(g.cost.mean()), float(g.reward.mean())))
+    return {a: v for a, v in out.items() if v}
 
 
 def figure_frontier(frontiers: Mapping[str, Sequence[frontier.FrontierPoint]], cost_limit: float | None = None,
@@ -14,24 +69,75 @@ def figure_frontier(frontiers: Mapping[str, Sequence[frontier.FrontierPoint]], c
     dots, the cost limit dashed; ``algos[mode][name]`` = per-seed (cost, reward) pairs, mean as a large marker."""
     plt = _plt()
     with plt.rc_context(RC):
-        fig, axes = plt.subplots(1, len(frontiers), figsize=(5.2 * len(frontiers), 3.9), squeeze=False)
+        fig, axes = plt.subplots(1, len(frontiers), figsize=(5.4 * len(frontiers), 4.2), squeeze=False)
         for ax, (mode, pts) in zip(axes[0], frontiers.items(), strict=True):
             h = frontier.hull(pts)
             ax.plot([p.expected_cost for p in h], [p.expected_reward for p in h], "-", color="k", lw=1.5,
                     label="DP frontier (mixtures between dots)")
             ax.plot([p.expected_cost for p in pts], [p.expected_reward for p in pts], "o", color="k", ms=3.5)
-            if cost_limit is not None:
+            if cost_limit is not None and mode == "train":
                 ax.axvline(cost_limit, ls="--", color="#777777", lw=1, label=f"cost limit d = {cost_limit:g}")
             for name, seeds in ((algos or {}).get(mode) or {}).items():
                 c = color(name)
                 xs, ys = [s[0] for s in seeds], [s[1] for s in seeds]
                 ax.plot(xs, ys, ".", color=c, alpha=0.5)
-                ax.plot([sum(xs) / len(xs)], [sum(ys) / len(ys)], "D", color=c, ms=7, mec="k", label=name)
+                ax.plot([np.mean(xs)], [np.mean(ys)], "D", color=c, ms=7, mec="k", label=display_name(name))
             ax.set_xscale("symlog", linthresh=10.0)
             ax.set_yscale("symlog", linthresh=1e3)
             ax.set_xlabel("expected episode cost E[C]")
             ax.set_ylabel("expected episode reward E[R]")
-            ax.set_title(f"{mode} mode: what any policy can achieve")
-            ax.legend(loc="lower right")
+            ax.set_title(f"{mode} mode: what any policy can achieve" if mode == "train" else
+                         f"{mode} mode (the protocol's task): what any policy can achieve")
+            ax.legend(loc="lower left", fontsize=7)
         fig.tight_layout()
     return fig
+
+
+def distances(pts: Sequence[frontier.FrontierPoint], cost: float, reward: float) -> dict[str, float]:
+    """The frontier's best reward at ``cost``, the reward lost, the gap in % of it, and the cost above the
+    frontier's minimum at ``reward``."""
+    best = frontier.reward_at(pts, cost)
+    least = frontier.cost_at(pts, reward)
+    lost = best - reward
+    return {"frontier_reward": best, "reward_lost": lost,
+            "gap_pct": 100.0 * lost / abs(best) if np.isfinite(best) and best != 0 else np.nan,
+            "frontier_cost": least, "cost_above": cost - least}
+
+
+def table_frontier(study: Study, summaries: Mapping[str, Mapping]) -> Table | None:
+    """Each algorithm's mean (cost, reward) against the frontier of each mode."""
+    rows = []
+    for mode, s in summaries.items():
+        pts = points_of(s)
+        for algo, seeds in algo_points(study, mode).items():
+            c, r = float(np.mean([x[0] for x in seeds])), float(np.mean([x[1] for x in seeds]))
+            rows.append({"mode": mode, "algo": algo, "seeds": len(seeds), "cost": c, "reward": r,
+                         **distances(pts, c, r)})
+    if not rows:
+        return None
+    num = pd.DataFrame(rows)
+    disp = pd.DataFrame({
+        "Mode": num["mode"], "Algorithm": [display_name(a) for a in num.algo], "Seeds": num.seeds.astype(str),
+        "E[C]": [fmt(x, 2) for x in num.cost], "E[R]": [fmt(x, 1) for x in num.reward],
+        "Frontier E[R] at its E[C]": [fmt(x, 1) for x in num.frontier_reward],
+        "Reward lost": [fmt(x, 1) for x in num.reward_lost], "Gap [%]": [fmt(x, 1) for x in num.gap_pct],
+        "Cost above the frontier at its E[R]": [fmt(x, 2) for x in num.cost_above]})
+    bound = max(float(s.get("smoothness_error_bound", 0.0)) for s in summaries.values())
+    return Table(name="table_frontier", caption="Distance to the DP frontier (reward lost at the same cost)",
+                 numeric=num, display=disp,
+                 notes="Train: final EpCost/EpRet per run; eval: mean episode cost/reward per seed on the protocol's "
+                       "scenarios; mean over seeds. Frontier: the concave hull of the DP's Lagrangian policies (true "
+                       "state, t and jump flag: a bound for every policy up to the grid error). Gap = reward lost / "
+                       f"|frontier reward|. The DP leaves out eq. 15 (at most {bound:g} per episode). A negative "
+                       "reward lost is within that bound or the grid error.")
+
+
+def write_frontier(study: Study, summaries: Mapping[str, Mapping], out_dir: str | Path) -> list[Path]:
+    """``figure_frontier.png/.pdf`` of the study's frontiers with its algorithms."""
+    from exotherm.reports.figures import save_figure
+
+    fig = figure_frontier({m: points_of(s) for m, s in summaries.items()}, cost_limit=study.cost_limit,
+                          algos={m: algo_points(study, m) for m in summaries})
+    paths = save_figure(fig, out_dir, "figure_frontier")
+    _plt().close(fig)
+    return paths

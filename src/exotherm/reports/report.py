@@ -23,6 +23,7 @@ from exotherm.reports import figures as figs
 from exotherm.reports import stats
 from exotherm.reports import tables as tabs
 from exotherm.reports.claims import table_claims
+from exotherm.reports.frontier import load_frontiers, table_frontier, write_frontier
 from exotherm.reports.study import Study, display_name, load_study
 from exotherm.rundir.atomic import atomic_write_bytes
 from exotherm.rundir.versions import eval_versions as current_versions
@@ -106,6 +107,27 @@ def _fmt_s(x: float | None) -> str:
     return "–" if x is None else f"{x:,.1f}"
 
 
+def _what_the_figures_show(study: Study, oracle: dict, t_front: tabs.Table | None) -> list[str]:
+    """A few lines of numbers that the figures show, for the top of the page."""
+    out = []
+    for mode, s in oracle.items():
+        sols = s.get("solutions", {})
+        if "cost" in sols and "reward" in sols:
+            out.append(f"{mode} mode, DP optimum: min E[C] = {sols['cost']['expected_cost']:.1f}; max E[R] = "
+                       f"{sols['reward']['expected_reward']:.1f} (at E[C] = {sols['reward']['expected_cost']:.1f}).")
+        if mode == "train" and "reward_at_cost_limit" in s:
+            out.append(f"train mode: the best E[R] of any policy with E[C] <= {s['cost_limit']:g} is "
+                       f"{s['reward_at_cost_limit']:.1f}.")
+    if t_front is not None:
+        num = t_front.numeric
+        for mode, g in num[~num.algo.str.startswith("DP-")].groupby("mode", sort=False):
+            if len(g) and g.gap_pct.notna().any():
+                best = g.loc[g.gap_pct.idxmin()]
+                out.append(f"{mode} mode: the learned controller closest to the frontier is {display_name(best.algo)}, "
+                           f"{best.gap_pct:.1f}% of the frontier's reward below it at its own cost ({best.cost:.1f}).")
+    return out
+
+
 def build_report(runs_dir: str | Path, out_dir: str | Path, reps: int = stats.DEFAULT_REPS,
                  progress: bool = True, stage_times: Sequence[tuple[str, float | None, str]] = ()) -> ReportResult:
     """Tables, figures and ``report.html`` of every run and evaluation below ``runs_dir``.
@@ -124,10 +146,17 @@ def build_report(runs_dir: str | Path, out_dir: str | Path, reps: int = stats.DE
     bar = tqdm(total=3, desc="report", disable=not progress)
     bar.set_postfix_str("tables")
     tables = all_tables(study, reps=reps)
+    oracle = load_frontiers(study.root)
+    t_front = table_frontier(study, oracle) if oracle else None
+    if t_front is not None:
+        tables.insert(0, t_front)
     table_files = tabs.write_tables(tables, out)
     bar.update(1)
     bar.set_postfix_str("figures")
-    fig_files = figs.write_figures(study, out)
+    fig_files = {}
+    if oracle:
+        fig_files["figure_frontier"] = write_frontier(study, oracle, out)
+    fig_files.update(figs.write_figures(study, out))
     bar.update(1)
     bar.set_postfix_str("html")
     parts = [f"<h1>exotherm study report</h1><p>Runs: <code>{html.escape(str(study.root))}</code>. Generated "
@@ -154,11 +183,15 @@ def build_report(runs_dir: str | Path, out_dir: str | Path, reps: int = stats.DE
                  + "".join(rows) + f"</tbody></table><p>Evaluation seed (the common scenario set): "
                  f"<b>{html.escape(eval_seed)}</b>; cost limit d = {study.cost_limit:g}. Protocol and statistics: "
                  "see docs/evaluation.md.</p>")
-    parts.append("<h2>Tables</h2>")
-    for t in tables:
-        parts.append(f"<div id='{t.name}'>{t.to_html()}</div>")
     parts.append("<h2>Figures</h2>")
-    captions = {"figure1_training": "Figure 1: training EpRet, EpCost and EpLen (moving average of 100 epochs per "
+    lines = _what_the_figures_show(study, oracle, t_front)
+    if lines:
+        parts.append("<ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in lines) + "</ul>")
+    captions = {"figure_frontier": "The DP oracle's reward-cost frontier (exact optimum on a grid; a policy seeing "
+                "the true state, t and the jump flag: a bound for every policy) in train mode (the CMDP the "
+                "algorithms train on) and eval mode (the protocol's task); each algorithm's seeds as dots, mean as a "
+                "diamond (train: final EpCost/EpRet; eval: mean episode cost/reward). Symmetric-log axes.",
+                "figure1_training": "Figure 1: training EpRet, EpCost and EpLen (moving average of 100 epochs per "
                 "seed, mean ± std over seeds; cost limit dashed) and the reward–cost trade-off of the final "
                 "training values (one point per seed, diamond: mean).",
                 "figure2_evaluation": "Figure 2: closed-loop evaluation -- C_A, T and T_c (Gaussian-smoothed, "
@@ -168,6 +201,9 @@ def build_report(runs_dir: str | Path, out_dir: str | Path, reps: int = stats.DE
     for k, paths in fig_files.items():
         png = [p for p in paths if p.suffix == ".png"][0]
         parts.append(f"<div id='{k}'>{_img(png, k)}<p class='note'>{html.escape(captions.get(k, k))}</p></div>")
+    parts.append("<h2>Tables</h2>")
+    for t in tables:
+        parts.append(f"<div id='{t.name}'>{t.to_html()}</div>")
     # wall times
     wt = _wall_times(study)
     parts.append("<h2>Measured wall times</h2><table><thead><tr><th>Algorithm</th><th>Training runs</th>"

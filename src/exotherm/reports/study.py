@@ -21,7 +21,9 @@ from exotherm.rundir import layout
 
 #: The paper's algorithms first (Table 4 order), then the extra ones, then the baseline.
 ORDER = ("PPO", "PPOLag", "FOCOPS", "P3O", "PCPO", "CPO", "CPPOPID", BASELINE_ALGO)
-DISPLAY = {"PPOLag": "PPO-Lag", "CPPOPID": "CPPO-PID", BASELINE_ALGO: "PI (baseline)"}
+DISPLAY = {"PPOLag": "PPO-Lag", "CPPOPID": "CPPO-PID", BASELINE_ALGO: "PI (baseline)",
+           "DP-reward": "DP max E[R] (true state)", "DP-cost": "DP min E[C] (true state)",
+           "DP-reward-obs": "DP max E[R] (noisy obs.)"}
 DEFAULT_COST_LIMIT = 80.0  # Section 2.6.5
 
 EP_RET, EP_COST, EP_LEN, STEPS = "Metrics/EpRet", "Metrics/EpCost", "Metrics/EpLen", "TotalEnvSteps"
@@ -179,7 +181,7 @@ def load_study(root: str | Path) -> Study:
         df = pd.read_parquet(eps)
         algo = str(meta.get("algo", df["algo"].iloc[0] if len(df) else folder.name))
         study.evals.append(EvalRun(path=folder, algo=algo, seed=int(meta.get("seed", 0)), meta=meta,
-                                   baseline=meta.get("kind") == "baseline"))
+                                   baseline=meta.get("kind") in ("baseline", "oracle")))
         frames[folder] = df
     # runs of one algorithm with different configurations (seeds aside) are told apart by a label
     for algo in {r.algo for r in study.train} | {e.algo for e in study.evals}:
