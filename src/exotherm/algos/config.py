@@ -17,6 +17,15 @@ FOCOPS and CPPOPID, as in OmniSafe); a key of another algorithm is an unknown
 key.  Attributes of keys an algorithm does not have read ``None``;
 ``cfg.cost_limit`` gives the cost limit wherever it lives.
 
+Keys exotherm adds to OmniSafe's (:data:`EXTENSIONS`, not in the packaged YAML files,
+optional, with OmniSafe's behaviour as the default):
+``algo_cfgs.reward_normalize_mode`` / ``algo_cfgs.cost_normalize_mode`` (``"omnisafe"``:
+running mean/std, centred; ``"scale"``: SB3 VecNormalize's rule, divide by the running std
+of the discounted return) and, for PCPO and CPO, ``algo_cfgs.line_search_mode``
+(``"omnisafe"``: a non-finite KL repeats the same trial; ``"corrected"``: it counts as a
+rejected trial).  :func:`to_dict` writes them only where they differ from the default, so
+a default config resolves to the same text as before they existed.
+
 Validation is done on load: an unknown key, a missing key, a wrong type or an
 out-of-range value raises :class:`ValueError` naming the dotted key
 (``"algo_cfgs.clip must be a number >= 0, got -1"``).  Overrides are dotted
@@ -58,6 +67,16 @@ INIT_MODES = ("kaiming_uniform", "xavier_normal", "glorot", "xavier_uniform", "o
 ACTOR_TYPES = ("gaussian_learning",)
 ADV_METHODS = ("gae",)  # OmniSafe also has gae-rtg, vtrace, plain; exotherm implements GAE only
 DEVICES = ("cpu", "gpu", "auto")
+NORMALIZE_MODES = ("omnisafe", "scale")  # exotherm.algos.normalize.MODES (not imported: no JAX here)
+LINE_SEARCH_MODES = ("omnisafe", "corrected")
+
+#: exotherm's additions to OmniSafe's keys (dotted path -> default): optional on load, and left
+#: out of :func:`to_dict` while they hold the default (OmniSafe's behaviour).
+EXTENSIONS: dict[tuple[str, ...], str] = {
+    ("algo_cfgs", "reward_normalize_mode"): "omnisafe",
+    ("algo_cfgs", "cost_normalize_mode"): "omnisafe",
+    ("algo_cfgs", "line_search_mode"): "omnisafe",  # PCPO and CPO only
+}
 
 
 def config_dir() -> Path:
@@ -111,6 +130,10 @@ class AlgoCfgs:
     cg_iters: int | None = None  # PCPO, CPO
     fvp_obs: None = None  # PCPO, CPO (present in OmniSafe's YAML, unused by its code)
     fvp_sample_freq: int | None = None  # PCPO, CPO
+    # exotherm's additions (EXTENSIONS): OmniSafe's behaviour by default
+    reward_normalize_mode: str = "omnisafe"  # "omnisafe" (centre + scale) or "scale" (SB3 VecNormalize)
+    cost_normalize_mode: str = "omnisafe"
+    line_search_mode: str | None = None  # PCPO, CPO: "omnisafe" or "corrected"
 
 
 @dataclass(frozen=True)
@@ -330,6 +353,8 @@ _COMMON_ALGO = {
     "standardized_cost_adv": _bool,
     "penalty_coef": _PROB,
     "use_cost": _bool,
+    "reward_normalize_mode": _choice(NORMALIZE_MODES),
+    "cost_normalize_mode": _choice(NORMALIZE_MODES),
 }
 _CLIP = {"clip": _NONNEG}
 _SECOND_ORDER = {
@@ -338,6 +363,7 @@ _SECOND_ORDER = {
     "fvp_obs": _null,
     "cost_limit": _NONNEG,
     "fvp_sample_freq": _int(1),
+    "line_search_mode": _choice(LINE_SEARCH_MODES),
 }
 _LAGRANGE = {
     "cost_limit": _NONNEG,
@@ -427,7 +453,8 @@ def _schema(algo: str) -> dict[str, Any]:
 
 
 #: Keys that may be left out of a YAML file, with the value they then take.
-_OPTIONAL = {("lagrange_cfgs", "lagrangian_upper_bound"): None, ("env_cfgs",): {}}
+_OPTIONAL: dict[tuple[str, ...], Any] = {("lagrange_cfgs", "lagrangian_upper_bound"): None, ("env_cfgs",): {},
+                                         **EXTENSIONS}
 
 
 # ----------------------------------------------------------------------------- loading
@@ -500,6 +527,10 @@ def _cross_checks(c: Config) -> None:
             f"train_cfgs.total_steps must be >= algo_cfgs.steps_per_epoch ({a.steps_per_epoch}), "
             f"got {t.total_steps}"
         )
+    for what in ("reward", "cost"):
+        mode = getattr(a, f"{what}_normalize_mode")
+        if mode != "omnisafe" and not getattr(a, f"{what}_normalize"):
+            raise ValueError(f"algo_cfgs.{what}_normalize_mode={mode} needs algo_cfgs.{what}_normalize: true")
     if c.algo not in ("PCPO", "CPO") and c.model_cfgs.actor.lr is None:
         raise ValueError(f"model_cfgs.actor.lr must be a number > 0 for {c.algo}, got None")
 
@@ -658,16 +689,19 @@ def to_dict(cfg: Config) -> dict[str, Any]:
     schema = _schema(cfg.algo)
     out: dict[str, Any] = {"algo": cfg.algo, "seed": cfg.seed}
 
-    def section(obj: Any, spec: Mapping[str, Any]) -> dict[str, Any]:
+    def section(obj: Any, spec: Mapping[str, Any], prefix: tuple[str, ...]) -> dict[str, Any]:
         d = {}
         for key, check in spec.items():
             v = getattr(obj, key)
-            d[key] = section(v, check) if isinstance(check, Mapping) else _plain(v)
+            path = (*prefix, key)
+            if path in EXTENSIONS and v == EXTENSIONS[path]:
+                continue  # an addition at its default: the config reads as it did before the key existed
+            d[key] = section(v, check, path) if isinstance(check, Mapping) else _plain(v)
         return d
 
     for name in ("train_cfgs", "algo_cfgs", "model_cfgs", "lagrange_cfgs", "logger_cfgs"):
         if name in schema:
-            out[name] = section(getattr(cfg, name), schema[name])
+            out[name] = section(getattr(cfg, name), schema[name], (name,))
     out["env_cfgs"] = {
         "task": {k: _plain(v) for k, v in dataclasses.asdict(cfg.env_cfgs.task).items()},
         "model": dataclasses.asdict(cfg.env_cfgs.model),

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from exotherm.algos import common, registry
 from exotherm.algos import networks as nets
 from exotherm.algos.gae import gae
-from exotherm.algos.normalize import norm_init
+from exotherm.algos.normalize import norm_init, scalar_norm_init
 from exotherm.algos.rollout import EpWindow, Norms, rollout, window_init, window_means
 
 Array = Any
@@ -101,7 +101,9 @@ class Engine:
     def _init_one(self, key: Array) -> TrainCarry:
         k_init, k_run = jax.random.split(key)
         algo_state = self.algo.init(k_init, self.cfg, self.obs_dim, self.act_dim)
-        norms = Norms(norm_init((self.obs_dim,)), norm_init(()), norm_init(()))
+        a = self.cfg.algo_cfgs
+        norms = Norms(norm_init((self.obs_dim,)), scalar_norm_init(a.reward_normalize_mode),
+                      scalar_norm_init(a.cost_normalize_mode))
         return TrainCarry(algo_state, norms, window_init(self.window_len), k_run, jnp.zeros((), jnp.int32))
 
     def _epoch_one(self, carry: TrainCarry) -> tuple[TrainCarry, dict]:

@@ -10,6 +10,21 @@ final observation of an ended episode), every reward and every cost during train
 
 The wrappers use ``clip=5`` for observations, rewards and costs.  Here one sample is
 pushed at a time (one environment per seed, as the paper's OmniSafe runs).
+
+A second rule for rewards and costs (``algo_cfgs.reward_normalize_mode`` /
+``cost_normalize_mode`` = ``"scale"``) is Stable-Baselines3's ``VecNormalize``
+(``stable_baselines3/common/vec_env/vec_normalize.py`` and ``running_mean_std.py``,
+SB3 2.x), :func:`scale_push_apply`:
+
+1. ``ret <- gamma * ret + x``: the discounted return of the episode so far;
+2. push ``ret`` into a ``RunningMeanStd`` (mean 0, var 1, count 1e-4 at the start;
+   population variance, parallel update);
+3. return ``clip(x / sqrt(var + 1e-8), -10, 10)``: scaled by the std of the discounted
+   *return*, not centred (a negative reward stays negative);
+4. ``ret <- 0`` where the episode ended (terminated or truncated), and at every reset.
+
+OmniSafe's rule (the default, ``"omnisafe"``) centres: with early runaway penalties the
+running mean sits far below zero and an ordinary step earns a positive normalised reward.
 """
 
 from __future__ import annotations
@@ -22,6 +37,13 @@ import numpy as np
 Array = Any
 CLIP = 5.0
 STD_FLOOR = 1e-2
+
+#: The reward/cost normalisation rules (``algo_cfgs.reward_normalize_mode`` / ``cost_normalize_mode``).
+MODES = ("omnisafe", "scale")
+#: SB3 VecNormalize's defaults: ``clip_reward``, ``epsilon`` and RunningMeanStd's initial count.
+SCALE_CLIP = 10.0
+SCALE_EPS = 1e-8
+RMS_EPSILON = 1e-4
 
 
 class NormState(NamedTuple):
@@ -73,3 +95,64 @@ def norm_apply_np(mean: np.ndarray, std: np.ndarray, count: int, x: np.ndarray,
     if count <= 1:
         return x
     return np.clip((x - mean) / std, -clip, clip).astype(np.float32)
+
+
+# ----------------------------------------------------------------------------- SB3's scale-only rule
+
+
+class ReturnNormState(NamedTuple):
+    """SB3 ``VecNormalize``'s reward statistics for one environment."""
+
+    ret: Array  # () discounted return of the current episode (SB3's ``returns``)
+    mean: Array  # () running mean of ret (``ret_rms.mean``; not used to normalise)
+    var: Array  # () running population variance of ret (``ret_rms.var``)
+    count: Array  # () int32 returns pushed; RunningMeanStd's count is count + 1e-4
+
+
+def scale_init() -> ReturnNormState:
+    """``RunningMeanStd(shape=())``: mean 0, var 1, count 1e-4; return 0."""
+    f32 = jnp.float32
+    return ReturnNormState(ret=jnp.zeros((), f32), mean=jnp.zeros((), f32), var=jnp.ones((), f32),
+                           count=jnp.zeros((), jnp.int32))
+
+
+def scale_reset(state: ReturnNormState) -> ReturnNormState:
+    """``VecNormalize.reset``: the return restarts at 0, the statistics stay."""
+    return state._replace(ret=jnp.zeros_like(state.ret))
+
+
+def scale_push_apply(state: ReturnNormState, x: Array, done: Array, gamma: float,
+                     clip: float = SCALE_CLIP) -> tuple[ReturnNormState, Array]:
+    """``VecNormalize.step_wait`` for one reward ``x``: update the return statistics, then scale ``x``.
+
+    ``ret = gamma ret + x``; RunningMeanStd with one sample (batch var 0):
+    ``tot = n + 1``, ``mean += (ret - mean) / tot``, ``var = n / tot * (var + (ret - mean)^2 / tot)``
+    (= SB3's ``(var n + delta^2 n / tot) / tot``), n the previous count incl. the 1e-4;
+    output ``clip(x / sqrt(var + 1e-8), -clip, clip)``; then ``ret = 0`` where ``done``.
+    """
+    x = jnp.asarray(x, jnp.float32)
+    ret = state.ret * jnp.float32(gamma) + x
+    n = state.count.astype(jnp.float32) + jnp.float32(RMS_EPSILON)
+    tot = n + 1.0
+    delta = ret - state.mean
+    mean = state.mean + delta / tot
+    var = n / tot * (state.var + delta * delta / tot)
+    y = jnp.clip(x / jnp.sqrt(var + SCALE_EPS), -clip, clip)
+    ret = jnp.where(done, jnp.zeros_like(ret), ret)
+    return ReturnNormState(ret=ret, mean=mean, var=var, count=state.count + 1), y
+
+
+def scalar_norm_init(mode: str) -> NormState | ReturnNormState:
+    """The reward or cost normaliser's initial state under ``mode`` (one of :data:`MODES`)."""
+    if mode == "omnisafe":
+        return norm_init(())
+    if mode == "scale":
+        return scale_init()
+    raise ValueError(f"normalize mode must be one of {list(MODES)}, got {mode!r}")
+
+
+def scalar_push_apply(mode: str, state: Any, x: Array, done: Array, gamma: float) -> tuple[Any, Array]:
+    """One reward or cost through the normaliser of ``mode`` (training: statistics updated)."""
+    if mode == "scale":
+        return scale_push_apply(state, x, done, gamma)
+    return norm_push_apply(state, x)

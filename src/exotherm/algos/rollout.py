@@ -9,6 +9,10 @@ OmniSafe 0.5.0 semantics reproduced (``omnisafe/adapter/onpolicy_adapter.py``,
   next observation, the final observation of an ended episode (pushed before the reset
   observation of the next one), every reward and every cost; the agent and the critics
   only see normalised values; EpRet/EpCost/EpLen accumulate the *raw* reward and cost;
+  with ``reward_normalize_mode`` / ``cost_normalize_mode`` = ``"scale"`` the reward / cost
+  goes through SB3 VecNormalize's rule instead (scaled by the running std of the
+  discounted return, clip 10, see :mod:`exotherm.algos.normalize`), whose return
+  restarts at 0 at every reset, the epoch's first included;
 * the action is a sample of the Gaussian policy, unclipped in the buffer (the environment
   clips it), with its log-probability;
 * a path ends at termination (bootstrap 0), at truncation (bootstrap V(normalised final
@@ -25,7 +29,7 @@ import jax
 import jax.numpy as jnp
 
 from exotherm.algos import networks as nets
-from exotherm.algos.normalize import NormState, norm_push_apply
+from exotherm.algos.normalize import NormState, ReturnNormState, norm_push_apply, scalar_push_apply, scale_reset
 
 Array = Any
 
@@ -41,8 +45,8 @@ class EpWindow(NamedTuple):
 
 class Norms(NamedTuple):
     obs: NormState
-    reward: NormState
-    cost: NormState
+    reward: NormState | ReturnNormState  # by algo_cfgs.reward_normalize_mode
+    cost: NormState | ReturnNormState  # by algo_cfgs.cost_normalize_mode
 
 
 class Trajectory(NamedTuple):
@@ -88,6 +92,15 @@ def _maybe_norm(flag: bool, state: NormState, x: Array) -> tuple[NormState, Arra
     return norm_push_apply(state, x) if flag else (state, x)
 
 
+def _maybe_norm_scalar(flag: bool, mode: str, state: Any, x: Array, done: Array,
+                       gamma: float) -> tuple[Any, Array]:
+    return scalar_push_apply(mode, state, x, done, gamma) if flag else (state, x)
+
+
+def _reset_scalar(flag: bool, mode: str, state: Any) -> Any:
+    return scale_reset(state) if flag and mode == "scale" else state
+
+
 def _select(pred: Array, a: Any, b: Any) -> Any:
     return jax.tree_util.tree_map(lambda x, y: jnp.where(pred, x, y), a, b)
 
@@ -119,8 +132,12 @@ def rollout(key: Array, actor: dict, norms: Norms, window: EpWindow, cfg: Any, e
             obs_norm, next_obs = norm_push_apply(obs_norm, raw_next)
         else:
             final, next_obs = info["final_obs"], raw_next
-        rew_norm, r_n = _maybe_norm(a.reward_normalize, rew_norm, r)
-        cost_norm, c_n = _maybe_norm(a.cost_normalize, cost_norm, c)
+        # the discounted return of the "scale" rule uses algo_cfgs.gamma for the cost too, as the
+        # cost GAE does
+        rew_norm, r_n = _maybe_norm_scalar(a.reward_normalize, a.reward_normalize_mode, rew_norm, r, done,
+                                           a.gamma)
+        cost_norm, c_n = _maybe_norm_scalar(a.cost_normalize, a.cost_normalize_mode, cost_norm, c, done,
+                                            a.gamma)
         ep_ret, ep_cost, ep_len = ep_ret + r, ep_cost + c, ep_len + 1.0
         window = window_push(window, done, ep_ret, ep_cost, ep_len)
         ep_ret, ep_cost, ep_len = (jnp.where(done, zero, x) for x in (ep_ret, ep_cost, ep_len))
@@ -130,7 +147,9 @@ def rollout(key: Array, actor: dict, norms: Norms, window: EpWindow, cfg: Any, e
                  ep_ret, ep_cost, ep_len, window)
         return carry, out
 
-    init = (env_state, obs0.astype(jnp.float32), obs_norm, norms.reward, norms.cost, zero, zero, zero, window)
+    rew_norm0 = _reset_scalar(a.reward_normalize, a.reward_normalize_mode, norms.reward)
+    cost_norm0 = _reset_scalar(a.cost_normalize, a.cost_normalize_mode, norms.cost)
+    init = (env_state, obs0.astype(jnp.float32), obs_norm, rew_norm0, cost_norm0, zero, zero, zero, window)
     keys = jax.random.split(k_steps, a.steps_per_epoch)
     carry, traj = jax.lax.scan(step, init, keys)
     _, _, obs_norm, rew_norm, cost_norm, _, _, _, window = carry

@@ -17,7 +17,9 @@ One epoch of CPO/PCPO (:func:`second_order_update`):
 3. ``x = CG(F, g)``, ``p = CG(F, b)`` (``cg_iters`` steps each); ``q = x.Fx``,
    ``r = g.p``, ``s = b.p``; ``c = Jc - cost_limit`` with Jc the windowed mean EpCost.
 4. The step direction (CPO: :func:`cpo_direction`; PCPO: :func:`pcpo_direction`).
-5. The backtracking line search :func:`cpo_line_search` (decay 0.8; CPO 20 steps, PCPO 200).
+5. The backtracking line search :func:`cpo_line_search` (decay 0.8; CPO 20 steps, PCPO 200);
+   ``algo_cfgs.line_search_mode = "corrected"`` makes a non-finite KL a rejected trial
+   (the step fraction decays) instead of OmniSafe's repeat of the same trial.
 6. The critics take ``update_iters`` passes of minibatch steps (after the actor step).
 """
 
@@ -234,13 +236,16 @@ class Evaluation(NamedTuple):
 
 def cpo_line_search(evaluate: Callable[[Array], Evaluation], theta_old: Array, direction: Array, c: Array,
                     optim_case: Array, target_kl: float, loss_r_before: Array, loss_c_before: Array,
-                    total_steps: int, decay: float = LINE_SEARCH_DECAY) -> tuple[Array, Array, Array]:
+                    total_steps: int, decay: float = LINE_SEARCH_DECAY,
+                    corrected: bool = False) -> tuple[Array, Array, Array]:
     """``CPO._cpo_search_step``: the first ``frac = decay**k`` that passes the checks.
 
     Candidate ``theta_old + frac * direction`` is rejected when (optim_case > 1 and the reward
     surrogate got worse), or the cost surrogate rose by more than ``max(-c, 0)``, or the mean
     KL(old || new) exceeds ``target_kl``; an invalid distribution shrinks frac and goes on; a
-    non-finite KL goes on without shrinking it (as OmniSafe's ``continue``).  Returns
+    non-finite KL goes on without shrinking it (as OmniSafe's ``continue``), unless
+    ``corrected`` (``algo_cfgs.line_search_mode = "corrected"``): then a non-finite KL is a
+    rejected trial like any other and frac decays.  Returns
     ``(step, acceptance_step, kl)``: ``step = frac * direction`` (0 if nothing passed),
     ``acceptance_step`` the 1-based index of the accepted candidate (0 if none) and the KL of
     the last valid candidate (OmniSafe's ``Train/KL`` store).
@@ -261,10 +266,15 @@ def cpo_line_search(evaluate: Callable[[Array], Evaluation], theta_old: Array, d
         cost_worse = (ev.loss_c - loss_c_before) > jnp.maximum(-c, 0.0)
         too_far = ev.kl > target_kl
         accept = ev.valid & kl_finite & ~reward_worse & ~cost_worse & ~too_far
-        shrink = ~accept & (~ev.valid | kl_finite)
+        if corrected:
+            shrink = ~accept
+            stuck = jnp.asarray(False)
+        else:
+            shrink = ~accept & (~ev.valid | kl_finite)
+            stuck = ev.valid & ~kl_finite
         frac = jnp.where(shrink, frac * decay, frac)
         kl_last = jnp.where(ev.valid, ev.kl, kl_last)
-        return i + 1, frac, accept, ev.valid & ~kl_finite, kl_last
+        return i + 1, frac, accept, stuck, kl_last
 
     f32 = jnp.float32
     init = (jnp.int32(0), f32(1.0), jnp.asarray(False), jnp.asarray(False), f32(0.0))
@@ -347,7 +357,8 @@ def actor_step(actor: Any, batch: common.Batch, cfg: Any, method: str) -> tuple[
     usable = jnp.all(jnp.isfinite(direction)) & jnp.isfinite(jc)
     direction = jnp.where(usable, direction, 0.0)
     step, accept_step, kl = cpo_line_search(evaluate, theta_old, direction, c, optim_case, a.target_kl,
-                                            loss_r_before, loss_c_before, total_steps)
+                                            loss_r_before, loss_c_before, total_steps,
+                                            corrected=a.line_search_mode == "corrected")
     step = jnp.where(usable, step, 0.0)
     accept_step = jnp.where(usable, accept_step, 0)
     theta_new = theta_old + step
