@@ -211,6 +211,22 @@ def test_non_default_values_round_trip(tmp_path):
     assert load_config("PCPO", path=tmp_path) == cfg
 
 
+def test_override_keys_are_to_dicts_keys_plus_the_additions():
+    from exotherm.algos.config import override_keys
+
+    def flat(d, prefix=""):
+        out = set()
+        for k, v in d.items():
+            out |= flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}"}
+        return out
+
+    for algo in ALGORITHMS:
+        extra = {"algo_cfgs.reward_normalize_mode", "algo_cfgs.cost_normalize_mode"}
+        if algo in ("PCPO", "CPO"):
+            extra.add("algo_cfgs.line_search_mode")
+        assert override_keys(algo) == flat(to_dict(load_config(algo))) | extra
+
+
 @pytest.mark.parametrize(("algo", "override", "needle"), [
     ("PPO", {"algo_cfgs.reward_normalize_mode": "sb3"},
      "algo_cfgs.reward_normalize_mode must be one of ['omnisafe', 'scale'], got 'sb3'"),

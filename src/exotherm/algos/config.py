@@ -709,6 +709,32 @@ def to_dict(cfg: Config) -> dict[str, Any]:
     return out
 
 
+def override_keys(algo: str) -> frozenset[str]:
+    """Every dotted key that ``--set`` accepts for ``algo``: the keys of ``to_dict`` plus the additions.
+
+    ``to_dict`` leaves out :data:`EXTENSIONS` at their defaults, so a list of keys taken from a
+    default config's ``to_dict`` misses them; this one has them (``algo``, ``seed`` and
+    ``train_cfgs.seeds`` included, as in ``to_dict``).
+    """
+    if algo not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algo!r}; choose one of {list(ALGORITHMS)}")
+    out: set[str] = set()
+
+    def walk(spec: Mapping[str, Any], prefix: str) -> None:
+        for key, check in spec.items():
+            dotted = f"{prefix}{key}"
+            if isinstance(check, Mapping):
+                walk(check, dotted + ".")
+            elif check == "env":
+                for sub, cls in (("task", TaskConfig), ("model", CSTRParams)):
+                    out.update(f"{dotted}.{sub}.{f.name}" for f in dataclasses.fields(cls))
+            else:
+                out.add(dotted)
+
+    walk(_schema(algo), "")
+    return frozenset(out)
+
+
 def dump_yaml(cfg: Config) -> str:
     """``to_dict(cfg)`` as YAML text (key order as in the packaged files)."""
     return yaml.safe_dump(to_dict(cfg), sort_keys=False, default_flow_style=None)
