@@ -217,9 +217,9 @@ _VALID_KEYS: dict[str, frozenset[str]] = {}
 def valid_keys(algo: str) -> frozenset[str]:
     """Every dotted override key of ``algo``'s config (``algo_cfgs.clip``, ``env_cfgs.task.dt``, ...)."""
     if algo not in _VALID_KEYS:
-        from exotherm.algos.config import load_config, to_dict
+        from exotherm.algos.config import override_keys
 
-        keys = _flat_keys(to_dict(load_config(algo))) - {"algo", "seed", "train_cfgs.seeds"}
+        keys = set(override_keys(algo)) - {"algo", "seed", "train_cfgs.seeds"}
         _VALID_KEYS[algo] = frozenset(keys)
     return _VALID_KEYS[algo]
 
