@@ -200,17 +200,6 @@ def _read_spec(source: str | os.PathLike | Mapping[str, Any]) -> dict[str, Any]:
     return data
 
 
-def _flat_keys(d: Mapping[str, Any], prefix: str = "") -> set[str]:
-    out = set()
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, Mapping):
-            out |= _flat_keys(v, key + ".")
-        else:
-            out.add(key)
-    return out
-
-
 _VALID_KEYS: dict[str, frozenset[str]] = {}
 
 
