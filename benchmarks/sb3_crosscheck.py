@@ -136,10 +136,10 @@ def train_sb3(steps: int, seed: int, reward_rule: str) -> tuple[Callable, dict]:
 
 def train_exotherm(steps: int, seed: int, mode: str) -> tuple[Callable, dict]:
     import jax
+    from exotherm.policy import Policy, policy_arrays
 
     from exotherm.algos.config import load_config
     from exotherm.algos.engine import Engine
-    from exotherm.policy import Policy, policy_arrays
 
     cfg = load_config("PPO", {"train_cfgs.total_steps": steps, "algo_cfgs.reward_normalize_mode": mode})
     eng = Engine(cfg)

@@ -209,8 +209,8 @@ def test_dp_policies_are_controllers_of_the_protocol(tmp_path):
     run_oracle("lagrangian", "eval", oracle, lambdas=[1.0], resolution=COARSE)
     runs = make_study(tmp_path / "runs", {"PPO": [0.3]})
     s = evaluate_runs([runs], episodes=6, oracle=oracle, progress=False)
-    ep = s.episodes.groupby("algo")[["reward", "cost"]].mean()
+    ep = s.episodes.groupby("algo")[["return", "cost"]].mean()
     assert {"DP-reward", "DP-cost", "DP-reward-obs", "PI"} <= set(ep.index)
-    assert ep.loc["DP-reward", "reward"] > ep.loc["PI", "reward"]
+    assert ep.loc["DP-reward", "return"] > ep.loc["PI", "return"]
     assert ep.loc["DP-cost", "cost"] <= ep["cost"].min() + 1e-6
     assert (runs / "DP-cost" / "eval" / "episodes.parquet").exists()

@@ -59,7 +59,7 @@ def algo_points(study: Study, mode: str) -> dict[str, list[tuple[float, float]]]
         eps = study.episodes
         if not eps.empty:
             for (algo, _), g in eps.groupby(["algo", "seed"], sort=False):
-                out.setdefault(algo, []).append((float(g.cost.mean()), float(g.reward.mean())))
+                out.setdefault(algo, []).append((float(g["cost"].mean()), float(g["return"].mean())))
     return {a: v for a, v in out.items() if v}
 
 

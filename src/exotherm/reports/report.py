@@ -24,6 +24,7 @@ from exotherm.reports import stats
 from exotherm.reports import tables as tabs
 from exotherm.reports.claims import table_claims
 from exotherm.reports.frontier import load_frontiers, table_frontier, write_frontier
+from exotherm.reports.per_step import table_per_step
 from exotherm.reports.study import Study, display_name, load_study
 from exotherm.rundir.atomic import atomic_write_bytes
 from exotherm.rundir.versions import eval_versions as current_versions
@@ -53,6 +54,9 @@ def all_tables(study: Study, reps: int = stats.DEFAULT_REPS) -> list[tabs.Table]
         if len(tabs.common_episodes(study)):
             out += [tabs.table_iqm(study, reps=reps), tabs.table_poi(study, "return", reps=reps),
                     tabs.table_poi(study, "cost", reps=reps)]
+    per_step = table_per_step(study) if study.train or not study.episodes.empty else None
+    if per_step is not None:
+        out.append(per_step)
     claims = table_claims(study)
     return out + ([claims] if claims is not None else [])
 
