@@ -353,7 +353,7 @@ def _unfinished():
 
 @case("file modes of training and evaluation files", "one umask-respecting mode")
 def _modes():
-    from exotherm.experiments.run_dir import file_mode
+    from exotherm.rundir.atomic import file_mode
 
     if "ref" not in _JOBS:
         _killed_copy("modes")

@@ -17,7 +17,8 @@ from exotherm.experiments import evaluate as ev
 from exotherm.experiments import reproduce as rp
 from exotherm.experiments import sweep
 from exotherm.experiments import train as train_mod
-from exotherm.experiments.run_dir import read_progress
+from exotherm.rundir import layout
+from exotherm.rundir.layout import read_progress
 
 TINY = {"sets": {"steps_per_epoch": 200, "save_model_freq": 1, "algo_cfgs.update_iters": 2, "episodes": 4,
                  "horizon": 60, "reps": 20},
@@ -67,6 +68,7 @@ def first(tmp_path_factory):
     return out, res, lines, counts
 
 
+@pytest.mark.slow
 def test_end_to_end_writes_runs_evaluations_and_report(first):
     out, res, lines, counts = first
     assert counts["train"].calls == 2 and counts["evaluate"].calls == 2 and counts["baseline"].calls == 1
@@ -76,9 +78,9 @@ def test_end_to_end_writes_runs_evaluations_and_report(first):
         for s in (0, 1):
             run = out / u["dir"] / algo / f"seed-{s}"
             assert (run / "done.json").exists(), run
-            assert (run / ev.EVAL_DIR / ev.EPISODES_FILE).exists()
-            assert json.loads((run / ev.EVAL_DIR / ev.META_FILE).read_text())["episodes"] == 4
-    assert len(list((out / "runs").glob(f"{ev.BASELINE_DIR}-*/eval/{ev.EPISODES_FILE}"))) == 1
+            assert (run / layout.EVAL_DIR / layout.EPISODES_FILE).exists()
+            assert json.loads((run / layout.EVAL_DIR / layout.EVAL_META_FILE).read_text())["episodes"] == 4
+    assert len(list((out / "runs").glob(f"{layout.BASELINE_DIR}-*/eval/{layout.EPISODES_FILE}"))) == 1
     report = out / rp.REPORT_DIR
     assert res.report == report / "report.html" and res.report.exists()
     for name in ("table4_training.md", "table5_evaluation.md", "figure1_training.png", "figure2_evaluation.png"):
@@ -90,6 +92,7 @@ def test_end_to_end_writes_runs_evaluations_and_report(first):
     assert "train" in res.summary() and "report" in res.summary()
 
 
+@pytest.mark.slow
 def test_record_holds_preset_stage_times_and_versions(first):
     out, res, _, _ = first
     rec = json.loads((out / rp.REPRODUCE_FILE).read_text())
@@ -106,6 +109,7 @@ def test_record_holds_preset_stage_times_and_versions(first):
     assert not list(out.glob(".*.tmp"))  # atomic writes leave no temporary files
 
 
+@pytest.mark.slow
 def test_rerun_recomputes_nothing(first, monkeypatch):
     out, _, _, _ = first
     before = _results(out)
@@ -123,6 +127,7 @@ def test_rerun_recomputes_nothing(first, monkeypatch):
     assert any("finished before, skipped" in s for s in lines)
 
 
+@pytest.mark.slow
 def test_ray_on_a_finished_folder_skips_every_unit(first, monkeypatch):
     pytest.importorskip("ray")
     import ray
@@ -137,6 +142,7 @@ def test_ray_on_a_finished_folder_skips_every_unit(first, monkeypatch):
     assert inv["mode"] == "ray" and "train+evaluate (Ray)" in inv["stages"] and res.report.exists()
 
 
+@pytest.mark.slow
 def test_interrupted_run_resumes_from_checkpoints(tmp_path, monkeypatch):
     out = tmp_path / "r"
     real = train_mod.train
@@ -186,6 +192,7 @@ def test_bad_input_names_it_and_writes_nothing(tmp_path, preset, kw, needle):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_a_folder_of_another_preset_is_refused(first):
     out, _, _, _ = first
     text = (out / rp.REPRODUCE_FILE).read_text()
