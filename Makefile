@@ -6,7 +6,7 @@ VENV ?= .venv
 LOCK := requirements/lock-py311.txt
 STAMP := $(VENV)/.installed
 
-.PHONY: test test-slow lint pytest compat310 quick simulate bench clean omnisafe test-omnisafe
+.PHONY: chromium test test-slow lint pytest compat310 quick simulate bench clean omnisafe test-omnisafe
 
 $(STAMP): pyproject.toml $(LOCK)
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -24,6 +24,12 @@ pytest: $(STAMP)
 # The slow end-to-end tests only (sweeps on Ray with a killed worker, reproduce, learning).
 test-slow: $(STAMP)
 	$(VENV)/bin/python -m pytest -m slow
+
+# Headless Chromium for tests/test_report_browser.py (report.html as a browser shows it):
+# Debian's chromium-headless-shell, 18 packages without the recommended ones (needs root or sudo).
+chromium:
+	command -v chromium-headless-shell >/dev/null || { apt-get update -q && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends chromium-headless-shell; }
 
 # The model, task and Gymnasium env must also run on Python 3.10 + numpy 1.x + gymnasium 0.28.1.
 VENV310 ?= .venv-py310
