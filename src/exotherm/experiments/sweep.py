@@ -1071,7 +1071,7 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
         token = uuid.uuid4().hex
         atomic.atomic_write_text(out_root / TOKEN_FILE, token + "\n")
         driver_host = socket.gethostname()
-        board = ray.remote(num_cpus=0)(_Board).remote()
+        board = _new_board(ray)
         task = ray.remote(_unit_task)
         say(f"sweep: {len(todo)} unit(s) to run on Ray ({result.workers:g} CPUs, {cluster_gpus:g} GPUs), "
             f"storage {storage}, out {out_root}")
@@ -1090,8 +1090,18 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
         bar = tqdm(total=len(jobs), initial=len(result.skipped), unit="unit", desc="sweep", dynamic_ncols=True,
                    disable=not progress)
 
+        board_lost = [False]
+
         def show_events() -> None:
-            for ev in ray.get(board.take.remote()):
+            if board_lost[0]:
+                return
+            try:
+                events = ray.get(board.take.remote(), timeout=30)
+            except ray.exceptions.RayError as e:  # its node died and it could not come back: progress only
+                board_lost[0] = True
+                say(f"  (progress events lost: {type(e).__name__}; the units go on, their results still come back)")
+                return
+            for ev in events:
                 uid = ev.get("unit")
                 if ev.get("kind") == "start":
                     attempt = int(ev.get("attempt", 1))
@@ -1153,6 +1163,19 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
             ray.shutdown()
     result.wall_s = time.time() - t_start
     return result
+
+
+def _new_board(ray: Any) -> Any:
+    """The progress board: on the driver's node (a worker node may die), restarted if its node dies."""
+    opts: dict[str, Any] = {"num_cpus": 0, "max_restarts": -1, "max_task_retries": -1}
+    try:
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+        opts["scheduling_strategy"] = NodeAffinitySchedulingStrategy(
+            node_id=ray.get_runtime_context().get_node_id(), soft=True)
+    except Exception:  # Ray Client or another Ray version: anywhere, restartable
+        pass
+    return ray.remote(**opts)(_Board).remote()
 
 
 def _final_text(u: UnitSpec | BaselineSpec, root: Path) -> str:
