@@ -156,14 +156,52 @@ def test_cli_rejects_a_bad_spec(tmp_path, capsys):
 # ----------------------------------------------------------------------------- on a local Ray instance
 
 
+FAULT_MARKER = ".test-fault-injected"
+
+
+def _kill_gathered_unit_once(spec, unit_root):
+    """The fault (in a Ray worker): a gathered unit trains one epoch, then its worker dies, once.
+
+    Only the ``faulted`` sweep gathers its files (storage: gather); the marker file, gathered back
+    with the unit's files, lets the retry proceed."""
+    import os
+    import time
+
+    from exotherm.experiments.train import train
+    from exotherm.rundir import atomic, layout
+
+    if not str(unit_root).startswith(os.environ[sw.SCRATCH_ENV]):
+        return
+    marker = unit_root / layout.UNITS_DIR / f"{spec.chunk}{FAULT_MARKER}"
+    if marker.exists():
+        return
+    train(spec.algo, seeds=list(spec.seeds), out=unit_root, overrides=dict(spec.overrides), progress=False,
+          stop_after_epochs=1)
+    if not all(layout.is_finished(r) for r in spec.run_dirs(unit_root.parent.parent)):
+        atomic.atomic_write_text(marker, f"killed after 1 epoch at {time.time():.3f}\n")
+        os._exit(1)  # the worker dies mid-unit
+
+
+def _install_fault_hook():
+    """worker_process_setup_hook: every Ray worker of this module runs the fault hook above."""
+    from exotherm.experiments.sweep import unit
+
+    unit.before_training = _kill_gathered_unit_once
+
+
 @pytest.fixture(scope="module")
 def ray_local(tmp_path_factory):
-    import ray
+    import sys
 
+    import ray
+    import ray.cloudpickle
+
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the hook travels by value
     scratch = tmp_path_factory.mktemp("scratch")
     ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
              runtime_env={"env_vars": {"JAX_COMPILATION_CACHE_DIR": str(scratch / "jax-cache"),
-                                       sw.SCRATCH_ENV: str(scratch)}})
+                                       sw.SCRATCH_ENV: str(scratch)},
+                          "worker_process_setup_hook": _install_fault_hook})
     yield scratch
     ray.shutdown()
 
@@ -184,8 +222,7 @@ def clean(ray_local, tmp_path_factory):
 def faulted(ray_local, clean, tmp_path_factory):
     """One unit, its worker killed after epoch 1 of 2, files gathered back to the driver."""
     out = tmp_path_factory.mktemp("faulted")
-    d = spec(algorithms=["PPOLag"], grid={"lagrange_cfgs.cost_limit": [40]}, storage="gather",
-             _test_fault_kill_after_epochs=1)
+    d = spec(algorithms=["PPOLag"], grid={"lagrange_cfgs.cost_limit": [40]}, storage="gather")
     return _grid(d, out)
 
 
@@ -267,7 +304,7 @@ def test_killed_worker_is_retried_and_results_match(clean, faulted, ray_local, m
     (u,) = r.units
     assert sorted(r.completed) == sorted([u.uid, *r.baselines])
     # the worker died once (the marker came back with the gathered files) and the retry resumed
-    marker = r.out_root / u.dirname / sw.UNITS_DIR / f"{u.chunk}{sw.FAULT_MARKER}"
+    marker = r.out_root / u.dirname / sw.UNITS_DIR / f"{u.chunk}{FAULT_MARKER}"
     assert marker.exists()
     attempts = (r.out_root / u.dirname / sw.UNITS_DIR / f"{u.chunk}.attempts").read_text().splitlines()
     assert len(attempts) == 3  # header + two attempts
@@ -324,8 +361,7 @@ def test_rerun_skips_everything(clean, faulted, tmp_path, capsys):
     for prev, d in ((clean, spec()), (faulted, None)):
         before = {p: p.stat().st_mtime_ns for p in prev.out_root.rglob("*") if p.is_file()}
         if d is None:
-            d = spec(algorithms=["PPOLag"], grid={"lagrange_cfgs.cost_limit": [40]}, storage="gather",
-                     _test_fault_kill_after_epochs=1)
+            d = spec(algorithms=["PPOLag"], grid={"lagrange_cfgs.cost_limit": [40]}, storage="gather")
         r = _grid(d, prev.out_root)
         assert r.submitted == 0 and not r.completed and len(r.skipped) == len(r.units) + len(r.baselines)
         after = {p: p.stat().st_mtime_ns for p in prev.out_root.rglob("*") if p.is_file()}

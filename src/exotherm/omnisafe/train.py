@@ -26,7 +26,6 @@ OmniSafe 0.5.0 cannot resume a run: an unfinished run folder is trained again fr
 from __future__ import annotations
 
 import argparse
-import csv
 import shutil
 import sys
 import time
@@ -35,40 +34,31 @@ from typing import Any
 
 import numpy as np
 
-from exotherm.rundir import atomic, layout, versions
+from exotherm.rundir import atomic, layout
 from exotherm.rundir.layout import OMNISAFE_DIR, OMNISAFE_PROGRESS
 from exotherm.rundir.policy_file import policy_arrays, write_policy
+from exotherm.rundir.versions import OMNISAFE_PACKAGES, package_versions, run_meta
 
-PACKAGES = versions.OMNISAFE_PACKAGES
+PACKAGES = OMNISAFE_PACKAGES
 INT_COLUMNS = ("Train/Epoch", "Train/StopIter", "TotalEnvSteps")
 
 
 def versions() -> dict[str, str]:
     """Package versions of the OmniSafe side (Python 3.10 venv)."""
-    return versions.package_versions(PACKAGES)
+    return package_versions(PACKAGES)
+
+
+def _omnisafe_value(column: str, v: str) -> Any:
+    try:
+        x: Any = float(v)
+    except ValueError:
+        return v
+    return int(x) if column in INT_COLUMNS and x.is_integer() else x
 
 
 def read_omnisafe_progress(path: Path) -> tuple[list[str], list[dict[str, Any]]]:
-    """Columns and rows of OmniSafe's progress.csv (values as float; counters as int)."""
-    with open(path, newline="", encoding="utf-8") as f:
-        r = csv.reader(f)
-        try:
-            cols = next(r)
-        except StopIteration:
-            return [], []
-        rows = []
-        for line in r:
-            row: dict[str, Any] = {}
-            for c, v in zip(cols, line, strict=False):
-                try:
-                    x: Any = float(v)
-                except ValueError:
-                    x = v
-                if c in INT_COLUMNS and isinstance(x, float) and x.is_integer():
-                    x = int(x)
-                row[c] = x
-            rows.append(row)
-    return cols, rows
+    """Columns and rows of OmniSafe's progress.csv (values as float; counters as int; text kept)."""
+    return layout.read_progress(path, parse=_omnisafe_value)
 
 
 def actor_arrays(actor: Any, obs_normalizer: Any, obs_normalize: bool, activation: str, epoch: int) -> dict:
@@ -117,7 +107,7 @@ def train_run(run: str | Path, torch_threads: int = 1, progress: bool = True) ->
 
     set_default_env(task=cfg.env_cfgs.task, params=cfg.env_cfgs.model)
     epochs = cfg.train_cfgs.total_steps // cfg.algo_cfgs.steps_per_epoch
-    atomic.atomic_write_json(run / layout.META_FILE, versions.run_meta(algo, cfg.seed, list(cfg.train_cfgs.seeds), {
+    atomic.atomic_write_json(run / layout.META_FILE, run_meta(algo, cfg.seed, list(cfg.train_cfgs.seeds), {
         "backend": "omnisafe",
         "versions": versions(),
         "total_steps": cfg.train_cfgs.total_steps, "epochs": epochs,

@@ -12,7 +12,7 @@ import io
 import json
 import os
 import re
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -120,8 +120,14 @@ def write_progress(path: str | os.PathLike, columns: list[str], rows: list[dict[
     atomic_write_text(path, buf.getvalue())
 
 
-def read_progress(path: str | os.PathLike) -> tuple[list[str], list[dict[str, Any]]]:
-    """Columns and rows of a progress.csv (values as float; '' kept as None)."""
+def _number(column: str, v: str) -> float | None:
+    return float(v) if v != "" else None
+
+
+def read_progress(path: str | os.PathLike, parse: Callable[[str, str], Any] = _number
+                  ) -> tuple[list[str], list[dict[str, Any]]]:
+    """Columns and rows of a progress.csv (values as float; '' kept as None; ``parse(column, text)``
+    converts a cell otherwise, e.g. OmniSafe's own progress.csv); ([], []) if missing or empty."""
     path = Path(path)
     if not path.exists():
         return [], []
@@ -134,7 +140,7 @@ def read_progress(path: str | os.PathLike) -> tuple[list[str], list[dict[str, An
         rows = []
         for n, line in enumerate(r, start=2):
             try:
-                rows.append({c: (float(v) if v != "" else None) for c, v in zip(cols, line, strict=False)})
+                rows.append({c: parse(c, v) for c, v in zip(cols, line, strict=False)})
             except ValueError:
                 raise ValueError(f"{path} is damaged: line {n} is not numbers") from None
     return cols, rows

@@ -1,0 +1,133 @@
+"""One unit on a worker: train (or resume) its seeds, then evaluate them; the PI baseline; whether a job is done.
+
+The one place where train-then-evaluate lives for a sweep (local or on Ray)."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import threading
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from exotherm.experiments.sweep.spec import BaselineSpec, UnitSpec, _eval_kwargs
+from exotherm.rundir import atomic, layout
+
+#: A test hook, None in production: ``before_training(spec, unit_root)`` is called in the worker
+#: before a unit trains.  tests/test_sweep.py installs one in its Ray workers (a
+#: ``worker_process_setup_hook``) that trains one epoch and kills the worker, to test retries.
+before_training: Callable[[UnitSpec, Path], None] | None = None
+
+def _evaluated(run: Path, kw: Mapping[str, Any]) -> bool:
+    meta = layout.read_eval_meta(run)
+    return meta is not None and all(meta.get(k) == kw[k] for k in ("eval_seed", "episodes", "horizon"))
+
+def unit_finished(spec: UnitSpec, root: str | os.PathLike) -> bool:
+    """Every run of the unit is trained (``done.json``) and, if asked, evaluated with the unit's settings."""
+    runs = spec.run_dirs(root)
+    if not all(layout.is_finished(r) for r in runs):
+        return False
+    if spec.evaluate is None:
+        return True
+    kw = _eval_kwargs(spec)
+    return all(_evaluated(r, kw) for r in runs)
+
+def _count_rows(path: Path) -> int:
+    try:
+        with open(path, "rb") as f:
+            return max(sum(1 for _ in f) - 1, 0)
+    except OSError:
+        return 0
+
+class _EpochWatcher(threading.Thread):
+    """Reports the unit's epochs (rows of its progress.csv files) to the driver every few seconds."""
+
+    def __init__(self, runs: list[Path], report: Callable[[dict], None], every_s: float = 2.0):
+        super().__init__(daemon=True)
+        self.runs, self.report, self.every_s = runs, report, every_s
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        last = -1
+        while not self.stop.wait(self.every_s):
+            n = min(_count_rows(r / layout.PROGRESS_FILE) for r in self.runs)
+            if n != last:
+                last = n
+                try:
+                    self.report({"kind": "epoch", "epoch": n})
+                except Exception:  # the driver may be gone; training goes on
+                    return
+
+def run_unit(spec: UnitSpec, out_root: str | os.PathLike,
+             report: Callable[[dict], None] | None = None) -> Path:
+    """Train (or resume) one unit under ``out_root`` and evaluate it; return ``<out_root>/runs/<algo>-<hash>``.
+
+    Nothing finished is recomputed: :func:`~exotherm.experiments.train.train` skips finished
+    seeds and resumes the others from their checkpoints; evaluation skips runs already
+    evaluated with the same settings.  :data:`before_training` (a test hook) runs first.
+    """
+    from exotherm.experiments.train import train
+
+    root = Path(out_root)
+    unit_root = root / spec.dirname
+    record = spec.record_path(root)
+    attempts_file = record.with_suffix(".attempts")
+    attempts = _count_rows(attempts_file) + 1 if attempts_file.exists() else 1
+    host = socket.gethostname()
+    lines = attempts_file.read_text(encoding="utf-8") if attempts_file.exists() else "time,host,pid\n"
+    atomic.atomic_write_text(attempts_file, lines + f"{time.time():.3f},{host},{os.getpid()}\n")
+    if report is not None:
+        report({"kind": "start", "host": host, "attempt": attempts})
+    t0, cpu0 = time.time(), time.process_time()
+    runs = spec.run_dirs(root)
+    watcher = _EpochWatcher(runs, report) if report is not None else None
+    if watcher is not None:
+        watcher.start()
+    try:
+        if before_training is not None:
+            before_training(spec, unit_root)
+        train(spec.algo, seeds=list(spec.seeds), out=unit_root, overrides=dict(spec.overrides), progress=False)
+        t_train = time.time() - t0
+        evaluated = False
+        if spec.evaluate is not None:
+            from exotherm.experiments.evaluate import evaluate_runs
+
+            evaluate_runs(runs, out=unit_root, baseline=False, progress=False, **_eval_kwargs(spec))
+            evaluated = True
+    finally:
+        if watcher is not None:
+            watcher.stop.set()
+    final = {}
+    for r in runs:
+        try:
+            final[r.name] = layout.read_done(r).get("final", {})
+        except (OSError, json.JSONDecodeError):
+            final[r.name] = {}
+    atomic.atomic_write_json(record, {
+        "unit": spec.uid, "algo": spec.algo, "seeds": list(spec.seeds), "config_hash": spec.config_hash,
+        "labels": dict(spec.labels), "host": host, "pid": os.getpid(), "attempts": attempts,
+        "train_wall_s": t_train, "wall_s": time.time() - t0, "cpu_s": time.process_time() - cpu0,
+        "evaluated": evaluated,
+        "evaluate": _eval_kwargs(spec) if evaluated else None, "final": final, "finished_at": time.time(),
+    })
+    return unit_root
+
+def run_baseline(spec: BaselineSpec, out_root: str | os.PathLike) -> Path:
+    """Evaluate the PI baseline as :func:`~exotherm.experiments.evaluate.evaluate_runs` does; return its folder."""
+    from exotherm.experiments.evaluate import evaluate_baseline
+    from exotherm.model.params import CSTRParams
+    from exotherm.task.config import TaskConfig
+
+    folder = Path(out_root) / spec.dirname
+    kw = dict(spec.evaluate)
+    evaluate_baseline(folder, CSTRParams(**spec.env["model"]), TaskConfig(**spec.env["task"]), kw["episodes"],
+                      kw["eval_seed"], kw["horizon"], {"variants": list(spec.variants)})
+    return folder
+
+def job_finished(job: UnitSpec | BaselineSpec, root: str | os.PathLike) -> bool:
+    if isinstance(job, BaselineSpec):
+        return _evaluated(Path(root) / job.dirname, job.evaluate)
+    return unit_finished(job, root)
