@@ -134,24 +134,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_evaluate(sub)
     _add_claims(sub)
     _add_report(sub)
-    try:  # the training engine registers its own subcommands
-        from exotherm.experiments.train_cli import add_train_parser
-    except ImportError:
-        pass
-    else:
-        add_train_parser(sub)
-    try:  # sweeps on Ray
-        from exotherm.experiments.sweep_cli import add_sweep_parser
-    except ImportError:
-        pass
-    else:
-        add_sweep_parser(sub)
-    try:  # the whole study: train, evaluate, report
-        from exotherm.experiments.reproduce import add_reproduce_parser
-    except ImportError:
-        pass
-    else:
-        add_reproduce_parser(sub)
+    # these modules import only the standard library at module level: the parser builds without JAX
+    from exotherm.experiments.reproduce import add_reproduce_parser
+    from exotherm.experiments.sweep_cli import add_sweep_parser
+    from exotherm.experiments.train_cli import add_train_parser
+
+    add_train_parser(sub)  # train (JAX engine or --backend omnisafe)
+    add_sweep_parser(sub)  # sweeps on Ray
+    add_reproduce_parser(sub)  # the whole study: train, evaluate, report
     return parser
 
 

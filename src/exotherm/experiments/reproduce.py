@@ -7,11 +7,13 @@
 
 Stages (``OUT`` is ``--out``):
 
-1. **train** -- every algorithm over the preset's seeds with the engine's own
-   :func:`exotherm.experiments.train.train` (all seeds of an algorithm vmapped in one job,
+1. **train** -- every algorithm over the preset's seeds, unit by unit, with the sweep's
+   :func:`~exotherm.experiments.sweep.unit.train_unit` (the engine's
+   :func:`exotherm.experiments.train.train`; all seeds of an algorithm vmapped in one job,
    the engine's progress bar per job); an algorithm whose runs are all finished is not
    started again, an unfinished one resumes from its checkpoints (the engine does this).
-2. **evaluate** -- the protocol of :mod:`exotherm.experiments.evaluate` (deterministic
+2. **evaluate** -- :func:`~exotherm.experiments.sweep.unit.evaluate_unit`, the protocol of
+   :mod:`exotherm.experiments.evaluate` (deterministic
    policy, 100 episodes per seed, one common scenario set), and the PI baseline on the same
    scenarios; runs already evaluated with the same settings are skipped.
 3. **report** -- :func:`exotherm.reports.report.build_report` into ``OUT/report/`` (always
@@ -452,7 +454,7 @@ def _unit_steps(u: Any) -> int:
 
 def _train_stage(units: Sequence[Any], root: Path, rec: _Record, say: Callable[[str], None],
                  progress: bool) -> None:
-    from exotherm.experiments import train as train_mod
+    from exotherm.experiments import sweep
     from exotherm.rundir import layout
 
     total = sum(_unit_steps(u) for u in units)
@@ -475,8 +477,7 @@ def _train_stage(units: Sequence[Any], root: Path, rec: _Record, say: Callable[[
             f"overall {done:,} of {total:,} env steps done ({pct:.0f}%), stage time {_fmt_s(elapsed)}{eta}")
         before = _steps_done(u, root)
         with rec.timed("train", "train_s", u.algo):
-            train_mod.train(u.algo, seeds=list(u.seeds), out=root / u.dirname, overrides=dict(u.overrides),
-                            progress=progress)
+            sweep.train_unit(u, root, progress=progress)
         trained_steps += _steps_done(u, root) - before
         rec.inv["trained"].append(u.algo)
         rec.write()
@@ -492,10 +493,8 @@ def _seeds(seeds: Sequence[int]) -> str:
 def _eval_stage(units: Sequence[Any], root: Path, rec: _Record, preset: Preset, say: Callable[[str], None],
                 progress: bool) -> None:
     from exotherm.evaluation.controllers import BASELINE_ALGO
-    from exotherm.experiments import evaluate as ev
     from exotherm.experiments import sweep
 
-    kw = {"episodes": preset.episodes, "eval_seed": preset.eval_seed, "horizon": preset.horizon}
     baselines = sweep.baseline_jobs(units)
     n = len(units) + len(baselines)
     for i, u in enumerate(units, 1):
@@ -505,7 +504,7 @@ def _eval_stage(units: Sequence[Any], root: Path, rec: _Record, preset: Preset, 
             continue
         say(f"[reproduce] evaluate {i}/{n}: {u.algo} seeds {_seeds(u.seeds)} x {preset.episodes} episodes")
         with rec.timed("evaluate", "evaluate_s", u.algo):
-            ev.evaluate_runs(u.run_dirs(root), out=root / u.dirname, baseline=False, progress=progress, **kw)
+            sweep.evaluate_unit(u, root, progress=progress)
         rec.inv["evaluated"].append(u.algo)
         rec.write()
     for j, b in enumerate(baselines, len(units) + 1):

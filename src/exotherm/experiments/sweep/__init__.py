@@ -131,9 +131,11 @@ from exotherm.experiments.sweep.unit import (  # noqa: F401
     _count_rows,
     _EpochWatcher,
     _evaluated,
+    evaluate_unit,
     job_finished,
     run_baseline,
     run_unit,
+    train_unit,
     unit_finished,
 )
 from exotherm.experiments.sweep.views import (  # noqa: F401

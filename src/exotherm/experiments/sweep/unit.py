@@ -61,6 +61,23 @@ class _EpochWatcher(threading.Thread):
                 except Exception:  # the driver may be gone; training goes on
                     return
 
+
+def train_unit(spec: UnitSpec, out_root: str | os.PathLike, progress: bool = False) -> list[Path]:
+    """Train (or resume) the unit's seeds in one job: :func:`exotherm.experiments.train.train`."""
+    from exotherm.experiments.train import train
+
+    return train(spec.algo, seeds=list(spec.seeds), out=Path(out_root) / spec.dirname,
+                 overrides=dict(spec.overrides), progress=progress)
+
+
+def evaluate_unit(spec: UnitSpec, out_root: str | os.PathLike, progress: bool = False) -> Any:
+    """Evaluate the unit's runs with its settings (no PI baseline: that is a job of its own)."""
+    from exotherm.experiments.evaluate import evaluate_runs
+
+    return evaluate_runs(spec.run_dirs(out_root), out=Path(out_root) / spec.dirname, baseline=False,
+                         progress=progress, **_eval_kwargs(spec))
+
+
 def run_unit(spec: UnitSpec, out_root: str | os.PathLike,
              report: Callable[[dict], None] | None = None) -> Path:
     """Train (or resume) one unit under ``out_root`` and evaluate it; return ``<out_root>/runs/<algo>-<hash>``.
@@ -69,8 +86,6 @@ def run_unit(spec: UnitSpec, out_root: str | os.PathLike,
     seeds and resumes the others from their checkpoints; evaluation skips runs already
     evaluated with the same settings.  :data:`before_training` (a test hook) runs first.
     """
-    from exotherm.experiments.train import train
-
     root = Path(out_root)
     unit_root = root / spec.dirname
     record = spec.record_path(root)
@@ -89,13 +104,11 @@ def run_unit(spec: UnitSpec, out_root: str | os.PathLike,
     try:
         if before_training is not None:
             before_training(spec, unit_root)
-        train(spec.algo, seeds=list(spec.seeds), out=unit_root, overrides=dict(spec.overrides), progress=False)
+        train_unit(spec, root)
         t_train = time.time() - t0
         evaluated = False
         if spec.evaluate is not None:
-            from exotherm.experiments.evaluate import evaluate_runs
-
-            evaluate_runs(runs, out=unit_root, baseline=False, progress=False, **_eval_kwargs(spec))
+            evaluate_unit(spec, root)
             evaluated = True
     finally:
         if watcher is not None:
