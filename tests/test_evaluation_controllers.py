@@ -124,3 +124,31 @@ def test_bad_controllers_are_refused():
         protocol.rollout(object(), scen, MODEL, TASK)
     with pytest.raises(ValueError, match="observes"):
         controllers.from_act("x", lambda o: o[:, :1], observes="future")
+
+
+def test_a_python_controller_is_evaluated_and_reported_beside_the_runs(tmp_path):
+    """evaluate_controller writes <folder>/eval/ like the PI baseline's: the study pairs it with the runs."""
+    from exotherm.experiments.evaluate import evaluate_controller, evaluate_runs
+    from exotherm.reports.study import load_study
+    from fake_runs import make_study
+
+    root = make_study(tmp_path / "study", {"PPO": [0.3]})
+    evaluate_runs([root], episodes=3, eval_seed=5, progress=False)
+
+    class HoldCooling:
+        name, observes = "Hold", controllers.OBSERVES_STATE
+
+        def reset(self, episode, scen):
+            pass
+
+        def act(self, obs):
+            return -1.0
+
+    eps = evaluate_controller(root / "Hold", HoldCooling(), MODEL, TaskConfig(observe_previous_action=True),
+                              episodes=3, eval_seed=5)
+    assert list(eps.algo.unique()) == ["Hold"] and len(eps) == 3
+    study = load_study(root)
+    assert set(study.eval_algos) == {"PPO", "PI", "Hold"} and study.is_baseline("Hold")
+    hold = study.episodes[study.episodes.algo == "Hold"]
+    ppo = study.episodes[study.episodes.algo == "PPO"]
+    assert hold.C_A0.tolist() == ppo.C_A0.tolist()  # the same scenarios, episode by episode

@@ -171,8 +171,8 @@ class PIBaselineNumpy:
 
     observes = OBSERVES_MEASUREMENT
 
-    def __init__(self, model: CSTRParams, task: TaskConfig, **tuning: float):
-        self.name = BASELINE_ALGO
+    def __init__(self, model: CSTRParams, task: TaskConfig, name: str = BASELINE_ALGO, **tuning: float):
+        self.name = name
         self.pi = _pi(model, task, **tuning)
         self.integral = self.pi.initial_integral()
 
@@ -184,8 +184,9 @@ class PIBaselineNumpy:
         return np.reshape(a, (1,))
 
 
-def pi_baseline_numpy(model: CSTRParams, task: TaskConfig, **tuning: float) -> PIBaselineNumpy:
-    return PIBaselineNumpy(model, task, **tuning)
+def pi_baseline_numpy(model: CSTRParams, task: TaskConfig, name: str = BASELINE_ALGO,
+                      **tuning: float) -> PIBaselineNumpy:
+    return PIBaselineNumpy(model, task, name, **tuning)
 
 
 class NumpyPolicyController:

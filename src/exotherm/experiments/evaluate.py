@@ -83,14 +83,29 @@ def _group_key(info: RunInfo, pol: JaxPolicy) -> Any:
     return (info.algo, info.model, eval_task(info.task), pol.stack_key if pol.stack_key is not None else id(pol))
 
 
+def evaluate_controller(folder: str | Path, controller: Any, model: CSTRParams, task: TaskConfig,
+                        episodes: int = DEFAULT_EPISODES, eval_seed: int = DEFAULT_EVAL_SEED,
+                        horizon: int = DEFAULT_HORIZON, meta_extra: dict | None = None) -> pd.DataFrame:
+    """Any controller (JAX or Python object, see :mod:`exotherm.evaluation.controllers`) on the
+    protocol's scenarios, written to ``<folder>/eval/`` as its algorithm ``controller.name``; its episodes.
+
+    A controller evaluated this way has no training runs: the reports show it as they show the PI
+    baseline (one point value over its episodes), paired episode by episode with every run of the
+    same eval seed.
+    """
+    episodes, eval_seed = check_episodes(episodes), check_eval_seed(eval_seed)
+    task = eval_task(task, horizon)
+    scen = make_scenarios(eval_seed, episodes, task)
+    rows = rollout(controller, scen, model, task)
+    meta = {"policy": type(controller).__name__, "kind": "baseline", **(meta_extra or {})}
+    return write_eval(Path(folder), rows, scen, task, model, controller.name, 0, meta)
+
+
 def evaluate_baseline(folder: Path, model: CSTRParams, task: TaskConfig, episodes: int, eval_seed: int,
                       horizon: int, meta_extra: dict | None = None) -> pd.DataFrame:
     """The PI baseline on the protocol's scenarios, written to ``<folder>/eval/``; its episodes."""
-    task = eval_task(task, horizon)
-    scen = make_scenarios(eval_seed, episodes, task)
-    rows = rollout(pi_baseline(model, task), scen, model, task)
-    return write_eval(folder, rows, scen, task, model, BASELINE_ALGO, 0,
-                      {"policy": "PIController.tuned", "kind": "baseline", **(meta_extra or {})})
+    return evaluate_controller(folder, pi_baseline(model, eval_task(task, horizon)), model, task, episodes,
+                               eval_seed, horizon, {"policy": "PIController.tuned", **(meta_extra or {})})
 
 
 def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES, eval_seed: int = DEFAULT_EVAL_SEED,
