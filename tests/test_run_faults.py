@@ -15,7 +15,7 @@ import exotherm
 from exotherm.cli import main
 from exotherm.experiments import checkpoint as ckpt
 from exotherm.experiments.train import resolve_config, train
-from exotherm.rundir import atomic
+from exotherm.rundir import atomic as rd
 from exotherm.rundir.layout import read_progress
 from fake_runs import make_study
 
@@ -282,7 +282,7 @@ def test_unfinished_runs_are_flagged_in_tables(tmp_path, capsys):
 def test_files_respect_the_umask(umask, tmp_path):
     old = os.umask(umask)
     try:
-        atomic.atomic_write_text(tmp_path / "a.txt", "x")
+        rd.atomic_write_text(tmp_path / "a.txt", "x")
         from exotherm.experiments.simulate import atomic_write_bytes as sim_write
 
         sim_write(tmp_path / "b.bin", b"x")
@@ -298,5 +298,4 @@ def test_training_and_evaluation_files_share_one_mode(jobs, capsys):
     assert main(["evaluate", str(run.parent), "--episodes", "2", "--out", str(jobs["base"] / "pi")]) == 0
     files = [p for p in run.rglob("*") if p.is_file()]
     modes = {stat.S_IMODE(p.stat().st_mode) for p in files}
-    assert len(files) > 8 and modes == {atomic.file_mode()}, {p.name: oct(stat.S_IMODE(p.stat().st_mode))
-                                                              for p in files}
+    assert len(files) > 8 and modes == {rd.file_mode()}, {p.name: oct(stat.S_IMODE(p.stat().st_mode)) for p in files}

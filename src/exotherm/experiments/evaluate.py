@@ -19,10 +19,9 @@ See ``docs/evaluation.md``.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -57,7 +56,7 @@ class EvalSummary:
     baseline: list[Path]
     wall_s: dict[str, float]  # per algorithm (and baseline): rollout + writing
     episodes: pd.DataFrame
-    unfinished: list[Path] = dataclasses.field(default_factory=list)  # training not finished (no done.json)
+    unfinished: list[Path] = field(default_factory=list)  # training not finished (no done.json)
 
     def summary(self) -> str:
         lines = [f"evaluated {len(self.runs)} run(s), skipped {len(self.skipped)} already evaluated"]
@@ -80,26 +79,33 @@ class EvalSummary:
         return "\n".join(lines)
 
 
-def training_finished(run: Path) -> bool | None:
-    """Whether the run's training finished (``done.json``); None for a folder that is no engine
-    run (no ``meta.json``: nothing says whether it is complete)."""
-    if layout.is_finished(run):
-        return True
-    return False if (Path(run) / layout.META_FILE).exists() else None
-
-
 def _group_key(info: RunInfo, pol: JaxPolicy) -> Any:
     return (info.algo, info.model, eval_task(info.task), pol.stack_key if pol.stack_key is not None else id(pol))
+
+
+def evaluate_controller(folder: str | Path, controller: Any, model: CSTRParams, task: TaskConfig,
+                        episodes: int = DEFAULT_EPISODES, eval_seed: int = DEFAULT_EVAL_SEED,
+                        horizon: int = DEFAULT_HORIZON, meta_extra: dict | None = None) -> pd.DataFrame:
+    """Any controller (JAX or Python object, see :mod:`exotherm.evaluation.controllers`) on the
+    protocol's scenarios, written to ``<folder>/eval/`` as its algorithm ``controller.name``; its episodes.
+
+    A controller evaluated this way has no training runs: the reports show it as they show the PI
+    baseline (one point value over its episodes), paired episode by episode with every run of the
+    same eval seed.
+    """
+    episodes, eval_seed = check_episodes(episodes), check_eval_seed(eval_seed)
+    task = eval_task(task, horizon)
+    scen = make_scenarios(eval_seed, episodes, task)
+    rows = rollout(controller, scen, model, task)
+    meta = {"policy": type(controller).__name__, "kind": "baseline", **(meta_extra or {})}
+    return write_eval(Path(folder), rows, scen, task, model, controller.name, 0, meta)
 
 
 def evaluate_baseline(folder: Path, model: CSTRParams, task: TaskConfig, episodes: int, eval_seed: int,
                       horizon: int, meta_extra: dict | None = None) -> pd.DataFrame:
     """The PI baseline on the protocol's scenarios, written to ``<folder>/eval/``; its episodes."""
-    task = eval_task(task, horizon)
-    scen = make_scenarios(eval_seed, episodes, task)
-    rows = rollout(pi_baseline(model, task), scen, model, task)
-    return write_eval(folder, rows, scen, task, model, BASELINE_ALGO, 0,
-                      {"policy": "PIController.tuned", "kind": "baseline", **(meta_extra or {})})
+    return evaluate_controller(folder, pi_baseline(model, eval_task(task, horizon)), model, task, episodes,
+                               eval_seed, horizon, {"policy": "PIController.tuned", **(meta_extra or {})})
 
 
 def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES, eval_seed: int = DEFAULT_EVAL_SEED,
@@ -142,7 +148,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
         groups.setdefault(_group_key(info, pol), []).append(i)
 
     summary = EvalSummary(runs=[], skipped=[], baseline=[], wall_s={}, episodes=pd.DataFrame(),
-                          unfinished=[r for r in runs if training_finished(r) is False])
+                          unfinished=[r for r in runs if layout.training_finished(r) is False])
     frames: list[pd.DataFrame] = []
     bar = tqdm(total=len(runs) + (1 if baseline else 0), desc="evaluate", unit="run", disable=not progress)
     for key, idx in groups.items():
@@ -175,7 +181,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
             frames.append(write_eval(runs[i], per_seed[j], scen, task, infos[i].model, infos[i].algo, infos[i].seed,
                                      {"policy": policies[i].fingerprint, "run": str(runs[i]),
                                       "policy_epoch": policies[i].epoch,
-                                      "training_finished": training_finished(runs[i]),
+                                      "training_finished": layout.training_finished(runs[i]),
                                       "rollout_wall_s_group": t_roll, "group_seeds": len(todo)}))
             summary.runs.append(runs[i])
             bar.update(1)

@@ -5,7 +5,7 @@
                  overrides={"algo_cfgs.clip": "0.2"})
 
 * Everything is validated before anything is written (algorithm, seeds, overrides, steps).
-* Each seed has its run folder ``<out>/<algo>/seed-<s>`` (see :mod:`run_dir`).  A seed
+* Each seed has its run folder ``<out>/<algo>/seed-<s>`` (see :mod:`exotherm.rundir`).  A seed
   whose ``done.json`` exists is skipped; a seed with checkpoints resumes from its newest
   intact one (a truncated or corrupt newer one is named in one line, renamed
   ``*.damaged`` and passed over; none intact is an error naming the files), and its
