@@ -135,7 +135,8 @@ def _same(a: Path, b: Path) -> list[str]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--workdir", default=None, help="folder for the clusters, sweeps and logs (default: a temp dir)")
+    ap.add_argument("--workdir", default=None, help="folder for the clusters, sweeps and logs (default: a temp dir); "
+                    "keep it short: Ray's socket paths under it must stay below 107 characters")
     ap.add_argument("--keep", action="store_true", help="keep the work folder")
     args = ap.parse_args()
     work = Path(args.workdir or tempfile.mkdtemp(prefix="exotherm-two-node-")).resolve()
