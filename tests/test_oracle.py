@@ -10,8 +10,8 @@ import pytest
 
 from exotherm.cli import main
 from exotherm.envs.vector_env import CSTRVectorEnv
-from exotherm.model.dynamics import coolant_temperature
 from exotherm.model import integrators
+from exotherm.model.dynamics import coolant_temperature
 from exotherm.model.params import CSTRParams
 from exotherm.oracle import dp, frontier
 from exotherm.oracle.grid import Resolution, StateGrid, bilinear, make_grid, reachable

@@ -50,8 +50,10 @@ class OracleResult:
         for p in self.points:
             lam = "cost objective" if p.lam is None else f"lambda = {p.lam:g}"
             lines.append(f"  {lam:>18}: E[R] = {p.expected_reward:12.1f}  E[C] = {p.expected_cost:9.2f}")
-        if "reward_at_cost_limit" in s:
+        if s.get("reward_at_cost_limit") is not None:
             lines.append(f"  best E[R] with E[C] <= {s['cost_limit']:g}: {s['reward_at_cost_limit']:.1f}")
+        elif "cost_limit" in s:
+            lines.append(f"  no policy has E[C] <= {s['cost_limit']:g} (min E[C] = {s['expected_cost']:.2f})")
         lines.append(f"  wrote {self.out}")
         return "\n".join(lines)
 
@@ -149,7 +151,9 @@ def run_oracle(objective: str, mode: str, out: str | Path, lambdas: Sequence[flo
     if objective == "lagrangian":
         summary["cost_limit"] = float(cost_limit)
         summary["hull"] = [asdict(p) for p in frontier.hull(points)]
-        summary["reward_at_cost_limit"] = frontier.reward_at(points, cost_limit)
+        best = frontier.reward_at(points, cost_limit)
+        summary["cost_limit_feasible"] = bool(np.isfinite(best))  # False: min E[C] > d, no policy meets it
+        summary["reward_at_cost_limit"] = best if np.isfinite(best) else None
     keep = {k: s for k, s in solutions.items() if k in ("cost", "reward") or k in _bracketing(points, cost_limit)}
     for name, sol in keep.items():
         atomic_write_bytes(policy_file(out, name), policy_npz(tables, sol))

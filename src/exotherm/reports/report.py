@@ -119,7 +119,7 @@ def _what_the_figures_show(study: Study, oracle: dict, t_front: tabs.Table | Non
         if "cost" in sols and "reward" in sols:
             out.append(f"{mode} mode, DP optimum: min E[C] = {sols['cost']['expected_cost']:.1f}; max E[R] = "
                        f"{sols['reward']['expected_reward']:.1f} (at E[C] = {sols['reward']['expected_cost']:.1f}).")
-        if mode == "train" and "reward_at_cost_limit" in s:
+        if mode == "train" and s.get("reward_at_cost_limit") is not None:
             out.append(f"train mode: the best E[R] of any policy with E[C] <= {s['cost_limit']:g} is "
                        f"{s['reward_at_cost_limit']:.1f}.")
     if t_front is not None:
