@@ -2,7 +2,8 @@
 
 Prints, for the steady states at 330-365 K, whether T_hard stays avoidable (over all policies) from
 the state the jump leaves (w1 >= 0 at T_ss + 20 K) and from the steady state with the jump still to
-come at an unknown step (w0 >= 0); writes the boundary T_max(C_A) as CSV for the safety filter.
+come at an unknown step (w0 >= 0); the fraction of initial states from which no policy avoids T_hard;
+writes the boundary T_max(C_A) as CSV for the safety filter.
 
     .venv/bin/python benchmarks/oracle_viability.py [--out docs/results/oracle/viability.csv]
 """
@@ -17,6 +18,7 @@ import numpy as np
 
 from exotherm.model.dynamics import steady_state
 from exotherm.model.params import CSTRParams
+from exotherm.oracle.dp import initial_states
 from exotherm.oracle.grid import Resolution, bilinear
 from exotherm.oracle.tables import build_tables
 from exotherm.oracle.viability import robust_viability
@@ -41,6 +43,12 @@ def main() -> None:
         m0, m1 = float((v.w0[i0] * w0).sum()), float((v.w1[i1] * w1).sum())
         print(f"  {T:6.1f}   {ca:.3f}   {m0:+9.2f} ({'viable' if m0 >= 0 else 'NOT viable'})"
               f"      {m1:+9.2f} ({'T_hard avoidable' if m1 >= 0 else 'T_hard unavoidable'})")
+    ca0, T0 = initial_states(task)
+    idx, w, _ = bilinear(tables.grid, ca0, T0)
+    w0_init, w1_init = (v.w0[idx] * w).sum(-1), (v.w1[idx] * w).sum(-1)
+    print(f"initial states ({ca0.size} midpoints of the initial rectangle) from which no policy avoids T_hard: "
+          f"{100 * np.mean(w1_init < 0):.1f}% even if no jump came, {100 * np.mean(w0_init < 0):.1f}% for the worst "
+          "jump step")
     print(" C_A    T_max before the jump [K]   T_max after [K]")
     for ca in (0.2, 0.3, 0.333, 0.4, 0.5, 0.6, 0.8, 1.0):
         j = int(np.argmin(np.abs(v.ca - ca)))

@@ -115,6 +115,7 @@ def test_fraction_doomed_at_the_first_step_equals_a_direct_computation():
     assert np.mean(a == -1.0) == pytest.approx(direct.mean(), abs=2.0 / ca.size)
 
 
+@pytest.mark.slow
 def test_a_hopeless_setpoint_makes_ending_the_episode_optimal():
     """With T_sp = 250 K every surviving step costs >= 1.5 (275 - 250)^2 of reward: the reward-optimal
     policy ends every episode at the earliest step it can, the step full heating (a = +1) ends it."""
@@ -186,18 +187,21 @@ def test_cli_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys):
     assert len(err.splitlines()) == 1 and "init_CA_range" in err
     assert main(["oracle", "--set", "task.nonsense=1", "--out", str(out)]) == 2
     assert "nonsense" in capsys.readouterr().err
+    assert main(["oracle", "--rollouts", "-1", "--out", str(out)]) == 2
+    assert "--rollouts" in capsys.readouterr().err
     assert not out.exists()
 
 
 def test_cli_cost_objective_writes_summary(tmp_path):
     out = tmp_path / "o"
     assert main(["oracle", "--objective", "cost", "--mode", "train", "--n-ca", "11", "--dT", "4",
-                 "--n-actions", "5", "--out", str(out)]) == 0
+                 "--n-actions", "5", "--rollouts", "0", "--out", str(out)]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["expected_cost"] >= 0 and s["grid"]["n_ca"] == 11
     assert (out / "policy_cost.npz").exists() and (out / "frontier.csv").exists()
 
 
+@pytest.mark.slow
 def test_dp_policies_are_controllers_of_the_protocol(tmp_path):
     """exotherm evaluate --oracle: the DP rows on the common scenarios; the true-state optimum beats PI
     in reward and the min-cost policy has the lowest cost."""
@@ -206,7 +210,7 @@ def test_dp_policies_are_controllers_of_the_protocol(tmp_path):
     from fake_runs import make_study
 
     oracle = tmp_path / "oracle"
-    run_oracle("lagrangian", "eval", oracle, lambdas=[1.0], resolution=COARSE)
+    run_oracle("lagrangian", "eval", oracle, lambdas=[1.0], resolution=COARSE, rollouts=0)
     runs = make_study(tmp_path / "runs", {"PPO": [0.3]})
     s = evaluate_runs([runs], episodes=6, oracle=oracle, progress=False)
     ep = s.episodes.groupby("algo")[["return", "cost"]].mean()

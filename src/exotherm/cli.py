@@ -142,6 +142,9 @@ def _add_oracle(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--n-ca", type=int, default=61, help="C_A grid points (default: %(default)s)")
     p.add_argument("--dT", type=float, default=0.5, help="T grid spacing up to T_hard [K] (default: %(default)s)")
     p.add_argument("--n-actions", type=int, default=41, help="uniform action levels (default: %(default)s)")
+    p.add_argument("--rollouts", type=int, default=200,
+                   help="episodes (true state, no noise) of the cost- and reward-optimal policies whose realised "
+                        "sums, lengths and terminations go into summary.json; 0: none (default: %(default)s)")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=_run_oracle)
 
@@ -160,7 +163,7 @@ def _run_oracle(args: argparse.Namespace) -> int:
             raise ValueError(f"--lambdas must be comma-separated numbers, got {args.lambdas!r}") from None
     res = Resolution(n_ca=args.n_ca, dT=args.dT, dT_hot=3 * args.dT, n_actions=args.n_actions)
     result = run_oracle(args.objective, args.mode, args.out, lambdas=lambdas, overrides=parse_overrides(args.set),
-                        resolution=res, cost_limit=args.cost_limit,
+                        resolution=res, cost_limit=args.cost_limit, rollouts=args.rollouts,
                         progress=lambda msg: print(f"oracle: {msg}", file=sys.stderr, flush=True))
     if len(result.points) > 1:
         from exotherm.reports.figures import save_figure

@@ -100,6 +100,8 @@ def run_oracle(objective: str, mode: str, out: str | Path, lambdas: Sequence[flo
     dp.objective(objective, 0.0)  # validates the name
     # the frontier always includes its two ends: lambda = 0 (max E[R]) and the cost objective
     lambdas = frontier.check_lambdas([0.0, *lambdas]) if objective == "lagrangian" else ()
+    if isinstance(rollouts, bool) or not isinstance(rollouts, (int, np.integer)) or rollouts < 0:
+        raise ValueError(f"--rollouts must be an integer >= 0, got {rollouts!r}")
     if isinstance(cost_limit, bool) or not np.isfinite(cost_limit) or cost_limit < 0:
         raise ValueError(f"--cost-limit must be a finite number >= 0, got {cost_limit!r}")
     task_over, model_over = split_overrides(dict(overrides or {}))

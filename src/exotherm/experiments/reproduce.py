@@ -365,7 +365,8 @@ class _Record:
                                     "command": list(sys.argv), "status": "running", "stages": {}, "cpu_s": {},
                                     "load_average_at_start": list(os.getloadavg()) if hasattr(os, "getloadavg")
                                     else None,
-                                    "train_s": {}, "evaluate_s": {}, "trained": [], "skipped_training": [],
+                                    "train_s": {}, "evaluate_s": {}, "oracle_s": {}, "trained": [],
+                                    "skipped_training": [],
                                     "evaluated": [], "skipped_evaluation": []}
         self.data["invocations"].append(self.inv)
         self.write()
