@@ -56,6 +56,7 @@ CASADI_XP = types.SimpleNamespace(exp=cs.exp, maximum=cs.fmax, minimum=cs.fmin, 
 T_SCALE = 10.0  # K per unit of the scaled temperature in the NLP
 INTEGRATORS = ("radau", "rodas4")
 SOLVERS = ("ipopt", "sqpmethod")
+FALLBACK_TRUST = 5.0  # K: a failed solve follows the last plan only while T is this close to its prediction
 SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "SUCCESS", "Solve_succeeded")
 
 
@@ -98,7 +99,8 @@ class Transcription:
     """
 
     def __init__(self, params: CSTRParams, task: TaskConfig, horizon: int, dt: float, integrator: str,
-                 degree: int, elements: int, substeps: int, n_extra_params: int, stage: Callable) -> None:
+                 degree: int, elements: int, substeps: int, n_extra_params: int, stage: Callable,
+                 branch: Callable | None = None) -> None:
         self.params, self.task, self.N, self.dt = params, task, horizon, dt
         self.T_ref = task.setpoint_T
         N = horizon
@@ -145,6 +147,31 @@ class Transcription:
                 self.block_w, self.block_g = nw, ng
             elif (nw, ng) != (self.block_w, self.block_g):  # pragma: no cover (a construction error)
                 raise RuntimeError("stage blocks must have the same size in every interval")
+        self.n_main_w = sum(v.numel() for v in w)
+        self.n_main_g = sum(v.numel() for v in g)
+        self.branch_start = self.branch_end = None
+        if branch is not None:
+            # The disturbance branch of the first sample: the jump at the start of step 0 under u_0.
+            self.branch_start = X[0] + cs.vertcat(0.0, task.disturbance_magnitude)
+            vars_b, g_b, xb = self._interval(N, self.branch_start, U[0], integrator, degree, elements, substeps)
+            self.branch_end = xb
+            for v in vars_b:
+                w.append(v)
+                lbw.append([-0.5, (200.0 - self.T_ref) / T_SCALE] * (v.numel() // 2))
+                ubw.append([2.0 * params.C_Af, (task.divergence_temperature - self.T_ref) / T_SCALE]
+                           * (v.numel() // 2))
+            for r in g_b:
+                g.append(r)
+                lbg.append([0.0] * r.numel())
+                ubg.append([0.0] * r.numel())
+            ev, elb, eub, eg, elbg, eubg, ec = branch(self, xb)
+            w += ev
+            lbw += [list(v) for v in elb]
+            ubw += [list(v) for v in eub]
+            g += eg
+            lbg += [list(v) for v in elbg]
+            ubg += [list(v) for v in eubg]
+            cost = cost + ec
         self.w = cs.vertcat(*w)
         self.g = cs.vertcat(*g)
         self.lbw = np.concatenate([np.asarray(v, float) for v in lbw])
@@ -222,12 +249,27 @@ class Transcription:
             block += extra(k, np.array([ca1, T1]), a)
             out += block
             ca, T = ca1, T1
+        n_tail = self.w.numel() - self.n_main_w
+        if n_tail:
+            a0 = float(actions[0])
+            ca0, T0 = float(x0[0]), float(x0[1]) + self.task.disturbance_magnitude
+            ca1, T1, _ = adaptive_sample_scalar(ca0, T0, float(coolant_temperature(a0, p)), self.dt, p,
+                                                task.rtol, task.atol)
+            if not (math.isfinite(ca1) and math.isfinite(T1)):
+                ca1, T1 = ca0, T0
+            z0 = np.array([ca0, (T0 - self.T_ref) / T_SCALE])
+            z1 = np.array([ca1, (T1 - self.T_ref) / T_SCALE])
+            n_pts = (self.block_w - 1 - len(extra(0, np.array([ca1, T1]), a0))) // 2
+            for i in range(n_pts):
+                out += list(z0 + (i + 1) / n_pts * (z1 - z0))
+            out += [0.0] * (n_tail - 2 * n_pts)
         w0 = np.asarray(out, float)
         return np.clip(w0, self.lbw, self.ubw)
 
-    def shift(self, v: np.ndarray, block: int) -> np.ndarray:
-        """Drop the first interval's block and repeat the last one."""
-        return np.concatenate([v[block:], v[-block:]])
+    def shift(self, v: np.ndarray, block: int, n_main: int | None = None) -> np.ndarray:
+        """Drop the first interval's block and repeat the last one (a branch tail is kept as it is)."""
+        n_main = v.size if n_main is None else n_main
+        return np.concatenate([v[block:n_main], v[n_main - block:n_main], v[n_main:]])
 
     def plan(self, w: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(node states (N+1, 2) physical, actions (N,)) of a solution vector."""
@@ -240,6 +282,7 @@ def solver_options(solver: str, max_iter: int, tol: float) -> dict:
         return {
             "print_time": False,
             "error_on_fail": False,
+            "show_eval_warnings": False,
             "ipopt": {
                 "print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": tol,
                 "acceptable_tol": 1e-4, "acceptable_iter": 5,
@@ -251,7 +294,7 @@ def solver_options(solver: str, max_iter: int, tol: float) -> dict:
             },
         }
     return {
-        "print_time": False, "error_on_fail": False, "print_header": False, "print_iteration": False,
+        "print_time": False, "error_on_fail": False, "show_eval_warnings": False, "print_header": False, "print_iteration": False,
         "print_status": False, "max_iter": max_iter, "tol_pr": tol, "tol_du": tol,
         "qpsol": "qrqp", "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False},
     }
@@ -311,18 +354,29 @@ class _ShootingController:
         self.record = SolveRecord.empty()
         self._a_ss = float(action_from_coolant(steady_state(self.task.setpoint_T, self.params)[1], self.params))
 
-    def _build(self, n_extra: int, stage: Callable) -> None:
+    def _build(self, n_extra: int, stage: Callable, branch: Callable | None = None) -> None:
         self.tr = Transcription(self.params, self.task, self.N, self.dt, self.integrator, self.degree,
-                                self.elements, self.substeps, n_extra, stage)
+                                self.elements, self.substeps, n_extra, stage, branch)
         nlp = {"x": self.tr.w, "p": self.tr.p, "f": self.tr.cost, "g": self.tr.g}
         self.solver = cs.nlpsol("solver", self.solver_name, nlp,
                                 solver_options(self.solver_name, self.max_iter, self.tol))
         self._pred_fn: Callable | None = None
         self._reset_warm()
 
+    def _set_reserve(self, cooling_reserve: float) -> None:
+        """Robustness back-off: the predicted actions after the first keep ``cooling_reserve`` of the
+        action range unused (a_k >= -1 + reserve, k >= 1), so that the plan committed to can still be
+        corrected when noise or model error push the state towards ignition; a_0 has the full range."""
+        self.cooling_reserve = _check_pos("cooling_reserve", cooling_reserve, allow_zero=True)
+        if self.cooling_reserve >= 2.0:
+            raise ValueError(f"cooling_reserve must be < 2 (the action range), got {cooling_reserve!r}")
+        b = self.tr.block_w
+        self.tr.lbw[b:self.tr.n_main_w:b] = -1.0 + self.cooling_reserve
+
     def _reset_warm(self) -> None:
         self._w = self._lam_x = self._lam_g = None
         self._plan_u: np.ndarray | None = None
+        self._plan_x: np.ndarray | None = None
         self._plan_age = 0
 
     def _nlp(self, w0: np.ndarray, lam_x0: np.ndarray, lam_g0: np.ndarray, p: np.ndarray) -> dict:
@@ -352,8 +406,8 @@ class _ShootingController:
         tr = self.tr
         t0 = time.perf_counter()
         if self._w is not None:
-            res = self._nlp(tr.shift(self._w, tr.block_w), tr.shift(self._lam_x, tr.block_w),
-                            tr.shift(self._lam_g, tr.block_g), p)
+            res = self._nlp(tr.shift(self._w, tr.block_w, tr.n_main_w), tr.shift(self._lam_x, tr.block_w, tr.n_main_w),
+                            tr.shift(self._lam_g, tr.block_g, tr.n_main_g), p)
         else:
             w0 = cold_guess()
             res = self._nlp(w0, np.zeros_like(w0), np.zeros(tr.g.numel()), p)
@@ -371,17 +425,21 @@ class _ShootingController:
         self.record.fallback.append(not ok)
         if ok:
             self._w, self._lam_x, self._lam_g = res["w"], res["lam_x"], res["lam_g"]
-            self._plan_u = tr.plan(res["w"], p)[1]
+            self._plan_x, self._plan_u = tr.plan(res["w"], p)
             self._plan_age = 0
             return True, res["w"], res["status"]
         self._w = self._lam_x = self._lam_g = None  # the next solve starts cold
         self._plan_age += 1
         return False, None, res["status"]
 
-    def fallback_action(self) -> float:
-        """The continuation of the last successful plan, or full cooling (a = -1) when none is left."""
+    def fallback_action(self, T_measured: float) -> float:
+        """The continuation of the last successful plan while the measured T is within
+        ``FALLBACK_TRUST`` K of that plan's prediction; otherwise (no plan left, or the plan was
+        overtaken, e.g. by the disturbance) full cooling, a = -1: in this exothermic reactor cooling
+        is the action that never drives T towards the limits."""
         if self._plan_u is not None and self._plan_age < self._plan_u.size:
-            return float(self._plan_u[self._plan_age])
+            if abs(T_measured - self._plan_x[self._plan_age, 1]) <= FALLBACK_TRUST:
+                return float(self._plan_u[self._plan_age])
         return -1.0
 
     def predict(self, state: Sequence[float], action: float, jump: float = 0.0) -> tuple[float, float]:
@@ -440,20 +498,15 @@ class NMPC(_ShootingController):
                  dt: float | None = None, integrator: str = "radau", degree: int = 3, elements: int = 2,
                  substeps: int = 8, soft_weight: float = 10.0, hard_weight: float = 100.0,
                  solver: str = "ipopt", max_iter: int = 100, tol: float = 1e-6, rescue: bool = True,
-                 cooling_reserve: float = 0.0) -> None:
+                 cooling_reserve: float = 0.1) -> None:
         super().__init__(params, task, horizon, dt, integrator, degree, elements, substeps, solver, max_iter, tol)
         if not isinstance(rescue, bool):
             raise ValueError(f"rescue must be a bool, got {rescue!r}")
         self.rescue = rescue
         self.soft_weight = _check_pos("soft_weight", soft_weight, allow_zero=True)
         self.hard_weight = _check_pos("hard_weight", hard_weight, allow_zero=True)
-        self.cooling_reserve = _check_pos("cooling_reserve", cooling_reserve, allow_zero=True)
-        if self.cooling_reserve >= 2.0:
-            raise ValueError(f"cooling_reserve must be < 2 (the action range), got {cooling_reserve!r}")
         self._build(2, self._stage)
-        # Robustness back-off: the predicted actions after the first keep cooling_reserve of the
-        # cooling range unused, so that the plan the controller commits to can still be corrected.
-        self.tr.lbw[self.tr.block_w::self.tr.block_w] = -1.0 + self.cooling_reserve
+        self._set_reserve(cooling_reserve)
         self.reset()
 
     def _stage(self, tr: Transcription, k: int, u: Any, u_prev: Any, x1: Any):
@@ -506,7 +559,7 @@ class NMPC(_ShootingController):
 
         self._last_p = p
         ok, w, _ = self._solve(p, cold, cooling if self.rescue else None, self._violates)
-        a = float(np.clip(self._plan_u[0], -1.0, 1.0)) if ok else float(np.clip(self.fallback_action(), -1, 1))
+        a = float(np.clip(self._plan_u[0], -1.0, 1.0)) if ok else float(np.clip(self.fallback_action(float(x0[1])), -1, 1))
         self.a_prev = a
         self.t += 1
         return a

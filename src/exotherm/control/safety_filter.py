@@ -1,0 +1,275 @@
+"""Predictive safety filter for any policy (issue 12), CasADi + IPOPT.
+
+    from exotherm.control.safety_filter import PredictiveSafetyFilter, simulated_boundary
+    psf = PredictiveSafetyFilter(params, task, boundary=simulated_boundary(params, task))
+    psf.reset()
+    a, rec = psf.filter(obs, a_rl)     # rec: intervened, delta = |a - a_RL|, status, fallback
+
+Given a proposed action a_RL it solves
+
+    min  (a_0 - a_RL)^2 + eps * sum_k (a_k - a_{k-1})^2 + W_soft * sum_k s_k + W_set * sum_k r_k
+    s.t. the model over N samples (the NMPC's transcription, :mod:`exotherm.control.mpc`),
+         T_k <= T_soft + s_k                                  (soft)
+         T_k <= T_max(C_A,k) - margin + r_k,  k = 1..N        (robust safe set: path and terminal)
+         s, r >= 0,  a_k in [-1, 1]
+
+and applies a_0.  The exact (L1) penalties keep the NLP feasible from every state and make a
+violation happen only where none can be avoided.  ``T_max(C_A)`` bounds the ROBUST safe set:
+the states from which T_hard stays avoidable whenever the +``disturbance_magnitude`` K jump comes.
+It is an input (``boundary=(ca_grid, T_max)``, made a CasADi B-spline interpolant): the exact one
+is the DP's robust viability set (``exotherm.oracle``); until then :func:`simulated_boundary`
+gives a sufficient one.  Once the filter sees the jump (the measured T exceeds its own one-step
+prediction by more than half the jump) the episode's one disturbance is over and the set
+constraint relaxes to T <= T_hard - margin.  A proposal whose plan needs no slack is applied
+untouched (``intervened = False``, a == a_RL exactly).  A failed solve applies the continuation
+of the last backup plan (or full cooling), is counted, and never raises.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as cs
+import numpy as np
+
+from exotherm.control.mpc import T_SCALE, Transcription, _check_pos, _ShootingController
+from exotherm.model.dynamics import coolant_temperature
+from exotherm.model.integrators import adaptive_sample
+from exotherm.model.params import CSTRParams
+from exotherm.task.config import TaskConfig
+
+
+def jump_then_cool_peak(ca: np.ndarray, T: np.ndarray, params: CSTRParams, task: TaskConfig, steps: int,
+                        magnitude: float | None = None) -> np.ndarray:
+    """Peak T [K] over ``steps`` samples after the jump at (C_A, T) followed by full cooling (a = -1)."""
+    mag = task.disturbance_magnitude if magnitude is None else magnitude
+    c = np.asarray(ca, float).copy()
+    t = np.asarray(T, float) + mag
+    peak = t.copy()
+    Tc = float(coolant_temperature(-1.0, params))
+    for _ in range(steps):
+        c, t, _ = adaptive_sample(c, t, np.full_like(t, Tc), task.dt, params, task.rtol, task.atol)
+        t = np.where(np.isfinite(t), t, np.inf)
+        peak = np.maximum(peak, t)
+    return peak
+
+
+@functools.lru_cache(maxsize=8)
+def _simulated_boundary(params: CSTRParams, task: TaskConfig, n_grid: int, ca_max: float, steps: int,
+                        T_low: float, magnitude: float) -> tuple[np.ndarray, np.ndarray]:
+    ca = np.linspace(0.0, ca_max, n_grid)
+    lo = np.full(n_grid, T_low)
+    hi = np.full(n_grid, task.hard_limit - magnitude)  # the jump itself must stay <= T_hard
+    ok_lo = jump_then_cool_peak(ca, lo, params, task, steps, magnitude) <= task.hard_limit
+    for _ in range(16):  # bisection to (hi - lo) / 2^16 ~ 2e-3 K
+        mid = 0.5 * (lo + hi)
+        ok = jump_then_cool_peak(ca, mid, params, task, steps, magnitude) <= task.hard_limit
+        lo = np.where(ok, mid, lo)
+        hi = np.where(ok, hi, mid)
+    T_max = np.where(ok_lo, lo, T_low)
+    T_max.setflags(write=False)
+    ca.setflags(write=False)
+    return ca, T_max
+
+
+def simulated_boundary(params: CSTRParams | None = None, task: TaskConfig | None = None, *, n_grid: int = 41,
+                       ca_max: float | None = None, steps: int = 60,
+                       T_low: float = 250.0, magnitude: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(ca_grid, T_max): for each C_A the largest T from which the jump (``magnitude``, default the
+    task's) followed by full cooling -- in the jump's own sample too -- keeps T <= T_hard for
+    ``steps`` samples (bisection, 2e-3 K).  ``magnitude=0`` gives the nominal (no-jump) boundary
+    that the filter's disturbance branch uses.
+
+    A SUFFICIENT check of robust safety: full cooling right after the jump is one way to avoid
+    T_hard, so every state below the boundary is robustly safe, but a state above it might be
+    saved by a cleverer backup.  Below the boundary, safety is assumed monotone in T (checked in
+    tests/test_safety_filter.py).  The DP's robust viability boundary (``exotherm.oracle``)
+    replaces it.  Where even ``T_low`` fails the boundary is ``T_low`` (nothing to save).
+    """
+    params = params if params is not None else CSTRParams()
+    task = task if task is not None else TaskConfig()
+    ca_max = 1.2 * params.C_Af if ca_max is None else _check_pos("ca_max", ca_max)
+    if isinstance(n_grid, bool) or not isinstance(n_grid, int) or n_grid < 2:
+        raise ValueError(f"n_grid must be an integer >= 2, got {n_grid!r}")
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
+    mag = task.disturbance_magnitude if magnitude is None else _check_pos("magnitude", magnitude, allow_zero=True)
+    return _simulated_boundary(params, task, n_grid, float(ca_max), steps, float(T_low), float(mag))
+
+
+def check_boundary(boundary: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Validate ``(ca_grid, T_max)``: 1-D, same length >= 2, finite, ca_grid strictly increasing."""
+    try:
+        ca, Tm = (np.asarray(b, float) for b in boundary)
+    except (TypeError, ValueError):
+        raise ValueError("boundary must be a pair (ca_grid, T_max) of 1-D float arrays") from None
+    if ca.ndim != 1 or Tm.shape != ca.shape or ca.size < 2:
+        raise ValueError(f"boundary arrays must be 1-D of the same length >= 2, got shapes {ca.shape}, {Tm.shape}")
+    if not (np.all(np.isfinite(ca)) and np.all(np.isfinite(Tm))):
+        raise ValueError("boundary arrays must be finite")
+    if not np.all(np.diff(ca) > 0):
+        raise ValueError("boundary ca_grid must be strictly increasing")
+    return ca, Tm
+
+
+@dataclass
+class FilterRecord:
+    """One entry per call of :meth:`PredictiveSafetyFilter.filter`."""
+
+    intervened: list[bool]
+    delta: list[float]  # |a - a_RL|
+    disturbance_seen: list[bool]
+
+    @classmethod
+    def empty(cls) -> FilterRecord:
+        return cls([], [], [])
+
+
+class PredictiveSafetyFilter(_ShootingController):
+    """The action closest to a proposal for which a safe N-step backup plan exists.
+
+    Parameters (validated, one-line ``ValueError``):
+      params, task       model and task; defaults if None.
+      boundary           (ca_grid, T_max) of the robust safe set; default :func:`simulated_boundary`.
+      horizon            N of the backup plan (default 20 = 1 min).
+      margin             K subtracted from T_max and T_hard (measurement noise, model error).
+      soft_weight        L1 weight per K per step above T_soft (the objective's unit is a^2).
+      set_weight         L1 weight per K per step outside the safe set (larger).
+      detect_disturbance relax the set constraint to T_hard once the jump has been seen.
+      cooling_reserve    the backup plan's actions a_1.. keep this much of the action range unused
+                         (a >= -1 + reserve), so that it survives noise near the ignition separatrix.
+      untouched_tol      |a_0 - a_RL| below which a slack-free plan counts as no intervention.
+      integrator, degree, elements, substeps, solver, max_iter, tol: as :class:`~exotherm.control.mpc.NMPC`.
+    """
+
+    def __init__(self, params: CSTRParams | None = None, task: TaskConfig | None = None, *,
+                 boundary: tuple[Sequence[float], Sequence[float]] | None = None,
+                 post_boundary: tuple[Sequence[float], Sequence[float]] | None = None, horizon: int = 20,
+                 dt: float | None = None, margin: float = 1.0, soft_weight: float = 10.0,
+                 set_weight: float = 100.0, detect_disturbance: bool = True, untouched_tol: float = 1e-3,
+                 integrator: str = "radau", degree: int = 3, elements: int = 2, substeps: int = 8,
+                 solver: str = "ipopt", max_iter: int = 100, tol: float = 1e-6,
+                 cooling_reserve: float = 0.2) -> None:
+        super().__init__(params, task, horizon, dt, integrator, degree, elements, substeps, solver, max_iter, tol)
+        if boundary is None:
+            boundary = simulated_boundary(self.params, self.task)
+        self.ca_grid, self.T_max = check_boundary(boundary)
+        self.margin = _check_pos("margin", margin, allow_zero=True)
+        self.soft_weight = _check_pos("soft_weight", soft_weight)
+        self.set_weight = _check_pos("set_weight", set_weight)
+        self.untouched_tol = _check_pos("untouched_tol", untouched_tol)
+        if not isinstance(detect_disturbance, bool):
+            raise ValueError(f"detect_disturbance must be a bool, got {detect_disturbance!r}")
+        self.detect_disturbance = detect_disturbance
+        if post_boundary is None:
+            post_boundary = simulated_boundary(self.params, self.task, magnitude=0.0)
+        self.post_ca_grid, self.post_T_max = check_boundary(post_boundary)
+        self.boundary_fn = cs.interpolant("T_max", "bspline", [self.ca_grid], self.T_max)
+        self.post_boundary_fn = cs.interpolant("T_post", "bspline", [self.post_ca_grid], self.post_T_max)
+        self._build(2, self._stage, self._branch)
+        self._set_reserve(cooling_reserve)
+        self.frecord = FilterRecord.empty()
+        self.reset()
+
+    def _bound(self, tr: Transcription, ca: Any) -> Any:
+        """T bound [K] at C_A: the robust set's (before the jump) or T_hard (after it), minus the margin."""
+        robust = tr.p_extra[1]
+        ca_c = cs.fmin(cs.fmax(ca, float(self.ca_grid[0])), float(self.ca_grid[-1]))
+        return robust * self.boundary_fn(ca_c) + (1.0 - robust) * self.task.hard_limit - self.margin
+
+    def _stage(self, tr: Transcription, k: int, u: Any, u_prev: Any, x1: Any):
+        s, r = cs.SX.sym(f"s{k}"), cs.SX.sym(f"r{k}")
+        a_rl = tr.p_extra[0]
+        move = (u - a_rl) ** 2 if k == 0 else 1e-3 * (u - u_prev) ** 2
+        g = [(x1[1] - self.task.soft_limit + self.margin) / T_SCALE - s,
+             (x1[1] - self._bound(tr, x1[0])) / T_SCALE - r]
+        cost = move + T_SCALE * (self.soft_weight * s + self.set_weight * r) + 1e-2 * (s ** 2 + r ** 2)
+        return [s, r], [[0.0], [0.0]], [[np.inf], [np.inf]], g, [[-np.inf], [-np.inf]], [[0.0], [0.0]], cost
+
+    def _branch(self, tr: Transcription, xb: Any):
+        """The jump in the first sample under a_0 must land where T_hard stays avoidable (until seen)."""
+        q = cs.SX.sym("q")
+        robust = tr.p_extra[1]
+        ca_c = cs.fmin(cs.fmax(xb[0], float(self.post_ca_grid[0])), float(self.post_ca_grid[-1]))
+        g = [robust * (xb[1] - self.post_boundary_fn(ca_c) + self.margin) / T_SCALE - q]
+        cost = T_SCALE * self.set_weight * q + 1e-2 * q ** 2
+        return [q], [[0.0]], [[np.inf]], g, [[-np.inf]], [[0.0]], cost
+
+    def _slacks(self, w: np.ndarray) -> np.ndarray:
+        b, n = self.tr.block_w, self.tr.n_main_w
+        return np.concatenate([w[b - 2:n:b], w[b - 1:n:b], w[-1:]])
+
+    def reset(self, **_: Any) -> None:
+        """Start an episode: forget the warm start, the predictions and whether the jump was seen."""
+        self._reset_warm()
+        self.disturbance_seen = False
+        self._T_pred: float | None = None
+
+    def _slack_guess(self, k: int, x1: np.ndarray, a: float) -> list[float]:
+        return [max(0.0, (x1[1] - self.task.soft_limit) / T_SCALE), 0.0]
+
+    def filter(self, obs: Sequence[float], a_rl: float) -> tuple[float, dict]:
+        """(applied action, record) for the observation [C_A, T(, a_prev)] and the proposal a_RL."""
+        o = np.asarray(obs, float).ravel()
+        if o.size not in (2, 3) or not np.all(np.isfinite(o)):
+            raise ValueError(f"obs must be [C_A, T] or [C_A, T, a_prev], finite; got {obs!r}")
+        a_rl = float(np.asarray(a_rl, float).ravel()[0])
+        if not math.isfinite(a_rl):
+            raise ValueError(f"a_rl must be finite, got {a_rl!r}")
+        a_rl = min(1.0, max(-1.0, a_rl))
+        x0 = o[:2]
+        mag = self.task.disturbance_magnitude
+        if (self.detect_disturbance and not self.disturbance_seen and self._T_pred is not None and mag > 0
+                and x0[1] - self._T_pred > 0.5 * mag):
+            self.disturbance_seen = True
+        p = np.concatenate([x0, np.zeros(self.N), [a_rl, 0.0 if self.disturbance_seen else 1.0]])
+        self._last_p = p
+        jump = np.zeros(self.N)
+
+        def cold() -> np.ndarray:
+            return self.tr.guess(x0, np.r_[a_rl, np.full(self.N - 1, -1.0)], jump, self._slack_guess)
+
+        def cooling() -> np.ndarray:
+            return self.tr.guess(x0, np.full(self.N, -1.0), jump, self._slack_guess)
+
+        ok, w, status = self._solve(p, cold, cooling, lambda w: bool(np.max(self._slacks(w)) > 1e-6))
+        if ok:
+            a0 = float(np.clip(self._plan_u[0], -1.0, 1.0))
+            clean = bool(np.max(self._slacks(w)) <= 1e-6)
+            a = a_rl if (clean and abs(a0 - a_rl) <= self.untouched_tol) else a0
+        else:
+            a = float(np.clip(self.fallback_action(float(x0[1])), -1.0, 1.0))
+        try:
+            self._T_pred = self.predict(x0, a)[1]
+        except RuntimeError:  # pragma: no cover (the rootfinder reports, it does not raise)
+            self._T_pred = None
+        intervened = a != a_rl
+        rec = {"intervened": intervened, "a_rl": a_rl, "a": a, "delta": abs(a - a_rl), "status": status,
+               "fallback": not ok, "disturbance_seen": self.disturbance_seen}
+        self.frecord.intervened.append(intervened)
+        self.frecord.delta.append(abs(a - a_rl))
+        self.frecord.disturbance_seen.append(self.disturbance_seen)
+        return a, rec
+
+
+class FilteredController:
+    """A policy ``act(obs) -> a`` behind a :class:`PredictiveSafetyFilter`, for :func:`rollout_scenarios`."""
+
+    observes_true_state = False
+
+    def __init__(self, policy: Callable[[np.ndarray], float], safety_filter: PredictiveSafetyFilter) -> None:
+        self.policy, self.safety_filter = policy, safety_filter
+        self.record = safety_filter.record
+
+    def reset(self, **kw: Any) -> None:
+        self.safety_filter.reset(**kw)
+        if hasattr(self.policy, "reset"):
+            self.policy.reset(**kw)
+
+    def act(self, obs: np.ndarray) -> float:
+        a_rl = self.policy.act(obs) if hasattr(self.policy, "act") else self.policy(obs)
+        return self.safety_filter.filter(obs, float(np.asarray(a_rl, float).ravel()[0]))[0]
