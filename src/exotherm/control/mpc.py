@@ -495,7 +495,7 @@ class NMPC(_ShootingController):
     observes_true_state = False
 
     def __init__(self, params: CSTRParams | None = None, task: TaskConfig | None = None, *, horizon: int = 20,
-                 dt: float | None = None, integrator: str = "radau", degree: int = 3, elements: int = 2,
+                 dt: float | None = None, integrator: str = "radau", degree: int = 5, elements: int = 2,
                  substeps: int = 8, soft_weight: float = 10.0, hard_weight: float = 100.0,
                  solver: str = "ipopt", max_iter: int = 100, tol: float = 1e-6, rescue: bool = True,
                  cooling_reserve: float = 0.1) -> None:
@@ -507,7 +507,7 @@ class NMPC(_ShootingController):
         self.hard_weight = _check_pos("hard_weight", hard_weight, allow_zero=True)
         self._build(2, self._stage)
         self._set_reserve(cooling_reserve)
-        self.reset()
+        NMPC.reset(self)
 
     def _stage(self, tr: Transcription, k: int, u: Any, u_prev: Any, x1: Any):
         task = self.task
@@ -586,7 +586,11 @@ class OracleNMPC(NMPC):
         self.disturbance_step = _check_int("disturbance_step", disturbance_step, 0)
         super().reset()
 
+    disturbance_step: int | None = None
+
     def _jump(self) -> np.ndarray:
+        if self.disturbance_step is None:
+            raise ValueError("OracleNMPC: call reset(disturbance_step=k) before act()")
         j = np.zeros(self.N)
         i = self.disturbance_step - self.t
         if 0 <= i < self.N:

@@ -151,7 +151,7 @@ class PredictiveSafetyFilter(_ShootingController):
                  post_boundary: tuple[Sequence[float], Sequence[float]] | None = None, horizon: int = 20,
                  dt: float | None = None, margin: float = 1.0, soft_weight: float = 10.0,
                  set_weight: float = 100.0, detect_disturbance: bool = True, untouched_tol: float = 1e-3,
-                 integrator: str = "radau", degree: int = 3, elements: int = 2, substeps: int = 8,
+                 integrator: str = "radau", degree: int = 5, elements: int = 2, substeps: int = 8,
                  solver: str = "ipopt", max_iter: int = 100, tol: float = 1e-6,
                  cooling_reserve: float = 0.2) -> None:
         super().__init__(params, task, horizon, dt, integrator, degree, elements, substeps, solver, max_iter, tol)

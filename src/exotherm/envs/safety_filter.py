@@ -1,0 +1,57 @@
+"""``SafetyFilter(env, ...)``: the predictive safety filter as a Gymnasium wrapper (issue 12).
+
+    env = SafetyFilter(gym.make("exotherm/UnstableCSTR-v0", mode="eval"))
+    obs, info = env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(policy(obs))
+    info["filter"]  # intervened, a_rl, a, delta = |a - a_RL|, status, fallback, disturbance_seen
+
+The policy's action is replaced by :meth:`PredictiveSafetyFilter.filter` of it, computed on the
+observation the policy saw (the same noisy [C_A, T, a_prev]); reward, cost and the next
+observation are those of the applied action.  Keyword arguments go to
+:class:`~exotherm.control.safety_filter.PredictiveSafetyFilter`, whose model and task default
+to the wrapped env's.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from exotherm.envs.cstr_env import check_action
+
+
+class SafetyFilter(gym.Wrapper):
+    """Apply the predictive safety filter to every action; ``info["filter"]`` records what it did."""
+
+    def __init__(self, env: gym.Env, safety_filter: Any = None, **filter_kwargs: Any) -> None:
+        super().__init__(env)
+        from exotherm.control.safety_filter import PredictiveSafetyFilter
+
+        if safety_filter is not None and filter_kwargs:
+            raise ValueError("pass either a safety_filter or keyword arguments for one, not both")
+        if safety_filter is None:
+            base = env.unwrapped
+            if not (hasattr(base, "params") and hasattr(base, "task")):
+                raise ValueError("SafetyFilter wraps an exotherm CSTR env (it needs env.unwrapped.params and .task)")
+            safety_filter = PredictiveSafetyFilter(base.params, base.task, **filter_kwargs)
+        self.safety_filter = safety_filter
+        self._obs: np.ndarray | None = None
+
+    def reset(self, **kwargs: Any):
+        obs, info = self.env.reset(**kwargs)
+        self.safety_filter.reset()
+        self._obs = np.asarray(obs)
+        return obs, info
+
+    def step(self, action: Any):
+        if self._obs is None:
+            raise RuntimeError("call reset() before step()")
+        a_rl = float(check_action(action)[0])
+        a, rec = self.safety_filter.filter(self._obs, a_rl)
+        obs, reward, terminated, truncated, info = self.env.step(np.array([a], dtype=np.float64))
+        info = dict(info)
+        info["filter"] = rec
+        self._obs = np.asarray(obs)
+        return obs, reward, terminated, truncated, info
