@@ -294,8 +294,8 @@ def solver_options(solver: str, max_iter: int, tol: float) -> dict:
             },
         }
     return {
-        "print_time": False, "error_on_fail": False, "show_eval_warnings": False, "print_header": False, "print_iteration": False,
-        "print_status": False, "max_iter": max_iter, "tol_pr": tol, "tol_du": tol,
+        "print_time": False, "error_on_fail": False, "show_eval_warnings": False, "print_header": False,
+        "print_iteration": False, "print_status": False, "max_iter": max_iter, "tol_pr": tol, "tol_du": tol,
         "qpsol": "qrqp", "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False},
     }
 
@@ -559,7 +559,8 @@ class NMPC(_ShootingController):
 
         self._last_p = p
         ok, w, _ = self._solve(p, cold, cooling if self.rescue else None, self._violates)
-        a = float(np.clip(self._plan_u[0], -1.0, 1.0)) if ok else float(np.clip(self.fallback_action(float(x0[1])), -1, 1))
+        a = self._plan_u[0] if ok else self.fallback_action(float(x0[1]))
+        a = float(np.clip(a, -1.0, 1.0))
         self.a_prev = a
         self.t += 1
         return a
