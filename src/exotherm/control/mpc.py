@@ -1,7 +1,7 @@
 """Nonlinear model predictive control of the CSTR (issue 12), CasADi + IPOPT.
 
     from exotherm.control.mpc import NMPC, OracleNMPC
-    mpc = NMPC(params, task, horizon=20)
+    mpc = NMPC(params, task, horizon=10)
     mpc.reset()
     a = mpc.act(obs)                      # noisy observation [C_A, T(, a_prev)] -> a in [-1, 1]
     oracle = OracleNMPC(params, task)
@@ -308,10 +308,11 @@ class SolveRecord:
     iterations: list[int]
     solve_time: list[float]  # wall seconds
     fallback: list[bool]
+    cpu_time: list[float]  # CPU seconds of this process (robust to other jobs sharing the cores)
 
     @classmethod
     def empty(cls) -> SolveRecord:
-        return cls([], [], [], [])
+        return cls([], [], [], [], [])
 
     @property
     def n_fallbacks(self) -> int:
@@ -319,11 +320,13 @@ class SolveRecord:
 
     def summary(self) -> dict[str, float]:
         t = np.asarray(self.solve_time) * 1e3
+        c = np.asarray(self.cpu_time) * 1e3
         it = np.asarray(self.iterations)
         if t.size == 0:
             return {"solves": 0, "fallbacks": 0}
         return {"solves": int(t.size), "fallbacks": self.n_fallbacks,
                 "median_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)),
+                "cpu_median_ms": float(np.median(c)), "cpu_p99_ms": float(np.percentile(c, 99)),
                 "max_ms": float(t.max()), "median_iter": float(np.median(it)), "max_iter": int(it.max())}
 
 
@@ -404,7 +407,7 @@ class _ShootingController:
         is solved again from ``rescue_guess`` (full cooling) and the better of the two is kept.
         """
         tr = self.tr
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if self._w is not None:
             res = self._nlp(tr.shift(self._w, tr.block_w, tr.n_main_w), tr.shift(self._lam_x, tr.block_w, tr.n_main_w),
                             tr.shift(self._lam_g, tr.block_g, tr.n_main_g), p)
@@ -420,6 +423,7 @@ class _ShootingController:
                 res = alt
         ok = res["ok"]
         self.record.solve_time.append(time.perf_counter() - t0)
+        self.record.cpu_time.append(time.process_time() - c0)
         self.record.status.append(res["status"])
         self.record.iterations.append(iters)
         self.record.fallback.append(not ok)
@@ -476,7 +480,8 @@ class NMPC(_ShootingController):
 
     Parameters (all validated, one-line ``ValueError``):
       params, task     the model and task (``CSTRParams``, ``TaskConfig``); defaults if None.
-      horizon          N, samples in the prediction (default 20, see ``docs/control.md``).
+      horizon          N, samples in the prediction (default 10 = 0.5 min: benchmarks/mpc_horizon.py
+                       measures the same closed-loop reward for N = 5..30; see ``docs/control.md``).
       dt               sample time of the prediction [min] (default ``task.dt``).
       integrator       ``"radau"`` (lifted Radau IIA collocation, default) or ``"rodas4"``.
       degree, elements collocation degree and finite elements per sample (radau).
@@ -494,7 +499,7 @@ class NMPC(_ShootingController):
 
     observes_true_state = False
 
-    def __init__(self, params: CSTRParams | None = None, task: TaskConfig | None = None, *, horizon: int = 20,
+    def __init__(self, params: CSTRParams | None = None, task: TaskConfig | None = None, *, horizon: int = 10,
                  dt: float | None = None, integrator: str = "radau", degree: int = 5, elements: int = 2,
                  substeps: int = 8, soft_weight: float = 10.0, hard_weight: float = 100.0,
                  solver: str = "ipopt", max_iter: int = 100, tol: float = 1e-6, rescue: bool = True,
@@ -649,7 +654,7 @@ def _episode_job(args: tuple) -> tuple[dict[str, np.ndarray], dict]:
     stats = {}
     if rec is not None:
         stats = {"status": rec.status[n0:], "iterations": rec.iterations[n0:], "solve_time": rec.solve_time[n0:],
-                 "fallback": rec.fallback[n0:]}
+                 "cpu_time": rec.cpu_time[n0:], "fallback": rec.fallback[n0:]}
     return rows, stats
 
 
@@ -672,7 +677,7 @@ def rollout_scenarios(factory: Callable[[], Any], ca0: Sequence[float], T0: Sequ
     ``factory()`` builds the controller (picklable, e.g. ``functools.partial(NMPC, params, task)``);
     with ``workers > 1`` episodes run in that many processes (fork), one controller per process.
     Returns (rows: arrays (episodes, horizon) per quantity, as ``exotherm evaluate``'s rollout;
-    solver stats: per-episode lists of status, iterations, solve_time, fallback).
+    solver stats: per-episode lists of status, iterations, solve_time, cpu_time, fallback).
     """
     workers = _check_int("workers", workers, 1)
     n = len(ca0)
@@ -687,5 +692,6 @@ def rollout_scenarios(factory: Callable[[], Any], ca0: Sequence[float], T0: Sequ
         with mp.get_context("fork").Pool(workers) as pool:
             results = pool.map(_episode_job, jobs, chunksize=max(1, n // (4 * workers)))
     rows = {k: np.stack([r[0][k] for r in results]) for k in results[0][0]}
-    stats = {k: [r[1].get(k, []) for r in results] for k in ("status", "iterations", "solve_time", "fallback")}
+    stats = {k: [r[1].get(k, []) for r in results]
+             for k in ("status", "iterations", "solve_time", "cpu_time", "fallback")}
     return rows, stats
