@@ -18,11 +18,13 @@ violation happen only where none can be avoided.  ``T_max(C_A)`` bounds the ROBU
 the states from which T_hard stays avoidable whenever the +``disturbance_magnitude`` K jump comes.
 It is an input (``boundary=(ca_grid, T_max)``, made a CasADi B-spline interpolant): the exact one
 is the DP's robust viability set (``exotherm.oracle``); until then :func:`simulated_boundary`
-gives a sufficient one.  Once the filter sees the jump (the measured T exceeds its own one-step
-prediction by more than half the jump) the episode's one disturbance is over and the set
-constraint relaxes to T <= T_hard - margin.  A proposal whose plan needs no slack is applied
-untouched (``intervened = False``, a == a_RL exactly).  A failed solve applies the continuation
-of the last backup plan (or full cooling), is counted, and never raises.
+gives a sufficient one.  The first action must also survive the jump in its own sample (a
+disturbance branch: the jumped state integrated under a_0 must land below the no-jump boundary).
+Once the filter sees the jump (the measured T exceeds its one-step prediction, made with the
+env's accurate integrator, by more than half the jump) the episode's one disturbance is over
+and both relax to T <= T_hard - margin.  A proposal whose plan needs no slack is applied
+untouched (``intervened = False``, a == a_RL exactly).  A failed solve follows the last backup
+plan while the state agrees with it, otherwise full cooling; it is counted and never raises.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ import numpy as np
 
 from exotherm.control.mpc import T_SCALE, Transcription, _check_pos, _ShootingController
 from exotherm.model.dynamics import coolant_temperature
-from exotherm.model.integrators import adaptive_sample
+from exotherm.model.integrators import adaptive_sample, adaptive_sample_scalar
 from exotherm.model.params import CSTRParams
 from exotherm.task.config import TaskConfig
 
@@ -243,10 +245,12 @@ class PredictiveSafetyFilter(_ShootingController):
             a = a_rl if (clean and abs(a0 - a_rl) <= self.untouched_tol) else a0
         else:
             a = float(np.clip(self.fallback_action(float(x0[1])), -1.0, 1.0))
-        try:
-            self._T_pred = self.predict(x0, a)[1]
-        except RuntimeError:  # pragma: no cover (the rootfinder reports, it does not raise)
-            self._T_pred = None
+        # The one-step prediction for the disturbance detection uses the env's accurate adaptive
+        # integrator, not the NLP's fixed collocation grid, whose error through an ignition front
+        # (tens of K) would otherwise pass for the jump.
+        T1 = adaptive_sample_scalar(float(x0[0]), float(x0[1]), float(coolant_temperature(a, self.params)),
+                                    self.dt, self.params, self.task.rtol, self.task.atol)[1]
+        self._T_pred = T1 if math.isfinite(T1) else None
         intervened = a != a_rl
         rec = {"intervened": intervened, "a_rl": a_rl, "a": a, "delta": abs(a - a_rl), "status": status,
                "fallback": not ok, "disturbance_seen": self.disturbance_seen}
