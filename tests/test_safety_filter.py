@@ -57,12 +57,15 @@ def test_simulated_boundary_is_the_jump_then_cool_limit_and_monotone():
     assert np.all(Tm0 >= Tm - 1e-6)
 
 
-def test_safe_action_is_left_untouched():
-    f = PredictiveSafetyFilter(P, TASK, horizon=10)
+@pytest.mark.parametrize("backup_check", [True, False])
+def test_safe_action_is_left_untouched(backup_check):
+    """Through the backup check and through the NLP alone (whose optimum must then be a_RL)."""
+    f = PredictiveSafetyFilter(P, TASK, horizon=10, backup_check=backup_check)
     f.reset()
     for a_rl in (0.0, -1.0, 0.3, -0.4):
         a, rec = f.filter([0.5, 320.0, 0.0], a_rl)
         assert a == a_rl and rec["intervened"] is False and rec["delta"] == 0.0 and not rec["fallback"]
+        assert rec["status"] == ("backup_ok" if backup_check else "Solve_Succeeded")
     assert f.frecord.intervened == [False] * 4
 
 
@@ -72,6 +75,7 @@ def test_unsafe_action_is_corrected():
     f = PredictiveSafetyFilter(P, TASK, horizon=10)
     f.reset()
     a, rec = f.filter(x, 1.0)
+    assert f._backup_check(np.asarray(x), 1.0, True) == (None, None)  # the check refuses it too
     assert rec["intervened"] and a < 0.5 and rec["delta"] == pytest.approx(1.0 - a)
     assert rec["status"] == "Solve_Succeeded"
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -43,6 +44,9 @@ from exotherm.model.dynamics import coolant_temperature
 from exotherm.model.integrators import adaptive_sample, adaptive_sample_scalar
 from exotherm.model.params import CSTRParams
 from exotherm.task.config import TaskConfig
+
+BACKUP_OK = "backup_ok"  # status of a step settled by the backup check, without an NLP solve
+CHECK_TOL = 0.05  # K inside every bound for the backup check (the NLP's integrator differs by < 0.01 K)
 
 
 def jump_then_cool_peak(ca: np.ndarray, T: np.ndarray, params: CSTRParams, task: TaskConfig, steps: int,
@@ -144,6 +148,9 @@ class PredictiveSafetyFilter(_ShootingController):
       detect_disturbance relax the set constraint to T_hard once the jump has been seen.
       cooling_reserve    the backup plan's actions a_1.. keep this much of the action range unused
                          (a >= -1 + reserve), so that it survives noise near the ignition separatrix.
+      backup_check       first simulate a_RL followed by the backup (a = -1 + cooling_reserve) with the
+                         env's integrator; if that plan needs no slack, a_RL is the NLP's optimum and
+                         is applied without solving (status ``backup_ok``).
       untouched_tol      |a_0 - a_RL| below which a slack-free plan counts as no intervention.
       integrator, degree, elements, substeps, solver, max_iter, tol: as :class:`~exotherm.control.mpc.NMPC`.
     """
@@ -155,7 +162,7 @@ class PredictiveSafetyFilter(_ShootingController):
                  set_weight: float = 100.0, detect_disturbance: bool = True, untouched_tol: float = 1e-3,
                  integrator: str = "radau", degree: int = 5, elements: int = 2, substeps: int = 8,
                  solver: str = "ipopt", max_iter: int = 100, tol: float = 1e-6,
-                 cooling_reserve: float = 0.2) -> None:
+                 cooling_reserve: float = 0.2, backup_check: bool = True) -> None:
         super().__init__(params, task, horizon, dt, integrator, degree, elements, substeps, solver, max_iter, tol)
         if boundary is None:
             boundary = simulated_boundary(self.params, self.task)
@@ -172,6 +179,10 @@ class PredictiveSafetyFilter(_ShootingController):
         self.post_ca_grid, self.post_T_max = check_boundary(post_boundary)
         self.boundary_fn = cs.interpolant("T_max", "bspline", [self.ca_grid], self.T_max)
         self.post_boundary_fn = cs.interpolant("T_post", "bspline", [self.post_ca_grid], self.post_T_max)
+        self._bmap = self.boundary_fn.map(horizon)
+        if not isinstance(backup_check, bool):
+            raise ValueError(f"backup_check must be a bool, got {backup_check!r}")
+        self.backup_check = backup_check
         self._build(2, self._stage, self._branch)
         self._set_reserve(cooling_reserve)
         self.frecord = FilterRecord.empty()
@@ -186,7 +197,8 @@ class PredictiveSafetyFilter(_ShootingController):
     def _stage(self, tr: Transcription, k: int, u: Any, u_prev: Any, x1: Any):
         s, r = cs.SX.sym(f"s{k}"), cs.SX.sym(f"r{k}")
         a_rl = tr.p_extra[0]
-        move = (u - a_rl) ** 2 if k == 0 else 1e-3 * (u - u_prev) ** 2
+        # the regulariser leaves a_0 alone (k >= 2): a zero-slack plan with a_0 = a_RL is then optimal
+        move = (u - a_rl) ** 2 if k == 0 else (1e-3 * (u - u_prev) ** 2 if k >= 2 else 0.0)
         g = [(x1[1] - self.task.soft_limit + self.margin) / T_SCALE - s,
              (x1[1] - self._bound(tr, x1[0])) / T_SCALE - r]
         cost = move + T_SCALE * (self.soft_weight * s + self.set_weight * r) + 1e-2 * (s ** 2 + r ** 2)
@@ -200,6 +212,34 @@ class PredictiveSafetyFilter(_ShootingController):
         g = [robust * (xb[1] - self.post_boundary_fn(ca_c) + self.margin) / T_SCALE - q]
         cost = T_SCALE * self.set_weight * q + 1e-2 * q ** 2
         return [q], [[0.0]], [[np.inf]], g, [[-np.inf]], [[0.0]], cost
+
+    def _backup_check(self, x0: np.ndarray, a_rl: float, robust: bool) -> tuple:
+        """(X, U) if a_RL followed by the backup a = -1 + cooling_reserve meets every constraint with
+        zero slack (simulated with the env's integrator, ``CHECK_TOL`` K inside the bounds), else (None, None)."""
+        p, task = self.params, self.task
+        U = np.r_[a_rl, np.full(self.N - 1, -1.0 + self.cooling_reserve)]
+        X = np.empty((self.N + 1, 2))
+        X[0] = x0
+        ca, T = float(x0[0]), float(x0[1])
+        for k in range(self.N):
+            ca, T, _ = adaptive_sample_scalar(ca, T, float(coolant_temperature(U[k], p)), self.dt, p,
+                                              task.rtol, task.atol)
+            if not (math.isfinite(ca) and math.isfinite(T)) or T > task.soft_limit - self.margin - CHECK_TOL:
+                return None, None
+            X[k + 1] = ca, T
+        if robust:
+            ca_c = np.clip(X[1:, 0], self.ca_grid[0], self.ca_grid[-1])
+            bound = np.asarray(self._bmap(ca_c[None, :]), float).ravel()
+            if np.any(X[1:, 1] > bound - self.margin - CHECK_TOL):
+                return None, None
+            cb, Tb, _ = adaptive_sample_scalar(float(x0[0]), float(x0[1]) + task.disturbance_magnitude,
+                                               float(coolant_temperature(a_rl, p)), self.dt, p, task.rtol, task.atol)
+            post = float(self.post_boundary_fn(min(max(cb, self.post_ca_grid[0]), self.post_ca_grid[-1])))
+            if not math.isfinite(Tb) or Tb > post - self.margin - CHECK_TOL:
+                return None, None
+        elif np.any(X[1:, 1] > task.hard_limit - self.margin - CHECK_TOL):
+            return None, None
+        return X, U
 
     def _slacks(self, w: np.ndarray) -> np.ndarray:
         b, n = self.tr.block_w, self.tr.n_main_w
@@ -238,8 +278,24 @@ class PredictiveSafetyFilter(_ShootingController):
         def cooling() -> np.ndarray:
             return self.tr.guess(x0, np.full(self.N, -1.0), jump, self._slack_guess)
 
-        ok, w, status = self._solve(p, cold, cooling, lambda w: bool(np.max(self._slacks(w)) > 1e-6))
-        if ok:
+        robust = not self.disturbance_seen
+        t0, c0 = time.perf_counter(), time.process_time()
+        X, U = self._backup_check(x0, a_rl, robust) if self.backup_check else (None, None)
+        if X is not None:  # a_RL followed by the backup is safe: the NLP's optimum is a_RL itself
+            rcd = self.record
+            rcd.solve_time.append(time.perf_counter() - t0)
+            rcd.cpu_time.append(time.process_time() - c0)
+            rcd.status.append(BACKUP_OK)
+            rcd.iterations.append(0)
+            rcd.fallback.append(False)
+            self._plan_x, self._plan_u, self._plan_age = X, U, 0
+            self._w = self._lam_x = self._lam_g = None  # the next NLP starts from its cold guess
+            ok, w, status = True, None, BACKUP_OK
+        else:
+            ok, w, status = self._solve(p, cold, cooling, lambda w: bool(np.max(self._slacks(w)) > 1e-6))
+        if ok and w is None:
+            a = a_rl
+        elif ok:
             a0 = float(np.clip(self._plan_u[0], -1.0, 1.0))
             clean = bool(np.max(self._slacks(w)) <= 1e-6)
             a = a_rl if (clean and abs(a0 - a_rl) <= self.untouched_tol) else a0
