@@ -186,3 +186,16 @@ def test_bad_parameters_raise_one_line_value_errors():
         m.act([0.5, float("nan")])
     with pytest.raises(ValueError, match="disturbance_step"):
         OracleNMPC(P, TASK, horizon=3).reset()
+
+
+def test_rollout_scenarios_two_workers_match_one():
+    task = TASK.replace(horizon=15)
+    rng = np.random.default_rng(5)
+    ca0, T0, k = [0.7, 0.9, 0.8], [350.0, 346.0, 355.0], [5, 7, 9]
+    noise = rng.standard_normal((3, 16, 2))
+    factory = functools.partial(NMPC, P, task, horizon=5)
+    one, s1 = rollout_scenarios(factory, ca0, T0, k, noise, P, task, workers=1)
+    two, s2 = rollout_scenarios(factory, ca0, T0, k, noise, P, task, workers=2)
+    assert one["T"].shape == (3, 15) and np.all(one["valid"])
+    np.testing.assert_allclose(one["T"], two["T"], atol=1e-9)
+    assert [len(x) for x in s2["status"]] == [15, 15, 15]

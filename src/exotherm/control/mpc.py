@@ -662,7 +662,12 @@ _WORKER: dict[int, Any] = {}
 
 
 def _worker_controller(factory: Callable[[], Any]) -> Any:
-    key = id(factory)
+    import pickle
+
+    try:  # each job carries its own unpickled copy of the factory: key on its content
+        key: Any = pickle.dumps(factory)
+    except Exception:  # noqa: BLE001 (an unpicklable factory: only possible with workers=1)
+        key = id(factory)
     if key not in _WORKER:  # one controller (one NLP build) per process and factory
         _WORKER.clear()
         _WORKER[key] = factory()
