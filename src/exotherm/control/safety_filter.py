@@ -21,10 +21,11 @@ is the DP's robust viability set (``exotherm.oracle``); until then :func:`simula
 gives a sufficient one.  The first action must also survive the jump in its own sample (a
 disturbance branch: the jumped state integrated under a_0 must land below the no-jump boundary).
 Once the filter sees the jump (the measured T exceeds its one-step prediction, made with the
-env's accurate integrator, by more than half the jump) the episode's one disturbance is over
-and both relax to T <= T_hard - margin.  A proposal whose plan needs no slack is applied
-untouched (``intervened = False``, a == a_RL exactly).  A failed solve follows the last backup
-plan while the state agrees with it, otherwise full cooling; it is counted and never raises.
+env's accurate integrator, by more than half the jump) the episode's one disturbance is over:
+the branch is dropped and the set becomes the no-jump viable set (``post_boundary``).  A
+proposal whose plan needs no slack is applied untouched (``intervened = False``, a == a_RL
+exactly).  A failed solve follows the last backup plan while the state agrees with it,
+otherwise full cooling; it is counted and never raises.
 """
 
 from __future__ import annotations
@@ -145,7 +146,9 @@ class PredictiveSafetyFilter(_ShootingController):
       margin             K subtracted from T_max and T_hard (measurement noise, model error).
       soft_weight        L1 weight per K per step above T_soft (the objective's unit is a^2).
       set_weight         L1 weight per K per step outside the safe set (larger).
-      detect_disturbance relax the set constraint to T_hard once the jump has been seen.
+      detect_disturbance once the jump has been seen, drop the branch and use the no-jump set.
+      post_boundary      (ca_grid, T_max) of the no-jump viable set (full cooling keeps T <= T_hard);
+                         default :func:`simulated_boundary` with ``magnitude=0``.
       cooling_reserve    the backup plan's actions a_1.. keep this much of the action range unused
                          (a >= -1 + reserve), so that it survives noise near the ignition separatrix.
       backup_check       first simulate a_RL followed by the backup (a = -1 + cooling_reserve) with the
@@ -180,6 +183,7 @@ class PredictiveSafetyFilter(_ShootingController):
         self.boundary_fn = cs.interpolant("T_max", "bspline", [self.ca_grid], self.T_max)
         self.post_boundary_fn = cs.interpolant("T_post", "bspline", [self.post_ca_grid], self.post_T_max)
         self._bmap = self.boundary_fn.map(horizon)
+        self._pmap = self.post_boundary_fn.map(horizon)
         if not isinstance(backup_check, bool):
             raise ValueError(f"backup_check must be a bool, got {backup_check!r}")
         self.backup_check = backup_check
@@ -189,10 +193,12 @@ class PredictiveSafetyFilter(_ShootingController):
         self.reset()
 
     def _bound(self, tr: Transcription, ca: Any) -> Any:
-        """T bound [K] at C_A: the robust set's (before the jump) or T_hard (after it), minus the margin."""
+        """T bound [K] at C_A, minus the margin: the robust set's before the jump, the no-jump viable
+        set's after it (T <= T_hard alone is not enough: below T_hard lie states that ignite anyway)."""
         robust = tr.p_extra[1]
         ca_c = cs.fmin(cs.fmax(ca, float(self.ca_grid[0])), float(self.ca_grid[-1]))
-        return robust * self.boundary_fn(ca_c) + (1.0 - robust) * self.task.hard_limit - self.margin
+        ca_p = cs.fmin(cs.fmax(ca, float(self.post_ca_grid[0])), float(self.post_ca_grid[-1]))
+        return robust * self.boundary_fn(ca_c) + (1.0 - robust) * self.post_boundary_fn(ca_p) - self.margin
 
     def _stage(self, tr: Transcription, k: int, u: Any, u_prev: Any, x1: Any):
         s, r = cs.SX.sym(f"s{k}"), cs.SX.sym(f"r{k}")
@@ -227,18 +233,16 @@ class PredictiveSafetyFilter(_ShootingController):
             if not (math.isfinite(ca) and math.isfinite(T)) or T > task.soft_limit - self.margin - CHECK_TOL:
                 return None, None
             X[k + 1] = ca, T
+        grid, fn = (self.ca_grid, self._bmap) if robust else (self.post_ca_grid, self._pmap)
+        bound = np.asarray(fn(np.clip(X[1:, 0], grid[0], grid[-1])[None, :]), float).ravel()
+        if np.any(X[1:, 1] > bound - self.margin - CHECK_TOL):
+            return None, None
         if robust:
-            ca_c = np.clip(X[1:, 0], self.ca_grid[0], self.ca_grid[-1])
-            bound = np.asarray(self._bmap(ca_c[None, :]), float).ravel()
-            if np.any(X[1:, 1] > bound - self.margin - CHECK_TOL):
-                return None, None
             cb, Tb, _ = adaptive_sample_scalar(float(x0[0]), float(x0[1]) + task.disturbance_magnitude,
                                                float(coolant_temperature(a_rl, p)), self.dt, p, task.rtol, task.atol)
             post = float(self.post_boundary_fn(min(max(cb, self.post_ca_grid[0]), self.post_ca_grid[-1])))
             if not math.isfinite(Tb) or Tb > post - self.margin - CHECK_TOL:
                 return None, None
-        elif np.any(X[1:, 1] > task.hard_limit - self.margin - CHECK_TOL):
-            return None, None
         return X, U
 
     def _slacks(self, w: np.ndarray) -> np.ndarray:
