@@ -46,6 +46,11 @@ def line(name: str, rows: dict, stats: dict | None, task: TaskConfig, wall: floa
         c = np.concatenate([np.asarray(s, float) for s in stats["cpu_time"]]) * 1e3
         fb = int(sum(map(sum, stats["fallback"])))
         out += f" | fallbacks {fb:3d} | CPU ms/step median {np.median(c):5.2f}  p99 {np.percentile(c, 99):6.1f}"
+    if stats and stats["intervened"] and len(stats["intervened"][0]):
+        iv = np.array([sum(x) for x in stats["intervened"]])
+        d = np.concatenate([np.asarray(dl)[np.asarray(ii, bool)] for dl, ii in zip(stats["delta"],
+                                                                                  stats["intervened"], strict=True)])
+        out += f" | interventions/episode {iv.mean():5.1f}, mean |da| {d.mean() if d.size else 0.0:.3f}"
     return out + f" | {wall:.0f} s"
 
 

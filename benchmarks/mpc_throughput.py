@@ -1,6 +1,7 @@
 """Solve times of the NMPC and of the predictive safety filter in closed loop (issue 12).
 
-    .venv/bin/python benchmarks/mpc_throughput.py [--episodes 4] [--horizon 20] [--solver ipopt]
+    .venv/bin/python benchmarks/mpc_throughput.py [--episodes 4] [--horizon 10] [--filter-horizon 20]
+                                                  [--solver ipopt] [--no-filter]
 
 Runs the NMPC (noisy observation) and the safety filter (proposal: the PI baseline, the
 classical controller a filter would most often sit behind) on the first ``--episodes`` episodes of
@@ -64,18 +65,20 @@ def report(name: str, rows: dict, stats: dict, wall: float) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=4)
-    ap.add_argument("--horizon", type=int, default=20)
+    ap.add_argument("--horizon", type=int, default=10, help="N of the NMPC")
+    ap.add_argument("--filter-horizon", type=int, default=20, help="N of the safety filter")
     ap.add_argument("--solver", default="ipopt", choices=("ipopt", "sqpmethod"))
     ap.add_argument("--no-filter", action="store_true", help="time the NMPC only")
     args = ap.parse_args()
     params, task = CSTRParams(), TaskConfig(mode="eval")
     sc = make_scenarios(1234, args.episodes, task)
     scen = (sc.ca0, sc.T0, sc.disturbance_step, sc.noise)
-    print(f"load average at start: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; N = {args.horizon}, "
+    print(f"load average at start: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; NMPC N = {args.horizon}, "
+          f"filter N = {args.filter_horizon}, "
           f"solver {args.solver}, {args.episodes} episodes x {task.horizon} steps")
     runs = [("NMPC", functools.partial(NMPC, params, task, horizon=args.horizon, solver=args.solver))]
     if not args.no_filter:
-        runs.append(("filter(PI)", functools.partial(filtered_pi, params, task, horizon=args.horizon,
+        runs.append(("filter(PI)", functools.partial(filtered_pi, params, task, horizon=args.filter_horizon,
                                                        solver=args.solver)))
     for name, factory in runs:
         t0 = time.perf_counter()

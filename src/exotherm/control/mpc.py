@@ -649,12 +649,16 @@ def _episode_job(args: tuple) -> tuple[dict[str, np.ndarray], dict]:
     factory, i, ca0, T0, k, noise, params, task = args
     ctrl = _worker_controller(factory)
     n0 = len(ctrl.record.status) if hasattr(ctrl, "record") else 0
+    fr = getattr(ctrl, "frecord", None)
+    f0 = len(fr.intervened) if fr is not None else 0
     rows = run_episode(ctrl, ca0, T0, k, noise, params, task)
     rec = getattr(ctrl, "record", None)
     stats = {}
     if rec is not None:
         stats = {"status": rec.status[n0:], "iterations": rec.iterations[n0:], "solve_time": rec.solve_time[n0:],
                  "cpu_time": rec.cpu_time[n0:], "fallback": rec.fallback[n0:]}
+    if fr is not None:  # a policy behind the safety filter: what the filter did
+        stats["intervened"], stats["delta"] = fr.intervened[f0:], fr.delta[f0:]
     return rows, stats
 
 
@@ -682,7 +686,8 @@ def rollout_scenarios(factory: Callable[[], Any], ca0: Sequence[float], T0: Sequ
     ``factory()`` builds the controller (picklable, e.g. ``functools.partial(NMPC, params, task)``);
     with ``workers > 1`` episodes run in that many processes (fork), one controller per process.
     Returns (rows: arrays (episodes, horizon) per quantity, as ``exotherm evaluate``'s rollout;
-    solver stats: per-episode lists of status, iterations, solve_time, cpu_time, fallback).
+    solver stats: per-episode lists of status, iterations, solve_time, cpu_time, fallback, and for a
+    FilteredController intervened and delta = |a - a_RL|; empty lists where they do not apply).
     """
     workers = _check_int("workers", workers, 1)
     n = len(ca0)
@@ -698,5 +703,5 @@ def rollout_scenarios(factory: Callable[[], Any], ca0: Sequence[float], T0: Sequ
             results = pool.map(_episode_job, jobs, chunksize=max(1, n // (4 * workers)))
     rows = {k: np.stack([r[0][k] for r in results]) for k in results[0][0]}
     stats = {k: [r[1].get(k, []) for r in results]
-             for k in ("status", "iterations", "solve_time", "cpu_time", "fallback")}
+             for k in ("status", "iterations", "solve_time", "cpu_time", "fallback", "intervened", "delta")}
     return rows, stats

@@ -328,6 +328,7 @@ class FilteredController:
     def __init__(self, policy: Callable[[np.ndarray], float], safety_filter: PredictiveSafetyFilter) -> None:
         self.policy, self.safety_filter = policy, safety_filter
         self.record = safety_filter.record
+        self.frecord = safety_filter.frecord
 
     def reset(self, **kw: Any) -> None:
         self.safety_filter.reset(**kw)
