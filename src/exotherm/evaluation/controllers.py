@@ -248,3 +248,38 @@ def dp_controller(name: str, pol: Any, observes: str) -> JaxController:
     if observes == OBSERVES_MEASUREMENT:
         carry0 = (jnp.zeros((), jnp.int32), jnp.zeros((), bool), jnp.full((), jnp.inf, jnp.float32))
     return JaxController(name=name, step=_STEP_CACHE[key], params=pol.tabs, carry0=carry0, observes=observes)
+
+
+# ----------------------------------------------------------------------------- model-based controllers (control/)
+
+NMPC_ALGOS = {"NMPC": OBSERVES_MEASUREMENT, "NMPC-oracle": OBSERVES_STATE}
+
+
+class ModelBasedController:
+    """An NMPC of :mod:`exotherm.control.mpc` (or anything with its ``reset``/``act``) as a Python controller.
+
+    ``observes="state"``: the oracle variant, told the scenario's disturbance step at reset and acting
+    on the true [C_A, T]; otherwise it acts on the noisy measurement, as the RL agents do.
+    """
+
+    def __init__(self, name: str, controller: Any, observes: str = OBSERVES_MEASUREMENT):
+        self.name, self.controller, self.observes = name, controller, check_observes(observes, name)
+
+    def reset(self, episode: int, scenarios: Scenarios) -> None:
+        if self.observes == OBSERVES_STATE:
+            self.controller.reset(disturbance_step=int(scenarios.disturbance_step[episode]))
+        else:
+            self.controller.reset()
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        x = obs[:2] if self.observes == OBSERVES_STATE else obs
+        return np.reshape(self.controller.act(x), (1,))
+
+
+def nmpc_controller(name: str, model: CSTRParams, task: TaskConfig, **kw: Any) -> ModelBasedController:
+    """``NMPC`` (noisy measurement) or ``NMPC-oracle`` (true state and disturbance step), default tuning."""
+    from exotherm.control.mpc import NMPC, OracleNMPC
+
+    observes = NMPC_ALGOS[name]
+    cls = OracleNMPC if observes == OBSERVES_STATE else NMPC
+    return ModelBasedController(name, cls(model, task, **kw), observes)

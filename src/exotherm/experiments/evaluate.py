@@ -168,11 +168,27 @@ def evaluate_oracle(oracle: str | Path, out: str | Path, episodes: int = DEFAULT
     return frames
 
 
+def evaluate_nmpc(out: str | Path, model: CSTRParams, task: TaskConfig, episodes: int = DEFAULT_EPISODES,
+                  eval_seed: int = DEFAULT_EVAL_SEED, horizon: int = DEFAULT_HORIZON) -> list[pd.DataFrame]:
+    """The NMPC (noisy measurement) and its oracle variant on the protocol's scenarios, ``<out>/NMPC*/eval``."""
+    from exotherm.evaluation.controllers import NMPC_ALGOS, nmpc_controller
+
+    check_writable_dir(out, "--out")
+    task = eval_task(task, horizon)
+    frames = []
+    for name, observes in NMPC_ALGOS.items():
+        ctrl = nmpc_controller(name, model, task)
+        frames.append(evaluate_controller(Path(out) / name, ctrl, model, task, episodes, eval_seed, horizon,
+                                          {"policy": f"exotherm.control.mpc:{type(ctrl.controller).__name__}",
+                                           "kind": "baseline", "observes": observes}))
+    return frames
+
+
 def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES, eval_seed: int = DEFAULT_EVAL_SEED,
                   out: str | Path | None = None, horizon: int = DEFAULT_HORIZON, force: bool = False,
                   baseline: bool = True, progress: bool = True,
                   policy_loader: Callable[[Path], JaxPolicy] = load_jax_policy,
-                  oracle: str | Path | None = None) -> EvalSummary:
+                  oracle: str | Path | None = None, nmpc: bool = False) -> EvalSummary:
     """Evaluate every run folder below ``paths`` (and the PI baseline) on one scenario set.
 
     All input is checked before anything is written.  Runs already evaluated with the same
@@ -194,7 +210,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     infos = [read_run(r) for r in runs]
     policies = [policy_loader(r) for r in runs]
     dp = {} if oracle is None else dp_policies(oracle, infos[0].model, eval_task(infos[0].task, horizon))
-    if dp:
+    if dp or nmpc:
         check_writable_dir(out, "--out")
     fresh = []
     for run, pol in zip(runs, policies, strict=True):
@@ -266,6 +282,11 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
             summary.baseline.append(folder)
             summary.wall_s[BASELINE_ALGO] = summary.wall_s.get(BASELINE_ALGO, 0.0) + time.perf_counter() - t0
         bar.update(1)
+    if nmpc:
+        bar.set_postfix_str("NMPC")
+        t0 = time.perf_counter()
+        frames += evaluate_nmpc(out, infos[0].model, infos[0].task, episodes, eval_seed, horizon)
+        summary.wall_s["NMPC"] = time.perf_counter() - t0
     if dp:
         bar.set_postfix_str("DP policies")
         t0 = time.perf_counter()

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from matplotlib.ticker import SymmetricalLogLocator
 
 from exotherm.oracle import frontier
 from exotherm.reports.figures import RC, _plt, color
@@ -25,6 +26,8 @@ from exotherm.reports.tables import Table, final_training, fmt
 from exotherm.rundir.oracle_file import SUMMARY_FILE
 
 ORACLE_DIR = "oracle"
+#: The DP controllers evaluated on the protocol (colour, marker, size): stars, greys, not an algorithm's colour.
+DP_STYLE = {"DP-reward": ("#000000", "*", 13), "DP-cost": ("#777777", "*", 13), "DP-reward-obs": ("#bbbbbb", "P", 10)}
 MODES = ("train", "eval")
 
 
@@ -78,12 +81,13 @@ def figure_frontier(frontiers: Mapping[str, Sequence[frontier.FrontierPoint]], c
             if cost_limit is not None and mode == "train":
                 ax.axvline(cost_limit, ls="--", color="#777777", lw=1, label=f"cost limit d = {cost_limit:g}")
             for name, seeds in ((algos or {}).get(mode) or {}).items():
-                c = color(name)
+                c, marker, ms = DP_STYLE.get(name, (color(name), "D", 7))
                 xs, ys = [s[0] for s in seeds], [s[1] for s in seeds]
                 ax.plot(xs, ys, ".", color=c, alpha=0.5)
-                ax.plot([np.mean(xs)], [np.mean(ys)], "D", color=c, ms=7, mec="k", label=display_name(name))
+                ax.plot([np.mean(xs)], [np.mean(ys)], marker, color=c, ms=ms, mec="k", label=display_name(name))
             ax.set_xscale("symlog", linthresh=10.0)
             ax.set_yscale("symlog", linthresh=1e3)
+            ax.yaxis.set_major_locator(SymmetricalLogLocator(linthresh=1e3, base=10, subs=(1.0, 2.0, 5.0)))
             ax.set_xlabel("expected episode cost E[C]")
             ax.set_ylabel("expected episode reward E[R]")
             ax.set_title(f"{mode} mode: what any policy can achieve" if mode == "train" else

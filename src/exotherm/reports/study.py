@@ -23,7 +23,8 @@ from exotherm.rundir import layout
 ORDER = ("PPO", "PPOLag", "FOCOPS", "P3O", "PCPO", "CPO", "CPPOPID", BASELINE_ALGO)
 DISPLAY = {"PPOLag": "PPO-Lag", "CPPOPID": "CPPO-PID", BASELINE_ALGO: "PI (baseline)",
            "DP-reward": "DP max E[R] (true state)", "DP-cost": "DP min E[C] (true state)",
-           "DP-reward-obs": "DP max E[R] (noisy obs.)"}
+           "DP-reward-obs": "DP max E[R] (noisy obs.)", "NMPC": "NMPC (noisy obs.)",
+           "NMPC-oracle": "NMPC (true state, knows the jump)"}
 DEFAULT_COST_LIMIT = 80.0  # Section 2.6.5
 
 EP_RET, EP_COST, EP_LEN, STEPS = "Metrics/EpRet", "Metrics/EpCost", "Metrics/EpLen", "TotalEnvSteps"
