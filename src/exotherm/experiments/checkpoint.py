@@ -17,8 +17,9 @@ from typing import Any
 import jax
 import numpy as np
 
-from exotherm.rundir.atomic import DamagedFileError, atomic_write_bytes, read_npz
+from exotherm.rundir.atomic import atomic_write_bytes
 from exotherm.rundir.layout import CHECKPOINT_DIR as CKPT_DIR
+from exotherm.rundir.npz import DamagedFileError, read_npz
 
 _NAME = re.compile(r"^epoch-(\d+)\.npz$")
 KEEP = 2

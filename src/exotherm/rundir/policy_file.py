@@ -21,8 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from exotherm.rundir.atomic import atomic_write_bytes, read_npz
+from exotherm.rundir.atomic import atomic_write_bytes
 from exotherm.rundir.layout import POLICY_FILE
+from exotherm.rundir.npz import read_npz
 
 Array = Any
 
@@ -91,7 +92,7 @@ def policy_path(run_or_file: str | Path) -> Path:
 
 def read_policy(run_or_file: str | Path) -> dict[str, np.ndarray]:
     """The arrays of a run folder's ``policy.npz`` (or of that file); FileNotFoundError if missing,
-    :class:`~exotherm.rundir.atomic.DamagedFileError` (a ValueError, one line) if damaged."""
+    :class:`~exotherm.rundir.npz.DamagedFileError` (a ValueError, one line) if damaged."""
     path = policy_path(run_or_file)
     if not path.exists():
         raise FileNotFoundError(f"no trained policy at {path} (is {run_or_file} a run folder with a checkpoint?)")
