@@ -35,12 +35,14 @@ def _canonical(v: Any) -> Any:
         return float(v)
     return str(v)
 
+
 def _plain(v: Any) -> Any:
     if isinstance(v, Mapping):
         return {str(k): _plain(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
         return [_plain(x) for x in v]
     return v
+
 
 def config_dict_without_seeds(cfg: Any) -> dict[str, Any]:
     """The resolved config as plain data, without ``seed`` and ``train_cfgs.seeds``."""
@@ -51,14 +53,17 @@ def config_dict_without_seeds(cfg: Any) -> dict[str, Any]:
     d.get("train_cfgs", {}).pop("seeds", None)
     return d
 
+
 def config_hash(cfg: Any, length: int = 12) -> str:
     """A stable hash of the resolved config: SHA-256 of its JSON (sorted keys, numbers as floats), seeds excluded."""
     text = json.dumps(_canonical(config_dict_without_seeds(cfg)), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:length]
 
+
 def _short_keys(keys: Sequence[str]) -> list[str]:
     short = [k.rsplit(".", 1)[-1] for k in keys]
     return short if len(set(short)) == len(short) else [k.removeprefix("env_cfgs.") for k in keys]
+
 
 def variant_name(labels: Mapping[str, Any]) -> str:
     """A folder name for one grid point, e.g. ``cost_limit=40,termination_penalty=100.0`` (``all`` if none)."""
@@ -66,6 +71,7 @@ def variant_name(labels: Mapping[str, Any]) -> str:
         return "all"
     text = ",".join(f"{k}={v}" for k, v in labels.items())
     return "".join(c if c.isalnum() or c in "._=,+-" else "_" for c in text)
+
 
 def plan_units(spec: SweepSpec) -> list[UnitSpec]:
     """Every unit of the grid, in a deterministic order (algorithm, grid point, seed chunk)."""
@@ -115,6 +121,7 @@ def plan_units(spec: SweepSpec) -> list[UnitSpec]:
                                   variants=tuple(c["variants"]), env=c["env"]))
     return units
 
+
 def baseline_jobs(units: Sequence[UnitSpec]) -> list[BaselineSpec]:
     """One PI-baseline evaluation per distinct (env, evaluation settings) of the evaluated units."""
     out: dict[str, dict[str, Any]] = {}
@@ -130,9 +137,11 @@ def baseline_jobs(units: Sequence[UnitSpec]) -> list[BaselineSpec]:
     return [BaselineSpec(env=e["env"], evaluate=e["evaluate"], env_hash=h, variants=tuple(e["variants"]),
                          num_cpus=e["num_cpus"], compile_cache=e["compile_cache"]) for h, e in out.items()]
 
+
 def _unit_entry(u: UnitSpec) -> dict[str, Any]:
     return {"unit": u.uid, "dir": u.dirname, "algo": u.algo, "seeds": list(u.seeds), "config_hash": u.config_hash,
             "labels": dict(u.labels), "overrides": dict(u.overrides)}
+
 
 def write_manifest(units: Sequence[UnitSpec], out_root: Path, spec: SweepSpec | None = None) -> None:
     """``<out>/sweep.json`` (merged with the units of earlier sweeps into the same root) and each ``unit.json``."""
@@ -163,6 +172,7 @@ def write_manifest(units: Sequence[UnitSpec], out_root: Path, spec: SweepSpec | 
             "algo": u.algo, "config_hash": u.config_hash, "labels": dict(u.labels),
             "overrides": dict(u.overrides), "config": config_dict_without_seeds(cfg)})
 
+
 def _write_if_changed(path: Path, obj: Any) -> None:
     """Write JSON atomically unless the file already holds it (a rerun leaves every mtime alone)."""
     text = json.dumps(obj, indent=2, default=str) + "\n"
@@ -172,6 +182,7 @@ def _write_if_changed(path: Path, obj: Any) -> None:
     except OSError:
         pass
     atomic.atomic_write_text(path, text)
+
 
 def describe(units: Iterable[UnitSpec]) -> str:
     """One line per unit (for ``exotherm sweep --dry-run``)."""

@@ -23,6 +23,7 @@ from exotherm.rundir import atomic
 
 SCRATCH_ENV = "EXOTHERM_SWEEP_SCRATCH"
 
+
 def _unit_files(spec: UnitSpec, work_root: Path) -> dict[str, bytes]:
     """The unit's files under ``work_root`` (its run folders and records) as ``{relative path: bytes}``."""
     out: dict[str, bytes] = {}
@@ -39,6 +40,7 @@ def _unit_files(spec: UnitSpec, work_root: Path) -> dict[str, bytes]:
                 out[p.relative_to(work_root).as_posix()] = p.read_bytes()
     return out
 
+
 def write_unit_files(files: Mapping[str, bytes], out_root: str | os.PathLike) -> int:
     """Write gathered files under ``out_root`` (atomically); refuse paths that leave it."""
     root = Path(out_root).resolve()
@@ -49,8 +51,10 @@ def write_unit_files(files: Mapping[str, bytes], out_root: str | os.PathLike) ->
         atomic.atomic_write_bytes(dest, data)
     return len(files)
 
+
 def _node_tmp() -> Path:
     return Path(os.environ.get(SCRATCH_ENV) or Path(tempfile.gettempdir()) / "exotherm-sweep")
+
 
 def scratch_root(out_root: str | os.PathLike, driver_host: str) -> Path:
     """A node-local folder for a gathered sweep (stable across retries and restarts of the same sweep).
@@ -60,6 +64,7 @@ def scratch_root(out_root: str | os.PathLike, driver_host: str) -> Path:
     """
     key = hashlib.sha256(f"{driver_host}:{Path(out_root)}".encode()).hexdigest()[:16]
     return _node_tmp() / "work" / key
+
 
 def _use_compile_cache() -> None:
     """JAX's persistent compilation cache on the node (``$JAX_COMPILATION_CACHE_DIR`` if set).
@@ -73,6 +78,7 @@ def _use_compile_cache() -> None:
     path = os.environ.get("JAX_COMPILATION_CACHE_DIR") or str(_node_tmp() / "jax-cache")
     if not jax.config.jax_compilation_cache_dir:
         jax.config.update("jax_compilation_cache_dir", path)
+
 
 def _unit_task(spec: UnitSpec, out_root: str, storage: str, token: str, driver_host: str,
                board: Any = None) -> dict[str, Any]:
@@ -102,6 +108,7 @@ def _unit_task(spec: UnitSpec, out_root: str, storage: str, token: str, driver_h
     files = None if shared else _unit_files(spec, work)
     return {"unit": spec.uid, "host": socket.gethostname(), "shared": shared, "files": files}
 
+
 class _Board:
     """A Ray actor collecting the workers' progress events for the driver."""
 
@@ -114,6 +121,7 @@ class _Board:
     def take(self) -> list[dict]:
         ev, self.events = self.events, []
         return ev
+
 
 @dataclass
 class SweepResult:
@@ -140,6 +148,7 @@ class SweepResult:
             lines.append(f"  FAILED {uid}: {err}")
         return "\n".join(lines)
 
+
 def task_options(job: UnitSpec | BaselineSpec, cluster_gpus: float, max_retries: int,
                  niceness: int | None = None) -> dict[str, Any]:
     """The Ray options of a job: CPUs, GPUs (only where the cluster has GPUs), retries, its env.
@@ -165,6 +174,7 @@ def task_options(job: UnitSpec | BaselineSpec, cluster_gpus: float, max_retries:
     if env_vars:
         opts["runtime_env"] = {"env_vars": env_vars}
     return opts
+
 
 def _connect(address: str | None, num_cpus: int | None, quiet: bool) -> bool:
     """Connect to Ray (a new local instance unless ``address``); True if this call started it."""
@@ -193,6 +203,7 @@ def _connect(address: str | None, num_cpus: int | None, quiet: bool) -> bool:
     else:
         ray.init(address="local", num_cpus=num_cpus, **kw)
     return True
+
 
 def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: str | None = None,
              num_cpus: int | None = None, storage: str = "auto", max_retries: int = 3, progress: bool = True,
@@ -347,6 +358,7 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
     result.wall_s = time.time() - t_start
     return result
 
+
 def _new_board(ray: Any) -> Any:
     """The progress board: on the driver's node (a worker node may die), restarted if its node dies."""
     opts: dict[str, Any] = {"num_cpus": 0, "max_restarts": -1, "max_task_retries": -1}
@@ -376,6 +388,7 @@ def _final_text(u: UnitSpec | BaselineSpec, root: Path) -> str:
         return sum(xs) / len(xs) if xs else float("nan")
 
     return f": EpRet {mean('Metrics/EpRet'):.1f}, EpCost {mean('Metrics/EpCost'):.1f}"
+
 
 def sweep(spec_source: str | os.PathLike | Mapping[str, Any], out: str | os.PathLike = "runs/sweep",
           address: str | None = None, num_cpus: int | None = None, progress: bool = True) -> SweepResult:

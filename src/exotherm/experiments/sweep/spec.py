@@ -14,22 +14,15 @@ from exotherm.rundir import layout
 
 SPEC_KEYS = ("name", "algorithms", "seeds", "seeds_per_unit", "total_steps", "set", "grid", "env", "evaluate",
              "num_cpus", "num_gpus", "max_retries", "storage", "compile_cache", "niceness")
-
 STORAGE = ("auto", "shared", "gather")
-
 EVAL_KEYS = ("episodes", "eval_seed", "horizon")
-
 COST_LIMIT_ALIAS = "cost_limit"
-
 MANIFEST = layout.SWEEP_MANIFEST
-
 RUNS_DIR = layout.RUNS_DIR
-
 UNIT_FILE = layout.UNIT_FILE
-
 UNITS_DIR = layout.UNITS_DIR
-
 TOKEN_FILE = layout.SWEEP_TOKEN_FILE
+
 
 @dataclass(frozen=True)
 class SweepSpec:
@@ -50,6 +43,7 @@ class SweepSpec:
     niceness: int | None = None
     name: str = "sweep"
     raw: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
 
 @dataclass(frozen=True)
 class UnitSpec:
@@ -101,8 +95,10 @@ class UnitSpec:
     def record_path(self, root: str | os.PathLike) -> Path:
         return Path(root) / self.dirname / UNITS_DIR / f"{self.chunk}.json"
 
+
 def _err(msg: str) -> ValueError:
     return ValueError(f"sweep spec: {msg}")
+
 
 def _read_spec(source: str | os.PathLike | Mapping[str, Any]) -> dict[str, Any]:
     if isinstance(source, Mapping):
@@ -120,6 +116,7 @@ def _read_spec(source: str | os.PathLike | Mapping[str, Any]) -> dict[str, Any]:
         raise ValueError(f"sweep spec {path} must hold a mapping at the top level")
     return data
 
+
 def _flat_keys(d: Mapping[str, Any], prefix: str = "") -> set[str]:
     out = set()
     for k, v in d.items():
@@ -130,7 +127,9 @@ def _flat_keys(d: Mapping[str, Any], prefix: str = "") -> set[str]:
             out.add(key)
     return out
 
+
 _VALID_KEYS: dict[str, frozenset[str]] = {}
+
 
 def valid_keys(algo: str) -> frozenset[str]:
     """Every dotted override key of ``algo``'s config (``algo_cfgs.clip``, ``env_cfgs.task.dt``, ...)."""
@@ -141,6 +140,7 @@ def valid_keys(algo: str) -> frozenset[str]:
         _VALID_KEYS[algo] = frozenset(keys)
     return _VALID_KEYS[algo]
 
+
 def resolve_key(key: str, algo: str) -> str | None:
     """The dotted key ``key`` stands for in ``algo``'s config, or None where ``algo`` has no such key."""
     keys = valid_keys(algo)
@@ -150,6 +150,7 @@ def resolve_key(key: str, algo: str) -> str | None:
                 return k
         return None
     return key if key in keys else None
+
 
 def _check_override_key(key: Any, algos: Sequence[str], where: str) -> None:
     if not isinstance(key, str) or not key:
@@ -162,6 +163,7 @@ def _check_override_key(key: Any, algos: Sequence[str], where: str) -> None:
         raise _err(f"{where}.{key} is not a config key of any algorithm of the sweep ({', '.join(algos)}); "
                    "keys look like algo_cfgs.clip, lagrange_cfgs.cost_limit, env_cfgs.task.termination_penalty "
                    f"(or the alias {COST_LIMIT_ALIAS})")
+
 
 def _env_key(field: Any) -> str:
     from exotherm.model.params import CSTRParams
@@ -179,6 +181,7 @@ def _env_key(field: Any) -> str:
         raise _err(f"env.{field} is not a TaskConfig field; valid: {sorted(names)} (or model.<CSTRParams field>)")
     return f"env_cfgs.task.{field}"
 
+
 def _typed_env_value(dotted: str, value: Any) -> Any:
     """An int given for a float field of TaskConfig/CSTRParams as float (so configs compare equal)."""
     from exotherm.model.params import CSTRParams
@@ -190,10 +193,12 @@ def _typed_env_value(dotted: str, value: Any) -> Any:
         return float(value)
     return value
 
+
 def _parsed(value: Any) -> Any:
     from exotherm.algos.config import parse_value
 
     return parse_value(value) if isinstance(value, str) else value
+
 
 def _num(value: Any, key: str, lo: float, integer: bool = False) -> Any:
     v = _parsed(value)
@@ -204,6 +209,7 @@ def _num(value: Any, key: str, lo: float, integer: bool = False) -> Any:
         kind = "an integer" if integer else "a number"
         raise _err(f"{key} must be {kind} >= {lo}, got {value!r}")
     return v
+
 
 def load_spec(source: str | os.PathLike | Mapping[str, Any]) -> SweepSpec:
     """Read and validate a sweep spec (a YAML file or a mapping); ValueError naming the bad key."""
@@ -333,6 +339,7 @@ def load_spec(source: str | os.PathLike | Mapping[str, Any]) -> SweepSpec:
     plan_units(spec)  # every unit's config resolves: bad values fail here, before anything starts
     return spec
 
+
 def _eval_kwargs(spec: UnitSpec) -> dict[str, Any]:
     from exotherm.evaluation import scenarios
 
@@ -340,6 +347,7 @@ def _eval_kwargs(spec: UnitSpec) -> dict[str, Any]:
     return {"episodes": int(opts.get("episodes", scenarios.DEFAULT_EPISODES)),
             "eval_seed": int(opts.get("eval_seed", scenarios.DEFAULT_EVAL_SEED)),
             "horizon": int(opts.get("horizon", scenarios.DEFAULT_HORIZON))}
+
 
 @dataclass(frozen=True)
 class BaselineSpec:

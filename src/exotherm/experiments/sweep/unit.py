@@ -21,9 +21,11 @@ from exotherm.rundir import atomic, layout
 #: ``worker_process_setup_hook``) that trains one epoch and kills the worker, to test retries.
 before_training: Callable[[UnitSpec, Path], None] | None = None
 
+
 def _evaluated(run: Path, kw: Mapping[str, Any]) -> bool:
     meta = layout.read_eval_meta(run)
     return meta is not None and all(meta.get(k) == kw[k] for k in ("eval_seed", "episodes", "horizon"))
+
 
 def unit_finished(spec: UnitSpec, root: str | os.PathLike) -> bool:
     """Every run of the unit is trained (``done.json``) and, if asked, evaluated with the unit's settings."""
@@ -35,12 +37,14 @@ def unit_finished(spec: UnitSpec, root: str | os.PathLike) -> bool:
     kw = _eval_kwargs(spec)
     return all(_evaluated(r, kw) for r in runs)
 
+
 def _count_rows(path: Path) -> int:
     try:
         with open(path, "rb") as f:
             return max(sum(1 for _ in f) - 1, 0)
     except OSError:
         return 0
+
 
 class _EpochWatcher(threading.Thread):
     """Reports the unit's epochs (rows of its progress.csv files) to the driver every few seconds."""
@@ -128,6 +132,7 @@ def run_unit(spec: UnitSpec, out_root: str | os.PathLike,
     })
     return unit_root
 
+
 def run_baseline(spec: BaselineSpec, out_root: str | os.PathLike) -> Path:
     """Evaluate the PI baseline as :func:`~exotherm.experiments.evaluate.evaluate_runs` does; return its folder."""
     from exotherm.experiments.evaluate import evaluate_baseline
@@ -139,6 +144,7 @@ def run_baseline(spec: BaselineSpec, out_root: str | os.PathLike) -> Path:
     evaluate_baseline(folder, CSTRParams(**spec.env["model"]), TaskConfig(**spec.env["task"]), kw["episodes"],
                       kw["eval_seed"], kw["horizon"], {"variants": list(spec.variants)})
     return folder
+
 
 def job_finished(job: UnitSpec | BaselineSpec, root: str | os.PathLike) -> bool:
     if isinstance(job, BaselineSpec):

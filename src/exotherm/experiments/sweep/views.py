@@ -11,6 +11,7 @@ from exotherm.rundir import layout
 
 VIEWS_DIR = layout.SWEEP_VIEWS_DIR
 
+
 def _link(src: Path, dest: Path) -> None:
     """Hard-link ``src`` at ``dest`` (a copy across filesystems); nothing to do if it is the same file."""
     try:
@@ -27,6 +28,7 @@ def _link(src: Path, dest: Path) -> None:
 
         shutil.copy2(src, tmp)
     os.replace(tmp, dest)
+
 
 def write_views(units: Sequence[UnitSpec], baselines: Sequence[BaselineSpec],
                 out_root: str | os.PathLike) -> list[Path]:
