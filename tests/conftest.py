@@ -15,6 +15,17 @@ import pytest
 
 OMNI_PY = Path(__file__).resolve().parent.parent / ".venv-omnisafe" / "bin" / "python"
 
+# JAX's persistent compilation cache for the suite (set before any test imports JAX): the tests
+# build many engines and rollouts whose XLA programs are the same from one test (and one run) to
+# the next, and compiling them is most of the suite's CPU time. Keyed by the program, JAX's version
+# and flags, so a stale entry is never used. EXOTHERM_TEST_JAX_CACHE=0 turns it off, another value
+# is the folder (default ~/.cache/exotherm/jax-tests, outside the checkout).
+_cache = os.environ.get("EXOTHERM_TEST_JAX_CACHE", str(Path.home() / ".cache" / "exotherm" / "jax-tests"))
+if _cache != "0":
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _cache)
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
+
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     if os.environ.get("EXOTHERM_REQUIRE_OMNISAFE") == "1" and not OMNI_PY.exists():

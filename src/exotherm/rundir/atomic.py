@@ -1,50 +1,12 @@
-"""File I/O of run folders: atomic writes (a temporary file next to the target, fsync, then
-``os.replace``, with the umask's mode), whole-file checked ``.npz`` reads, writable-folder checks."""
+"""Atomic writes: a temporary file next to the target, fsync, then ``os.replace``."""
 
 from __future__ import annotations
 
 import json
 import os
 import tempfile
-import zipfile
-import zlib
 from pathlib import Path
 from typing import Any
-
-import numpy as np
-
-#: What np.load and reading the members of a truncated or corrupt .npz raise.
-NPZ_ERRORS = (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, zlib.error)
-
-
-class DamagedFileError(ValueError):
-    """A file of a run folder that cannot be read back (truncated or corrupt)."""
-
-
-def read_npz(path: str | Path, what: str = "file") -> dict[str, np.ndarray]:
-    """Every array of the ``.npz`` at ``path`` (each member read whole, so its CRC is checked).
-
-    Raises :class:`DamagedFileError` (a ValueError) in one line naming ``what`` and the file.
-    """
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise
-    except NPZ_ERRORS as exc:
-        detail = " ".join(f"{type(exc).__name__}: {exc}".split())
-        raise DamagedFileError(f"{what} {path} is damaged (truncated or corrupt; {detail})") from None
-
-
-def file_mode() -> int:
-    """The mode a plain ``open(path, "w")`` would give a new file: 0o666 minus the umask.
-
-    Every file exotherm writes gets it (``tempfile.mkstemp`` alone gives 0o600), so that
-    training, evaluation and report files share one umask-respecting policy.
-    """
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
 
 
 def check_writable_dir(path: str | os.PathLike, what: str = "--out") -> Path:
@@ -70,17 +32,24 @@ def check_writable_dir(path: str | os.PathLike, what: str = "--out") -> Path:
     return p
 
 
+def file_mode() -> int:
+    """The mode of every file exotherm writes: what a plain ``open(path, "w")`` gives (0o666 minus the umask)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically, readable by all as a plain file would be (the umask)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        os.fchmod(fd, file_mode())  # mkstemp makes it 0600
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, file_mode())  # mkstemp makes it 0600
         os.replace(tmp, path)
     except BaseException:
         try:

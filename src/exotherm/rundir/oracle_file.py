@@ -20,7 +20,7 @@ from exotherm.model.params import CSTRParams
 from exotherm.oracle.dp import Objective, Solution
 from exotherm.oracle.grid import StateGrid
 from exotherm.oracle.policy import DPPolicy
-from exotherm.rundir.atomic import read_npz
+from exotherm.rundir.npz import read_npz
 from exotherm.task.config import TaskConfig
 
 SUMMARY_FILE = "summary.json"
