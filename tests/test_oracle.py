@@ -192,6 +192,7 @@ def test_cli_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_cli_cost_objective_writes_summary(tmp_path):
     out = tmp_path / "o"
     assert main(["oracle", "--objective", "cost", "--mode", "train", "--n-ca", "11", "--dT", "4",

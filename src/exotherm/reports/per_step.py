@@ -22,6 +22,9 @@ PAPER_TABLE5 = {"PPO": (-1236.59, None), "PPOLag": (-1165.58, 214.05), "FOCOPS":
                 "P3O": (-2104.89, 297.02), "PCPO": (-1219.85, 283.15)}
 
 
+PROTOCOL_HORIZON = 300  # steps of an evaluation episode where the episodes do not record their length
+
+
 def rms_error(per_step_reward: float, weight_T: float = 1.5) -> float:
     """The RMS temperature error [K] a per-step reward of eq. 14 implies (the C_A term neglected)."""
     return float(np.sqrt(max(-per_step_reward, 0.0) / weight_T))
@@ -36,7 +39,8 @@ def table_per_step(study: Study) -> Table | None:
         f = fin[fin.algo == algo]
         e = eps[eps.algo == algo] if not eps.empty else eps
         tr = float((f.EpRet / f.EpLen).mean()) if len(f) else np.nan
-        ev = float((e["return"] / e["length"]).median()) if len(e) else np.nan
+        steps = e["length"] if "length" in e else PROTOCOL_HORIZON
+        ev = float((e["return"] / steps).median()) if len(e) else np.nan
         p4, p5 = PAPER_TABLE4.get(algo, (None, None)), PAPER_TABLE5.get(algo, (None, None))
         rows.append({"algo": algo, "train_reward_per_step": tr, "train_cost": float(f.EpCost.mean()) if len(f)
                      else np.nan, "paper_train_reward": p4[0], "paper_train_cost": p4[1],
