@@ -21,7 +21,7 @@ from exotherm.model.params import CSTRParams
 from exotherm.oracle.dp import initial_states
 from exotherm.oracle.grid import Resolution, bilinear
 from exotherm.oracle.tables import build_tables
-from exotherm.oracle.viability import robust_viability
+from exotherm.oracle.viability import robust_viability, windowed_viability
 from exotherm.task.config import TaskConfig
 
 
@@ -45,10 +45,11 @@ def main() -> None:
               f"      {m1:+9.2f} ({'T_hard avoidable' if m1 >= 0 else 'T_hard unavoidable'})")
     ca0, T0 = initial_states(task)
     idx, w, _ = bilinear(tables.grid, ca0, T0)
-    w0_init, w1_init = (v.w0[idx] * w).sum(-1), (v.w1[idx] * w).sum(-1)
-    print(f"initial states ({ca0.size} midpoints of the initial rectangle) from which no policy avoids T_hard: "
-          f"{100 * np.mean(w1_init < 0):.1f}% even if no jump came, {100 * np.mean(w0_init < 0):.1f}% for the worst "
-          "jump step")
+    w0, w1 = windowed_viability(tables)
+    w0_init, w1_init = (w0[idx] * w).sum(-1), (w1[idx] * w).sum(-1)
+    print(f"initial states ({ca0.size} midpoints of the initial rectangle) from which no policy avoids T_hard "
+          f"over the episode: {100 * np.mean(w1_init < 0):.1f}% even if no jump came, "
+          f"{100 * np.mean(w0_init < 0):.1f}% for the worst jump step of the window {task.disturbance_steps}")
     print(" C_A    T_max before the jump [K]   T_max after [K]")
     for ca in (0.2, 0.3, 0.333, 0.4, 0.5, 0.6, 0.8, 1.0):
         j = int(np.argmin(np.abs(v.ca - ca)))

@@ -85,3 +85,40 @@ def robust_viability(tables: Tables, max_iter: int = 600) -> Viability:
 
     return Viability(w0=w0, w1=w1, ca=tables.grid.ca.copy(), T_max=boundary(w0), T_max_after=boundary(w1),
                      iterations=it, converged=converged)
+
+
+@jax.jit
+def _step_back(b0: _Branch, bj: _Branch, m0: Array, mj: Array, w0: Array, w1: Array, can_jump: Array,
+               must_jump: Array):
+    def interp(W: Array, br: _Branch) -> Array:
+        return jnp.sum(W[br.idx] * br.w, axis=-1)
+
+    n1 = jnp.max(jnp.minimum(m0, interp(w1, b0)), axis=1)
+    stay = jnp.minimum(m0, interp(w0, b0))
+    jump = jnp.minimum(mj, interp(w1, bj))
+    worst = jnp.where(must_jump, jump, jnp.where(can_jump, jnp.minimum(stay, jump), stay))
+    return jnp.max(worst, axis=1), n1
+
+
+def windowed_viability(tables: Tables) -> tuple[np.ndarray, np.ndarray]:
+    """Worst-case margins at t = 0 (n_x,) [K] of the task as it is: the jump comes at the worst step of the
+    mode's window (at the latest at its end), the episode lasts the horizon.  (w0: jump to come, w1: no jump.)
+
+    Unlike :func:`robust_viability` (the jump at any step: the safety filter's set, which does not know
+    t), this is the set an initial state must lie in for T_hard to be avoidable over the whole episode.
+    """
+    if tables.task.terminates_early:
+        raise ValueError("viability needs eval-mode tables (train mode ends episodes at T_hard)")
+    task = tables.task
+    lo, hi = task.disturbance_steps
+    b0, bj = as_branch(tables.no_jump), as_branch(tables.jump)
+    m0 = jnp.asarray(task.hard_limit - tables.no_jump.T1, jnp.float32)
+    mj = jnp.asarray(task.hard_limit - tables.jump.T1, jnp.float32)
+    w0 = w1 = jnp.full(tables.grid.size, BIG, jnp.float32)
+    for t in range(task.horizon - 1, -1, -1):
+        if t > hi:  # the jump has certainly happened: flag 0 is the no-jump margin
+            w1 = _step_back(b0, bj, m0, mj, w1, w1, jnp.asarray(False), jnp.asarray(False))[1]
+            w0 = w1
+            continue
+        w0, w1 = _step_back(b0, bj, m0, mj, w0, w1, jnp.asarray(t >= lo), jnp.asarray(t == hi))
+    return np.asarray(w0), np.asarray(w1)

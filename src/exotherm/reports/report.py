@@ -124,7 +124,8 @@ def _what_the_figures_show(study: Study, oracle: dict, t_front: tabs.Table | Non
                        f"{s['reward_at_cost_limit']:.1f}.")
     if t_front is not None:
         num = t_front.numeric
-        for mode, g in num[~num.algo.str.startswith("DP-")].groupby("mode", sort=False):
+        learned = num[[not study.is_baseline(a) for a in num.algo]]  # not PI, DP or NMPC references
+        for mode, g in learned.groupby("mode", sort=False):
             if len(g) and g.gap_pct.notna().any():
                 best = g.loc[g.gap_pct.idxmin()]
                 out.append(f"{mode} mode: the learned controller closest to the frontier is {display_name(best.algo)}, "
