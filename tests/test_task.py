@@ -156,3 +156,19 @@ def test_task_replace_and_lists():
         t.replace(nope=1)
     with pytest.raises(TypeError):
         TaskConfig(nope=1)
+
+
+def test_termination_cost_rate_charges_the_steps_left_and_is_off_by_default():
+    """A terminating step costs termination_cost_rate per step left in the horizon; rate 0 adds nothing."""
+    from exotherm.model import integrators
+
+    p = CSTRParams()
+    for rate in (0.0, 45.0):
+        task = TaskConfig(mode="train", termination_cost_rate=rate)
+        integrate = integrators.make(task.integrator_spec, p, task.dt)
+        s = core.CSTRState(ca=np.array(1.0), T=np.array(365.0), prev_action=np.array(0.0), t=np.array(10),
+                           disturbance_step=np.array(50))
+        nxt, _, c, terminated, _, _ = core.transition(s, np.array(1.0), integrate, p, task, np)
+        assert bool(terminated)  # C_A = 1 at 365 K ignites within one sample
+        expected = core.cost(nxt.T, task, np) + rate * (task.horizon - 11)
+        assert float(c) == pytest.approx(float(expected))

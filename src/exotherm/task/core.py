@@ -117,7 +117,9 @@ def transition(state: CSTRState, action: Array, integrate: Integrator, params: C
     r = reward(ca1, T1, a, state.prev_action, state.t == 0, task, xp)
     r = r - task.termination_penalty * terminated
     t1 = state.t + 1
-    c = cost(T1, task, xp) + task.termination_cost_rate * (task.horizon - t1) * terminated
+    c = cost(T1, task, xp)
+    if task.termination_cost_rate:  # decided at trace time: the default task's program is unchanged
+        c = c + task.termination_cost_rate * (task.horizon - t1) * terminated
     truncated = (t1 >= task.horizon) & xp.logical_not(terminated)
     nxt = CSTRState(ca=ca1, T=T1, prev_action=a, t=t1, disturbance_step=state.disturbance_step)
     info = {
