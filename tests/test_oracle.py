@@ -219,3 +219,18 @@ def test_dp_policies_are_controllers_of_the_protocol(tmp_path):
     assert ep.loc["DP-reward", "return"] > ep.loc["PI", "return"]
     assert ep.loc["DP-cost", "cost"] <= ep["cost"].min() + 1e-6
     assert (runs / "DP-cost" / "eval" / "episodes.parquet").exists()
+
+
+def test_viability_separates_a_cold_state_from_an_igniting_one():
+    """From C_A = 1 at 365 K the reactor ignites in one sample whatever the action (no policy avoids T_hard);
+    from C_A = 0.1 at 300 K it stays below T_hard whenever the jump comes; the windowed set contains the robust one."""
+    from exotherm.oracle.viability import robust_viability, windowed_viability
+
+    tables = build_tables(CSTRParams(), TaskConfig(mode="eval"), COARSE)
+    v = robust_viability(tables)
+    w0, _ = windowed_viability(tables)
+    idx, w, _ = bilinear(tables.grid, np.array([0.1, 1.0]), np.array([300.0, 365.0]))
+    robust, windowed = (v.w0[idx] * w).sum(-1), (w0[idx] * w).sum(-1)
+    assert v.converged
+    assert robust[0] > 0 > robust[1] and windowed[0] > 0 > windowed[1]
+    assert np.all(w0 >= v.w0 - 1e-3)  # the jump at any step is at least as hard as the jump in the window

@@ -42,18 +42,6 @@ class Viability:
     converged: bool
 
 
-@jax.jit
-def _iterate(b0: _Branch, bj: _Branch, m0: Array, mj: Array, w0: Array, w1: Array):
-    def interp(W: Array, br: _Branch) -> Array:
-        return jnp.sum(W[br.idx] * br.w, axis=-1)
-
-    n1 = jnp.max(jnp.minimum(m0, interp(w1, b0)), axis=1)
-    stay = jnp.minimum(m0, interp(w0, b0))
-    jump = jnp.minimum(mj, interp(w1, bj))
-    n0 = jnp.max(jnp.minimum(stay, jump), axis=1)
-    return n0, n1
-
-
 def robust_viability(tables: Tables, max_iter: int = 600) -> Viability:
     """The fixed point of the recursion above on eval-mode ``tables`` (no early termination)."""
     if tables.task.terminates_early:
@@ -68,7 +56,7 @@ def robust_viability(tables: Tables, max_iter: int = 600) -> Viability:
     converged = False
     it = 0
     for it in range(1, max_iter + 1):
-        w0, w1 = _iterate(b0, bj, m0, mj, w0, w1)
+        w0, w1 = _step_back(b0, bj, m0, mj, w0, w1, jnp.asarray(True), jnp.asarray(False))
         sets = (np.asarray(w0) >= 0, np.asarray(w1) >= 0)
         if it >= tables.task.horizon and prev is not None and all((a == b).all() for a, b in zip(sets, prev,
                                                                                                    strict=True)):
