@@ -21,7 +21,7 @@ from exotherm.rundir import layout
 from exotherm.rundir.layout import read_progress
 
 TINY = {"sets": {"steps_per_epoch": 200, "save_model_freq": 1, "algo_cfgs.update_iters": 2, "episodes": 4,
-                 "horizon": 60, "reps": 20},
+                 "horizon": 60, "reps": 20, "oracle": "none"},
         "algos": "PPO,PPOLag", "seeds": "0-1", "total_steps": 400}
 
 
