@@ -111,12 +111,16 @@ PRESETS: dict[str, Preset] = {
     # Measured end to end (2026-12-13, commit fbebef0 + working tree): 14 min 13 s wall with a load
     # average of 9 from other jobs (train 815 s, evaluate 8.5 s, report 25.5 s), 10 min of CPU time
     # of the process -- about 10-12 minutes on this machine with nothing else running.
+    # With the DP oracle stage (coarse grid, train + eval mode, 200 rollouts each) and the DP
+    # policies evaluated (2026-12-15): 13 min 25 s wall (train 557 s, oracle 173 s, evaluate 33 s,
+    # report 43 s), load average 1.5 at the start with a CI run of the test suite beside it.
     "quick": Preset(
         name="quick", algorithms=ALL_ALGOS, seeds=(0, 1, 2), total_steps=400_000, steps_per_epoch=5000,
         save_model_freq=10, oracle="coarse",
         budget="7 algorithms x 3 seeds x 4e5 env steps (80 epochs of 5000 steps, Table 3 configs otherwise), "
-               "100 evaluation episodes per seed; measured 14 min 13 s on this 2-core machine under a load "
-               "average of 9 from other jobs (10 CPU-minutes; about 10-12 min with nothing else running)"),
+               "100 evaluation episodes per seed, the DP frontier on a coarse grid in train and eval mode; "
+               "measured 13 min 25 s on this 2-core machine with a CI run beside it (train 557 s, oracle 173 s, "
+               "evaluate 33 s, report 43 s)"),
 }
 
 #: The DP oracle's resolution per preset level: (C_A points, T spacing [K], action levels, lambdas).
