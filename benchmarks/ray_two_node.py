@@ -40,7 +40,10 @@ SPEC = {
     "algorithms": ["PPOLag"],
     "seeds": [0, 1, 2, 3],
     "seeds_per_unit": 1,  # four units: each node gets one at a time
-    "total_steps": 2000,  # 10 epochs: a unit runs long enough to be killed in the middle
+    # 100 epochs: a unit runs for seconds even with a warm compile cache on an idle machine, so the kill
+    # (1.5 s after a unit is seen running on the worker) lands in the middle of one (10 epochs finished
+    # in under 3 s on an idle CI machine: the raylet then died after the sweep and nothing was retried)
+    "total_steps": 20000,
     "set": {"algo_cfgs.steps_per_epoch": 200, "algo_cfgs.update_iters": 2, "logger_cfgs.save_model_freq": 1},
     "grid": {"lagrange_cfgs.cost_limit": [40]},
     "evaluate": {"episodes": 4, "horizon": 60},
@@ -122,7 +125,8 @@ def _same(a: Path, b: Path) -> list[str]:
     diff = []
     if _rows(a) != _rows(b):
         diff.append("progress.csv")
-    for name in ("policy.npz", "checkpoints/epoch-000010.npz"):
+    epochs = SPEC["total_steps"] // SPEC["set"]["algo_cfgs.steps_per_epoch"]
+    for name in ("policy.npz", f"checkpoints/epoch-{epochs:06d}.npz"):  # the final checkpoint
         with np.load(a / name) as za, np.load(b / name) as zb:
             if sorted(za.files) != sorted(zb.files) or any(not np.array_equal(za[k], zb[k]) for k in za.files):
                 diff.append(name)
@@ -203,7 +207,7 @@ def _kill_worker_and_check(work: Path, out: Path, worker_tmp: Path, sweep: subpr
     while killed is None and sweep.poll() is None and time.time() < deadline and raylets:
         if busy_since is None and _running_unit(raylets[0]):
             busy_since = time.time()
-        if busy_since is not None and time.time() - busy_since > 3.0:  # a unit in the middle of training
+        if busy_since is not None and time.time() - busy_since > 1.5:  # a unit in the middle of training
             _kill(raylets)
             killed = time.time() - t1
         time.sleep(0.2)
