@@ -108,6 +108,29 @@ class Transcription:
         self.p_jump = cs.SX.sym("jump", N)
         self.p_extra = cs.SX.sym("extra", n_extra_params)
         w, lbw, ubw, g, lbg, ubg = [], [], [], [], [], []
+
+        def add_interval(vars_: list, rows: list) -> None:
+            """An interval's collocation/shooting states (bounded) and its equality constraints."""
+            for v in vars_:
+                w.append(v)
+                lbw.append([-0.5, (200.0 - self.T_ref) / T_SCALE] * (v.numel() // 2))
+                ubw.append([2.0 * params.C_Af, (task.divergence_temperature - self.T_ref) / T_SCALE]
+                           * (v.numel() // 2))
+            for r in rows:
+                g.append(r)
+                lbg.append([0.0] * r.numel())
+                ubg.append([0.0] * r.numel())
+
+        def add_extras(ev, elb, eub, eg, elbg, eubg, ec):
+            """A stage's (or the branch's) extra variables and constraints; returns its cost term."""
+            w.extend(ev)
+            lbw.extend(list(v) for v in elb)
+            ubw.extend(list(v) for v in eub)
+            g.extend(eg)
+            lbg.extend(list(v) for v in elbg)
+            ubg.extend(list(v) for v in eubg)
+            return ec
+
         cost = 0
         X = [self.p_x0]
         U = []
@@ -123,24 +146,9 @@ class Transcription:
             ubw.append([1.0])
             start = X[k] + cs.vertcat(0.0, self.p_jump[k])
             vars_k, g_k, x_next = self._interval(k, start, u, integrator, degree, elements, substeps)
-            for v in vars_k:
-                w.append(v)
-                lbw.append([-0.5, (200.0 - self.T_ref) / T_SCALE] * (v.numel() // 2))
-                ubw.append([2.0 * params.C_Af, (task.divergence_temperature - self.T_ref) / T_SCALE]
-                           * (v.numel() // 2))
-            for r in g_k:
-                g.append(r)
-                lbg.append([0.0] * r.numel())
-                ubg.append([0.0] * r.numel())
+            add_interval(vars_k, g_k)
             X.append(x_next)
-            ev, elb, eub, eg, elbg, eubg, ec = stage(self, k, u, u_prev, x_next)
-            w += ev
-            lbw += [list(v) for v in elb]
-            ubw += [list(v) for v in eub]
-            g += eg
-            lbg += [list(v) for v in elbg]
-            ubg += [list(v) for v in eubg]
-            cost = cost + ec
+            cost = cost + add_extras(*stage(self, k, u, u_prev, x_next))
             u_prev = u
             nw, ng = sum(v.numel() for v in w) - nw0, sum(v.numel() for v in g) - ng0
             if self.block_w is None:
@@ -155,23 +163,8 @@ class Transcription:
             self.branch_start = X[0] + cs.vertcat(0.0, task.disturbance_magnitude)
             vars_b, g_b, xb = self._interval(N, self.branch_start, U[0], integrator, degree, elements, substeps)
             self.branch_end = xb
-            for v in vars_b:
-                w.append(v)
-                lbw.append([-0.5, (200.0 - self.T_ref) / T_SCALE] * (v.numel() // 2))
-                ubw.append([2.0 * params.C_Af, (task.divergence_temperature - self.T_ref) / T_SCALE]
-                           * (v.numel() // 2))
-            for r in g_b:
-                g.append(r)
-                lbg.append([0.0] * r.numel())
-                ubg.append([0.0] * r.numel())
-            ev, elb, eub, eg, elbg, eubg, ec = branch(self, xb)
-            w += ev
-            lbw += [list(v) for v in elb]
-            ubw += [list(v) for v in eub]
-            g += eg
-            lbg += [list(v) for v in elbg]
-            ubg += [list(v) for v in eubg]
-            cost = cost + ec
+            add_interval(vars_b, g_b)
+            cost = cost + add_extras(*branch(self, xb))
         self.w = cs.vertcat(*w)
         self.g = cs.vertcat(*g)
         self.lbw = np.concatenate([np.asarray(v, float) for v in lbw])
