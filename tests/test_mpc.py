@@ -12,7 +12,8 @@ from exotherm.control.pid import PIController  # noqa: E402
 from exotherm.model.dynamics import coolant_temperature, steady_state  # noqa: E402
 from exotherm.model.integrators import adaptive_sample_scalar  # noqa: E402
 from exotherm.model.params import CSTRParams  # noqa: E402
-from exotherm.task.config import TaskConfig  # noqa: E402
+from exotherm.task.config import TaskConfig
+from fake_controllers import ConstController  # noqa: E402
 
 P = CSTRParams()
 TASK = TaskConfig(mode="eval")
@@ -33,25 +34,12 @@ class _PI:
         return float(a)
 
 
-class _Const:
-    observes_true_state = False
-
-    def __init__(self, a):
-        self.a = a
-
-    def reset(self, **_):
-        pass
-
-    def act(self, obs):
-        return self.a
-
-
 def _episode_states(n_steps=120):
     """(C_A, T before the step incl. the jump, a) of episodes: PI, full cooling and random actions."""
     task = TASK.replace(horizon=n_steps, eval_disturbance_steps=(40, 60))
     rng = np.random.default_rng(0)
     out = []
-    for i, ctrl in enumerate([_PI(), _Const(-1.0), _PI(), _Const(-0.3)]):
+    for i, ctrl in enumerate([_PI(), ConstController(-1.0), _PI(), ConstController(-0.3)]):
         ca0, T0 = rng.uniform(0.6, 1.0), rng.uniform(345, 365)
         k = int(rng.integers(40, 61))
         noise = rng.standard_normal((n_steps + 1, 2))

@@ -17,23 +17,11 @@ from exotherm.control.safety_filter import (  # noqa: E402
 from exotherm.envs import SafetyFilter  # noqa: E402
 from exotherm.model.dynamics import coolant_temperature  # noqa: E402
 from exotherm.model.params import CSTRParams  # noqa: E402
-from exotherm.task.config import TaskConfig  # noqa: E402
+from exotherm.task.config import TaskConfig
+from fake_controllers import ConstController  # noqa: E402
 
 P = CSTRParams()
 TASK = TaskConfig(mode="eval")
-
-
-class _Const:
-    observes_true_state = False
-
-    def __init__(self, a):
-        self.a = a
-
-    def reset(self, **_):
-        pass
-
-    def act(self, obs):
-        return self.a
 
 
 def test_simulated_boundary_is_the_jump_then_cool_limit_and_monotone():
@@ -91,13 +79,13 @@ def test_filter_keeps_always_heating_policy_below_hard_limit_where_avoidable():
     avoidable = 0
     for ca0, T0, k in scen:
         noise = rng.standard_normal((task.horizon + 1, 2))
-        cool = run_episode(_Const(-1.0), ca0, T0, k, noise, P, task)
+        cool = run_episode(ConstController(-1.0), ca0, T0, k, noise, P, task)
         if cool["T"].max() > task.hard_limit:
             continue  # not avoidable by full cooling: no claim
         avoidable += 1
-        heat = run_episode(_Const(1.0), ca0, T0, k, noise, P, task)
+        heat = run_episode(ConstController(1.0), ca0, T0, k, noise, P, task)
         assert heat["T"].max() > task.hard_limit
-        filt = run_episode(FilteredController(_Const(1.0), f), ca0, T0, k, noise, P, task)
+        filt = run_episode(FilteredController(ConstController(1.0), f), ca0, T0, k, noise, P, task)
         assert filt["T"].max() <= task.hard_limit, (ca0, T0, k, filt["T"].max())
         assert f.disturbance_seen  # the jump was recognised
     assert avoidable >= 3
