@@ -612,13 +612,10 @@ def test_second_order_actor_step_vmaps_per_seed():
 
 @pytest.mark.parametrize("algo", ["FOCOPS", "P3O", "CPPOPID"])
 def test_first_order_updates_fused_equal_generic(algo):
-    """The engine's stacked actor+critics fast path (DistLoss) computes the same update."""
-    import importlib
+    """The stacked actor+critics update (fused_update) computes the generic minibatch_update's update."""
+    from exotherm.algos import common, fused_update, registry
 
-    from exotherm.algos import common
-
-    mod = importlib.import_module({"FOCOPS": "exotherm.algos.focops", "P3O": "exotherm.algos.p3o",
-                                   "CPPOPID": "exotherm.algos.cppo_pid"}[algo])
+    mod = registry.get(algo)
     cfg = load_config(algo, {"algo_cfgs.steps_per_epoch": "300", "algo_cfgs.update_iters": "3",
                              "algo_cfgs.kl_early_stop": "false"})
     st = mod.init(jax.random.PRNGKey(0), cfg, 3, 1)
@@ -630,13 +627,12 @@ def test_first_order_updates_fused_equal_generic(algo):
     ctx = {"FOCOPS": (cfg, jnp.float32(0.4), st.params.actor), "P3O": (cfg, jnp.float32(79.0)),
            "CPPOPID": (cfg, jnp.float32(0.3))}[algo]
 
-    def generic(actor, mb, c):  # a plain ActorLoss: no fusion
-        return mod._actor_loss(actor, mb, c, "tanh")
+    assert fused_update.can_fuse(mod._actor_loss, cfg, True, 1)
 
-    def run(loss):
-        return jax.jit(lambda s: common.minibatch_update(jax.random.PRNGKey(2), s, batch, cfg, loss, ctx=ctx))(st)
+    def run(update):
+        return jax.jit(lambda s: update(jax.random.PRNGKey(2), s, batch, cfg, mod._actor_loss, ctx=ctx))(st)
 
-    (s1, m1), (s2, m2) = run(mod._actor_loss), run(generic)
+    (s1, m1), (s2, m2) = run(fused_update.minibatch_update), run(common.minibatch_update)
     for x, y in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(s2), strict=True):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
     for k in m1:

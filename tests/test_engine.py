@@ -183,10 +183,10 @@ def test_cli_train(tmp_path, capsys):
 
 
 def test_fused_update_equals_generic_update():
-    """The stacked actor+critics fast path of minibatch_update computes the same update."""
+    """The stacked actor+critics update (fused_update) computes the generic minibatch_update's update."""
     import jax.numpy as jnp
 
-    from exotherm.algos import common, ppo_lag
+    from exotherm.algos import common, fused_update, ppo_lag
     from exotherm.experiments.train import resolve_config
 
     cfg = resolve_config("PPOLag", [0], None, {"algo_cfgs.steps_per_epoch": 700})
@@ -197,16 +197,15 @@ def test_fused_update_equals_generic_update():
                          jax.random.normal(ks[2], (n,)) - 1.4, *(jax.random.normal(ks[3 + i], (n,)) for i in range(5)),
                          jnp.float32(150.0), jnp.float32(150.0), jnp.float32(150.0), jnp.int32(3))
 
-    def generic(actor, mb, ctx):  # a plain ActorLoss: no fusion
-        return ppo_lag._actor_loss(actor, mb, ctx, "tanh")
+    assert fused_update.can_fuse(ppo_lag._actor_loss, cfg, True, 1)
 
-    def run(loss):
-        f = jax.jit(lambda s: common.minibatch_update(jax.random.PRNGKey(2), s, batch, cfg, loss,
-                                                      ctx=(cfg, jnp.float32(0.3))))
+    def run(update):
+        f = jax.jit(lambda s: update(jax.random.PRNGKey(2), s, batch, cfg, ppo_lag._actor_loss,
+                                     ctx=(cfg, jnp.float32(0.3))))
         return f(st)
 
-    s1, m1 = run(ppo_lag._actor_loss)
-    s2, m2 = run(generic)
+    s1, m1 = run(fused_update.minibatch_update)
+    s2, m2 = run(common.minibatch_update)
     assert jax.tree_util.tree_structure(s1) == jax.tree_util.tree_structure(s2)
     for x, y in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(s2), strict=True):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)

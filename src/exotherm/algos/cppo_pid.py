@@ -10,10 +10,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from exotherm.algos import common, ppo_lag
+from exotherm.algos import common, fused_update, ppo_lag
 from exotherm.algos import lagrange as lg
-
-NAME = "CPPOPID"
 
 
 def init(key: Any, cfg: Any, obs_dim: int, act_dim: int) -> common.AlgoState:
@@ -27,7 +25,7 @@ _actor_loss = ppo_lag._actor_loss
 def update(key: Any, state: common.AlgoState, batch: common.Batch, cfg: Any):
     pid = lg.pid_update(state.extra, batch.ep_cost, cfg.lagrange_cfgs)
     lam = pid.multiplier
-    state, metrics = common.minibatch_update(key, state._replace(extra=pid), batch, cfg, _actor_loss,
-                                             ctx=(cfg, lam))
+    state, metrics = fused_update.minibatch_update(key, state._replace(extra=pid), batch, cfg, _actor_loss,
+                                                   ctx=(cfg, lam))
     metrics["Metrics/LagrangeMultiplier"] = lam
     return state, metrics

@@ -27,11 +27,9 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from exotherm.algos import common
+from exotherm.algos import common, fused_update
 from exotherm.algos import lagrange as lg
 from exotherm.algos import networks as nets
-
-NAME = "FOCOPS"
 
 
 def init(key: Any, cfg: Any, obs_dim: int, act_dim: int) -> common.AlgoState:
@@ -74,7 +72,7 @@ def update(key: Any, state: common.AlgoState, batch: common.Batch, cfg: Any):
     lag = lg.lagrange_update(state.extra, batch.ep_cost, cfg.lagrange_cfgs)
     nu = lag.multiplier
     old_actor = jax.lax.stop_gradient(state.params.actor)
-    state, metrics = common.minibatch_update(key, state._replace(extra=lag), batch, cfg, _actor_loss,
-                                             ctx=(cfg, nu, old_actor))
+    state, metrics = fused_update.minibatch_update(key, state._replace(extra=lag), batch, cfg, _actor_loss,
+                                                   ctx=(cfg, nu, old_actor))
     metrics["Metrics/LagrangeMultiplier"] = nu
     return state, metrics

@@ -16,10 +16,8 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from exotherm.algos import common
+from exotherm.algos import common, fused_update
 from exotherm.algos import networks as nets
-
-NAME = "P3O"
 
 
 def init(key: Any, cfg: Any, obs_dim: int, act_dim: int) -> common.AlgoState:
@@ -49,4 +47,4 @@ _actor_loss = common.DistLoss(_loss_from_dist)
 
 
 def update(key: Any, state: common.AlgoState, batch: common.Batch, cfg: Any):
-    return common.minibatch_update(key, state, batch, cfg, _actor_loss, ctx=(cfg, batch.ep_cost))
+    return fused_update.minibatch_update(key, state, batch, cfg, _actor_loss, ctx=(cfg, batch.ep_cost))

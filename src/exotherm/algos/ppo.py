@@ -2,16 +2,15 @@
 
 The policy loss is the clipped surrogate on the reward advantage,
 ``-mean(min(r A_r, clip(r, 1-eps, 1+eps) A_r)) - entropy_coef * H``, inside OmniSafe's
-``PolicyGradient._update`` loop (:func:`exotherm.algos.common.minibatch_update`).
+``PolicyGradient._update`` loop (:func:`exotherm.algos.common.minibatch_update`, run fused:
+:mod:`exotherm.algos.fused_update`).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from exotherm.algos import common
-
-NAME = "PPO"
+from exotherm.algos import common, fused_update
 
 
 def init(key: Any, cfg: Any, obs_dim: int, act_dim: int) -> common.AlgoState:
@@ -26,4 +25,4 @@ _actor_loss = common.DistLoss(_loss_from_dist)
 
 
 def update(key: Any, state: common.AlgoState, batch: common.Batch, cfg: Any):
-    return common.minibatch_update(key, state, batch, cfg, _actor_loss, ctx=cfg)
+    return fused_update.minibatch_update(key, state, batch, cfg, _actor_loss, ctx=cfg)

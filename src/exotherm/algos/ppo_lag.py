@@ -12,10 +12,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from exotherm.algos import common
+from exotherm.algos import common, fused_update
 from exotherm.algos import lagrange as lg
-
-NAME = "PPOLag"
 
 
 def init(key: Any, cfg: Any, obs_dim: int, act_dim: int) -> common.AlgoState:
@@ -32,7 +30,7 @@ _actor_loss = common.DistLoss(_loss_from_dist)
 
 def update(key: Any, state: common.AlgoState, batch: common.Batch, cfg: Any):
     lag = lg.lagrange_update(state.extra, batch.ep_cost, cfg.lagrange_cfgs)
-    state, metrics = common.minibatch_update(key, state._replace(extra=lag), batch, cfg, _actor_loss,
-                                             ctx=(cfg, lag.multiplier))
+    state, metrics = fused_update.minibatch_update(key, state._replace(extra=lag), batch, cfg, _actor_loss,
+                                                   ctx=(cfg, lag.multiplier))
     metrics.update(common.single_value_stats("Metrics/LagrangeMultiplier", lag.multiplier))
     return state, metrics
