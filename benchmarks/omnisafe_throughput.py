@@ -25,7 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
-PAPER_FIVE = ("PPO", "PPOLag", "PCPO", "FOCOPS", "P3O")
+from exotherm.algos import registry
 
 
 def measure_omnisafe(algo: str, epochs: int = 2, torch_threads: int = 1, overrides: dict | None = None) -> dict:
@@ -52,7 +52,7 @@ def measure_omnisafe(algo: str, epochs: int = 2, torch_threads: int = 1, overrid
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--algos", default=",".join(PAPER_FIVE))
+    ap.add_argument("--algos", default=",".join(registry.paper_five()))
     ap.add_argument("--epochs", type=int, default=2, help="OmniSafe epochs (of steps_per_epoch) per algorithm")
     ap.add_argument("--torch-threads", type=int, default=1)
     ap.add_argument("--jax", action="store_true", help="also measure the JAX engine (1 seed) and print the ratio")

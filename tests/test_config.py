@@ -102,6 +102,7 @@ def test_round_trip(algo, tmp_path):
     p = tmp_path / "config.yaml"
     p.write_text(dump_yaml(c))
     assert load_config(algo, path=p) == c
+    (tmp_path / f"{algo}.yaml").write_text(dump_yaml(c))
     assert load_config(algo, path=tmp_path) == c  # a directory holding <algo>.yaml
     assert from_dict(algo, yaml.safe_load(p.read_text())) == c
     d = to_dict(c)

@@ -208,7 +208,7 @@ def test_non_default_values_round_trip(tmp_path):
     assert d["reward_normalize_mode"] == "scale" and d["line_search_mode"] == "corrected"
     assert "cost_normalize_mode" not in d
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg)))
-    assert load_config("PCPO", path=tmp_path) == cfg
+    assert load_config("PCPO", path=tmp_path / "config.yaml") == cfg
 
 
 def test_override_keys_are_to_dicts_keys_plus_the_additions():

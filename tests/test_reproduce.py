@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from exotherm.algos import registry
 from exotherm.experiments import evaluate as ev
 from exotherm.experiments import reproduce as rp
 from exotherm.experiments import sweep
@@ -224,7 +225,7 @@ def test_cli_errors_and_dry_run(tmp_path, capsys):
 
 def test_presets_are_valid_data():
     paper, quick = rp.PRESETS["paper"], rp.PRESETS["quick"]
-    assert paper.algorithms == rp.PAPER_ALGOS + rp.EXTRA_ALGOS and paper.seeds == tuple(range(9))
+    assert paper.algorithms == registry.paper_five() + registry.beyond_paper() and paper.seeds == tuple(range(9))
     assert paper.total_steps == 6_000_000 and paper.steps_per_epoch is None and not paper.set  # Table 3 configs
     assert quick.algorithms == paper.algorithms and quick.steps_per_epoch == 5000
     assert quick.budget and "QUICK_BUDGET" not in quick.budget

@@ -185,7 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_claims(sub)
     _add_report(sub)
     _add_oracle(sub)
-    # these modules import only the standard library at module level: the parser builds without JAX
+    # these modules import no JAX at module level (the algorithm registry and config are JAX-free)
     from exotherm.experiments.reproduce import add_reproduce_parser
     from exotherm.experiments.sweep_cli import add_sweep_parser
     from exotherm.experiments.train_cli import add_train_parser

@@ -15,7 +15,13 @@ family and FOCOPS but not for PCPO/CPO, and ``cost_limit`` sits in
 ``algo_cfgs`` for PCPO, CPO and P3O but in ``lagrange_cfgs`` for PPOLag,
 FOCOPS and CPPOPID, as in OmniSafe); a key of another algorithm is an unknown
 key.  Attributes of keys an algorithm does not have read ``None``;
-``cfg.cost_limit`` gives the cost limit wherever it lives.
+``cfg.cost_limit`` gives the cost limit wherever it lives (:data:`COST_LIMIT_KEYS`, and the
+alias :data:`COST_LIMIT_ALIAS` of sweeps and ``reproduce --set``: :func:`resolve_alias`).
+
+Each key is declared once, as a field of its section's dataclass with its check next to
+it (:func:`_key`: the check, which algorithms have it, whether a file may leave it out);
+which keys an algorithm has follows from its :class:`~exotherm.algos.registry.AlgoSpec`
+(``algo_keys``, ``lagrange``).
 
 Keys exotherm adds to OmniSafe's (:data:`EXTENSIONS`, not in the packaged YAML files,
 optional, with OmniSafe's behaviour as the default):
@@ -51,10 +57,11 @@ from typing import Any
 
 import yaml
 
+from exotherm.algos import registry
 from exotherm.model.params import CSTRParams
 from exotherm.task.config import TaskConfig
 
-ALGORITHMS = ("PPO", "PPOLag", "PCPO", "FOCOPS", "P3O", "CPO", "CPPOPID")
+ALGORITHMS = registry.names()  # exotherm.algos.registry owns the list
 SECTIONS = ("train_cfgs", "algo_cfgs", "model_cfgs", "lagrange_cfgs", "logger_cfgs", "env_cfgs")
 
 #: The OmniSafe release whose configs/on-policy/*.yaml the defaults come from.
@@ -70,154 +77,17 @@ DEVICES = ("cpu", "gpu", "auto")
 NORMALIZE_MODES = ("omnisafe", "scale")  # exotherm.algos.normalize.MODES (not imported: no JAX here)
 LINE_SEARCH_MODES = ("omnisafe", "corrected")
 
-#: exotherm's additions to OmniSafe's keys (dotted path -> default): optional on load, and left
-#: out of :func:`to_dict` while they hold the default (OmniSafe's behaviour).
-EXTENSIONS: dict[tuple[str, ...], str] = {
-    ("algo_cfgs", "reward_normalize_mode"): "omnisafe",
-    ("algo_cfgs", "cost_normalize_mode"): "omnisafe",
-    ("algo_cfgs", "line_search_mode"): "omnisafe",  # PCPO and CPO only
-}
+#: The alias of the cost limit in ``reproduce --set`` and sweep specs, and where it sits in a
+#: config (the first of these sections the algorithm has: as in OmniSafe, ``lagrange_cfgs``
+#: for PPOLag, FOCOPS and CPPOPID, ``algo_cfgs`` for PCPO, CPO and P3O).
+COST_LIMIT_ALIAS = "cost_limit"
+COST_LIMIT_KEYS = ("lagrange_cfgs.cost_limit", "algo_cfgs.cost_limit")
+_COST_LIMIT_PATHS = tuple(tuple(k.split(".")) for k in COST_LIMIT_KEYS)
 
 
 def config_dir() -> Path:
     """The directory of the packaged YAML files (``exotherm/configs``)."""
     return Path(__file__).resolve().parent.parent / "configs"
-
-
-# ----------------------------------------------------------------------------- dataclasses
-
-
-@dataclass(frozen=True)
-class TrainCfgs:
-    total_steps: int
-    seeds: tuple[int, ...]  # exotherm: the protocol's seeds (Table 3: 9), vmapped in one job
-    device: str = "cpu"
-    vector_env_nums: int = 1
-
-
-@dataclass(frozen=True)
-class AlgoCfgs:
-    # common to all on-policy algorithms of OmniSafe
-    steps_per_epoch: int
-    update_iters: int
-    batch_size: int
-    target_kl: float
-    entropy_coef: float
-    reward_normalize: bool
-    cost_normalize: bool
-    obs_normalize: bool
-    kl_early_stop: bool
-    use_max_grad_norm: bool
-    max_grad_norm: float
-    use_critic_norm: bool
-    critic_norm_coef: float
-    gamma: float
-    cost_gamma: float
-    lam: float
-    lam_c: float
-    adv_estimation_method: str
-    standardized_rew_adv: bool
-    standardized_cost_adv: bool
-    penalty_coef: float
-    use_cost: bool
-    # algorithm-specific (None where the algorithm has no such key)
-    clip: float | None = None  # PPO, PPOLag, FOCOPS, P3O, CPPOPID
-    focops_eta: float | None = None  # FOCOPS
-    focops_lam: float | None = None  # FOCOPS
-    kappa: float | None = None  # P3O
-    cost_limit: float | None = None  # PCPO, CPO, P3O
-    cg_damping: float | None = None  # PCPO, CPO
-    cg_iters: int | None = None  # PCPO, CPO
-    fvp_obs: None = None  # PCPO, CPO (present in OmniSafe's YAML, unused by its code)
-    fvp_sample_freq: int | None = None  # PCPO, CPO
-    # exotherm's additions (EXTENSIONS): OmniSafe's behaviour by default
-    reward_normalize_mode: str = "omnisafe"  # "omnisafe" (centre + scale) or "scale" (SB3 VecNormalize)
-    cost_normalize_mode: str = "omnisafe"
-    line_search_mode: str | None = None  # PCPO, CPO: "omnisafe" or "corrected"
-
-
-@dataclass(frozen=True)
-class NetCfgs:
-    hidden_sizes: tuple[int, ...]
-    activation: str
-    lr: float | None
-
-
-@dataclass(frozen=True)
-class ModelCfgs:
-    weight_initialization_mode: str
-    actor_type: str
-    linear_lr_decay: bool
-    exploration_noise_anneal: bool
-    std_range: tuple[float, float]
-    actor: NetCfgs
-    critic: NetCfgs
-
-
-@dataclass(frozen=True)
-class LagrangeCfgs:
-    cost_limit: float
-    lagrangian_multiplier_init: float
-    # Lagrange (PPOLag, FOCOPS)
-    lambda_lr: float | None = None
-    lambda_optimizer: str | None = None
-    lagrangian_upper_bound: float | None = None
-    # PID Lagrangian (CPPOPID)
-    pid_kp: float | None = None
-    pid_ki: float | None = None
-    pid_kd: float | None = None
-    pid_d_delay: int | None = None
-    pid_delta_p_ema_alpha: float | None = None
-    pid_delta_d_ema_alpha: float | None = None
-    sum_norm: bool | None = None
-    diff_norm: bool | None = None
-    penalty_max: float | None = None
-
-
-@dataclass(frozen=True)
-class LoggerCfgs:
-    use_tensorboard: bool
-    save_model_freq: int
-    log_dir: str
-    window_lens: int
-
-
-@dataclass(frozen=True)
-class EnvCfgs:
-    task: TaskConfig = dataclasses.field(default_factory=TaskConfig)
-    model: CSTRParams = dataclasses.field(default_factory=CSTRParams)
-
-    def env_params(self) -> Any:
-        """The JAX environment's static :class:`~exotherm.envs.jax_env.EnvParams`."""
-        from exotherm.envs.jax_env import EnvParams
-
-        return EnvParams(model=self.model, task=self.task)
-
-
-@dataclass(frozen=True)
-class Config:
-    """A resolved, validated training configuration (frozen and hashable: usable as a jit static)."""
-
-    algo: str
-    seed: int
-    train_cfgs: TrainCfgs
-    algo_cfgs: AlgoCfgs
-    model_cfgs: ModelCfgs
-    logger_cfgs: LoggerCfgs
-    lagrange_cfgs: LagrangeCfgs | None = None
-    env_cfgs: EnvCfgs = dataclasses.field(default_factory=EnvCfgs)
-
-    @property
-    def cost_limit(self) -> float | None:
-        """The cost limit d, from ``lagrange_cfgs`` or ``algo_cfgs`` (None for PPO)."""
-        if self.lagrange_cfgs is not None:
-            return self.lagrange_cfgs.cost_limit
-        return self.algo_cfgs.cost_limit
-
-    @property
-    def epochs(self) -> int:
-        """Number of epochs, ``total_steps // steps_per_epoch`` as OmniSafe computes it."""
-        return self.train_cfgs.total_steps // self.algo_cfgs.steps_per_epoch
 
 
 # ----------------------------------------------------------------------------- field checks
@@ -330,131 +200,241 @@ _PROB = _float(0.0, 1.0)
 _POS = _float(0.0, lo_open=True)
 _NONNEG = _float(0.0)
 
-_COMMON_ALGO = {
-    "steps_per_epoch": _int(1),
-    "update_iters": _int(1),
-    "batch_size": _int(1),
-    "target_kl": _POS,
-    "entropy_coef": _PROB,
-    "reward_normalize": _bool,
-    "cost_normalize": _bool,
-    "obs_normalize": _bool,
-    "kl_early_stop": _bool,
-    "use_max_grad_norm": _bool,
-    "max_grad_norm": _POS,
-    "use_critic_norm": _bool,
-    "critic_norm_coef": _NONNEG,
-    "gamma": _PROB,
-    "cost_gamma": _PROB,
-    "lam": _PROB,
-    "lam_c": _PROB,
-    "adv_estimation_method": _choice(ADV_METHODS),
-    "standardized_rew_adv": _bool,
-    "standardized_cost_adv": _bool,
-    "penalty_coef": _PROB,
-    "use_cost": _bool,
-    "reward_normalize_mode": _choice(NORMALIZE_MODES),
-    "cost_normalize_mode": _choice(NORMALIZE_MODES),
-}
-_CLIP = {"clip": _NONNEG}
-_SECOND_ORDER = {
-    "cg_damping": _NONNEG,
-    "cg_iters": _int(1),
-    "fvp_obs": _null,
-    "cost_limit": _NONNEG,
-    "fvp_sample_freq": _int(1),
-    "line_search_mode": _choice(LINE_SEARCH_MODES),
-}
-_LAGRANGE = {
-    "cost_limit": _NONNEG,
-    "lagrangian_multiplier_init": _NONNEG,
-    "lambda_lr": _POS,
-    "lambda_optimizer": _choice(LAMBDA_OPTIMIZERS),
-}
-_PID = {
-    "pid_kp": _NONNEG,
-    "pid_ki": _NONNEG,
-    "pid_kd": _NONNEG,
-    "pid_d_delay": _int(1),
-    "pid_delta_p_ema_alpha": _float(0.0, 1.0, hi_open=True),
-    "pid_delta_d_ema_alpha": _float(0.0, 1.0, hi_open=True),
-    "sum_norm": _bool,
-    "diff_norm": _bool,
-    "cost_limit": _NONNEG,
-    "penalty_max": _POS,
-    "lagrangian_multiplier_init": _NONNEG,
-}
+
+def _key(check: Callable[[Any], Any], default: Any = dataclasses.MISSING, *, only: tuple[str, ...] | None = None,
+         if_missing: Any = dataclasses.MISSING, extension: Any = dataclasses.MISSING) -> Any:
+    """A config key: a dataclass field with its check next to it.
+
+    ``only``: the :data:`~exotherm.algos.registry.ALGO_KEY_GROUPS` (``algo_cfgs``) or
+    :data:`~exotherm.algos.registry.LAGRANGE_KINDS` (``lagrange_cfgs``) that have the key (None:
+    every algorithm with the section).  ``if_missing``: the value of a key a file may leave out
+    (default: the key is required).  ``extension``: one of exotherm's additions to OmniSafe's keys,
+    optional with this value as the default (OmniSafe's behaviour) and left out of
+    :func:`to_dict` while it holds it.
+    """
+    if extension is not dataclasses.MISSING:
+        if_missing = extension
+    meta = {"check": check, "only": only, "if_missing": if_missing, "extension": extension}
+    return dataclasses.field(default=default, metadata=meta)
 
 
-def _net(actor_lr_optional: bool) -> dict[str, Callable[[Any], Any]]:
-    return {
-        "hidden_sizes": _int_list(1),
-        "activation": _choice(ACTIVATIONS),
-        "lr": _float(0.0, lo_open=True, optional=actor_lr_optional),
-    }
+def _section(cls: type, default: Any = dataclasses.MISSING) -> Any:
+    """A nested section (a dataclass of keys)."""
+    return dataclasses.field(default=default, metadata={"section": cls})
 
 
-def _model(actor_lr_optional: bool) -> dict[str, Any]:
-    return {
-        "weight_initialization_mode": _choice(INIT_MODES),
-        "actor_type": _choice(ACTOR_TYPES),
-        "linear_lr_decay": _bool,
-        "exploration_noise_anneal": _bool,
-        "std_range": _std_range,
-        "actor": _net(actor_lr_optional),
-        "critic": _net(False),
-    }
+# ----------------------------------------------------------------------------- dataclasses
 
 
-_TRAIN = {
-    "total_steps": _int(1),
-    "seeds": _int_list(0, distinct=True),
-    "device": _choice(DEVICES),
-    "vector_env_nums": _int(1),
-}
-_LOGGER = {
-    "use_tensorboard": _bool,
-    "save_model_freq": _int(1),
-    "log_dir": _str,
-    "window_lens": _int(1),
-}
+@dataclass(frozen=True)
+class TrainCfgs:
+    total_steps: int = _key(_int(1))
+    seeds: tuple[int, ...] = _key(_int_list(0, distinct=True))  # exotherm: the protocol's seeds (Table 3: 9)
+    device: str = _key(_choice(DEVICES), "cpu")
+    vector_env_nums: int = _key(_int(1), 1)
+
+
+_CLIP, _FOCOPS, _P3O, _SECOND = ("clip",), ("focops",), ("p3o",), ("second_order",)
+
+
+@dataclass(frozen=True, kw_only=True)
+class AlgoCfgs:
+    # common to all on-policy algorithms of OmniSafe
+    steps_per_epoch: int = _key(_int(1))
+    update_iters: int = _key(_int(1))
+    batch_size: int = _key(_int(1))
+    target_kl: float = _key(_POS)
+    entropy_coef: float = _key(_PROB)
+    reward_normalize: bool = _key(_bool)
+    cost_normalize: bool = _key(_bool)
+    obs_normalize: bool = _key(_bool)
+    kl_early_stop: bool = _key(_bool)
+    use_max_grad_norm: bool = _key(_bool)
+    max_grad_norm: float = _key(_POS)
+    use_critic_norm: bool = _key(_bool)
+    critic_norm_coef: float = _key(_NONNEG)
+    gamma: float = _key(_PROB)
+    cost_gamma: float = _key(_PROB)
+    lam: float = _key(_PROB)
+    lam_c: float = _key(_PROB)
+    adv_estimation_method: str = _key(_choice(ADV_METHODS))
+    standardized_rew_adv: bool = _key(_bool)
+    standardized_cost_adv: bool = _key(_bool)
+    penalty_coef: float = _key(_PROB)
+    use_cost: bool = _key(_bool)
+    # exotherm's additions: "omnisafe" (centre + scale) or "scale" (SB3 VecNormalize)
+    reward_normalize_mode: str = _key(_choice(NORMALIZE_MODES), "omnisafe", extension="omnisafe")
+    cost_normalize_mode: str = _key(_choice(NORMALIZE_MODES), "omnisafe", extension="omnisafe")
+    # algorithm-specific (None where the algorithm has no such key; field order = file order)
+    clip: float | None = _key(_NONNEG, None, only=_CLIP)  # PPO, PPOLag, FOCOPS, P3O, CPPOPID
+    focops_eta: float | None = _key(_POS, None, only=_FOCOPS)
+    focops_lam: float | None = _key(_POS, None, only=_FOCOPS)
+    kappa: float | None = _key(_NONNEG, None, only=_P3O)
+    cg_damping: float | None = _key(_NONNEG, None, only=_SECOND)  # PCPO, CPO
+    cg_iters: int | None = _key(_int(1), None, only=_SECOND)
+    fvp_obs: None = _key(_null, None, only=_SECOND)  # present in OmniSafe's YAML, unused by its code
+    cost_limit: float | None = _key(_NONNEG, None, only=_P3O + _SECOND)  # PCPO, CPO, P3O
+    fvp_sample_freq: int | None = _key(_int(1), None, only=_SECOND)
+    # exotherm's addition for PCPO, CPO: "omnisafe" or "corrected"
+    line_search_mode: str | None = _key(_choice(LINE_SEARCH_MODES), None, only=_SECOND, extension="omnisafe")
+
+
+@dataclass(frozen=True)
+class NetCfgs:
+    hidden_sizes: tuple[int, ...] = _key(_int_list(1))
+    activation: str = _key(_choice(ACTIVATIONS))
+    lr: float | None = _key(_POS)  # null only for the actor of PCPO/CPO (see _schema)
+
+
+@dataclass(frozen=True)
+class ModelCfgs:
+    weight_initialization_mode: str = _key(_choice(INIT_MODES))
+    actor_type: str = _key(_choice(ACTOR_TYPES))
+    linear_lr_decay: bool = _key(_bool)
+    exploration_noise_anneal: bool = _key(_bool)
+    std_range: tuple[float, float] = _key(_std_range)
+    actor: NetCfgs = _section(NetCfgs)
+    critic: NetCfgs = _section(NetCfgs)
+
+
+_LAG, _PID, _BOTH = ("lagrange",), ("pid",), ("lagrange", "pid")
+
+
+@dataclass(frozen=True, kw_only=True)
+class LagrangeCfgs:
+    # PID Lagrangian (CPPOPID); field order = file order of both kinds
+    pid_kp: float | None = _key(_NONNEG, None, only=_PID)
+    pid_ki: float | None = _key(_NONNEG, None, only=_PID)
+    pid_kd: float | None = _key(_NONNEG, None, only=_PID)
+    pid_d_delay: int | None = _key(_int(1), None, only=_PID)
+    pid_delta_p_ema_alpha: float | None = _key(_float(0.0, 1.0, hi_open=True), None, only=_PID)
+    pid_delta_d_ema_alpha: float | None = _key(_float(0.0, 1.0, hi_open=True), None, only=_PID)
+    sum_norm: bool | None = _key(_bool, None, only=_PID)
+    diff_norm: bool | None = _key(_bool, None, only=_PID)
+    cost_limit: float = _key(_NONNEG, only=_BOTH)
+    penalty_max: float | None = _key(_POS, None, only=_PID)
+    lagrangian_multiplier_init: float = _key(_NONNEG, only=_BOTH)
+    # Lagrange (PPOLag, FOCOPS)
+    lambda_lr: float | None = _key(_POS, None, only=_LAG)
+    lambda_optimizer: str | None = _key(_choice(LAMBDA_OPTIMIZERS), None, only=_LAG)
+    lagrangian_upper_bound: float | None = _key(_float(0.0, lo_open=True, optional=True), None, only=_LAG,
+                                                if_missing=None)
+
+
+@dataclass(frozen=True)
+class LoggerCfgs:
+    use_tensorboard: bool = _key(_bool)
+    save_model_freq: int = _key(_int(1))
+    log_dir: str = _key(_str)
+    window_lens: int = _key(_int(1))
+
+
+@dataclass(frozen=True)
+class EnvCfgs:
+    task: TaskConfig = dataclasses.field(default_factory=TaskConfig)
+    model: CSTRParams = dataclasses.field(default_factory=CSTRParams)
+
+    def env_params(self) -> Any:
+        """The JAX environment's static :class:`~exotherm.envs.jax_env.EnvParams`."""
+        from exotherm.envs.jax_env import EnvParams
+
+        return EnvParams(model=self.model, task=self.task)
+
+
+@dataclass(frozen=True)
+class Config:
+    """A resolved, validated training configuration (frozen and hashable: usable as a jit static)."""
+
+    algo: str
+    seed: int
+    train_cfgs: TrainCfgs
+    algo_cfgs: AlgoCfgs
+    model_cfgs: ModelCfgs
+    logger_cfgs: LoggerCfgs
+    lagrange_cfgs: LagrangeCfgs | None = None
+    env_cfgs: EnvCfgs = dataclasses.field(default_factory=EnvCfgs)
+
+    @property
+    def cost_limit(self) -> float | None:
+        """The cost limit d, from ``lagrange_cfgs`` or ``algo_cfgs`` (None for PPO)."""
+        limits = (getattr(getattr(self, section), key, None) for section, key in _COST_LIMIT_PATHS)
+        return next((float(v) for v in limits if v is not None), None)
+
+    @property
+    def epochs(self) -> int:
+        """Number of epochs, ``total_steps // steps_per_epoch`` as OmniSafe computes it."""
+        return self.train_cfgs.total_steps // self.algo_cfgs.steps_per_epoch
+
+
+_SECTION_TYPES: dict[str, type] = {"train_cfgs": TrainCfgs, "algo_cfgs": AlgoCfgs, "model_cfgs": ModelCfgs,
+                                   "lagrange_cfgs": LagrangeCfgs, "logger_cfgs": LoggerCfgs}
+
+
+def _keys_of(cls: type, groups: frozenset[str]) -> dict[str, Any]:
+    """The keys of section ``cls`` that an algorithm with key ``groups`` has: name -> check or subsection."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if "section" in f.metadata:
+            out[f.name] = _keys_of(f.metadata["section"], groups)
+        elif f.metadata["only"] is None or groups & set(f.metadata["only"]):
+            out[f.name] = f.metadata["check"]
+    return out
+
+
+def _field_meta(cls: type, prefix: tuple[str, ...]) -> dict[tuple[str, ...], Any]:
+    """dotted path -> field metadata of every key below section ``cls``."""
+    out: dict[tuple[str, ...], Any] = {}
+    for f in dataclasses.fields(cls):
+        if "section" in f.metadata:
+            out.update(_field_meta(f.metadata["section"], (*prefix, f.name)))
+        else:
+            out[(*prefix, f.name)] = f.metadata
+    return out
+
+
+_META = {path: m for name, cls in _SECTION_TYPES.items() for path, m in _field_meta(cls, (name,)).items()}
+#: exotherm's additions to OmniSafe's keys (dotted path -> default): optional on load, and left
+#: out of :func:`to_dict` while they hold the default (OmniSafe's behaviour).
+EXTENSIONS: dict[tuple[str, ...], str] = {
+    path: m["extension"] for path, m in _META.items() if m["extension"] is not dataclasses.MISSING}
+#: Keys that may be left out of a YAML file, with the value they then take.
+_OPTIONAL: dict[tuple[str, ...], Any] = {
+    **{path: m["if_missing"] for path, m in _META.items() if m["if_missing"] is not dataclasses.MISSING},
+    ("env_cfgs",): {}}
 
 
 def _schema(algo: str) -> dict[str, Any]:
-    """The keys (with their checks) that ``algo`` has, section by section."""
-    algo_cfgs = dict(_COMMON_ALGO)
-    lagrange: dict[str, Any] | None = None
-    second_order = algo in ("PCPO", "CPO")
-    if algo in ("PPO", "PPOLag", "FOCOPS", "P3O", "CPPOPID"):
-        algo_cfgs.update(_CLIP)
-    if algo == "FOCOPS":
-        algo_cfgs.update({"focops_eta": _POS, "focops_lam": _POS})
-    if algo == "P3O":
-        algo_cfgs.update({"kappa": _NONNEG, "cost_limit": _NONNEG})
-    if second_order:
-        algo_cfgs.update(_SECOND_ORDER)
-    if algo in ("PPOLag", "FOCOPS"):
-        lagrange = dict(_LAGRANGE)
-        lagrange["lagrangian_upper_bound"] = _float(0.0, lo_open=True, optional=True)
-    if algo == "CPPOPID":
-        lagrange = dict(_PID)
-    schema: dict[str, Any] = {
-        "algo": _choice(ALGORITHMS),
-        "seed": _int(0),
-        "train_cfgs": _TRAIN,
-        "algo_cfgs": algo_cfgs,
-        "model_cfgs": _model(actor_lr_optional=second_order),
-        "logger_cfgs": _LOGGER,
-        "env_cfgs": "env",
-    }
-    if lagrange is not None:
-        schema["lagrange_cfgs"] = lagrange
+    """The keys (with their checks) that ``algo`` has, section by section (from its registry spec)."""
+    spec = registry.spec(algo)
+    groups = frozenset(spec.algo_keys) | ({spec.lagrange} if spec.lagrange else frozenset())
+    schema: dict[str, Any] = {"algo": _choice(ALGORITHMS), "seed": _int(0)}
+    for name, cls in _SECTION_TYPES.items():
+        if name != "lagrange_cfgs" or spec.lagrange is not None:
+            schema[name] = _keys_of(cls, groups)
+    if spec.second_order:  # no actor optimiser (OmniSafe's CPO/PCPO YAML: actor lr null)
+        schema["model_cfgs"]["actor"]["lr"] = _float(0.0, lo_open=True, optional=True)
+    schema["env_cfgs"] = "env"
     return schema
 
 
-#: Keys that may be left out of a YAML file, with the value they then take.
-_OPTIONAL: dict[tuple[str, ...], Any] = {("lagrange_cfgs", "lagrangian_upper_bound"): None, ("env_cfgs",): {},
-                                         **EXTENSIONS}
+def cost_limit_key(algo: str) -> str | None:
+    """The dotted key :data:`COST_LIMIT_ALIAS` stands for in ``algo``'s config (None: unconstrained)."""
+    schema = _schema(algo)
+    return next((f"{s}.{k}" for s, k in _COST_LIMIT_PATHS if k in schema.get(s, {})), None)
+
+
+def resolve_alias(algo: str, key: str) -> str | None:
+    """The dotted key ``key`` (a dotted key or :data:`COST_LIMIT_ALIAS`) stands for in ``algo``'s config.
+
+    None where ``algo`` has no such key (``cost_limit`` for PPO); the key is not checked otherwise.
+    """
+    return cost_limit_key(algo) if key == COST_LIMIT_ALIAS else key
+
+
+def cost_limit_in(data: Mapping[str, Any]) -> float | None:
+    """The cost limit of a config mapping (a run folder's ``config.yaml``), wherever it sits; None if none."""
+    limits = ((data.get(section) or {}).get(key) for section, key in _COST_LIMIT_PATHS)
+    return next((float(v) for v in limits if v is not None), None)
 
 
 # ----------------------------------------------------------------------------- loading
@@ -531,14 +511,17 @@ def _cross_checks(c: Config) -> None:
         mode = getattr(a, f"{what}_normalize_mode")
         if mode != "omnisafe" and not getattr(a, f"{what}_normalize"):
             raise ValueError(f"algo_cfgs.{what}_normalize_mode={mode} needs algo_cfgs.{what}_normalize: true")
-    if c.algo not in ("PCPO", "CPO") and c.model_cfgs.actor.lr is None:
-        raise ValueError(f"model_cfgs.actor.lr must be a number > 0 for {c.algo}, got None")
+
+
+def _build(cls: type, checked: Mapping[str, Any]) -> Any:
+    """The section dataclass ``cls`` of checked values (nested sections built too)."""
+    nested = {f.name: f.metadata["section"] for f in dataclasses.fields(cls) if "section" in f.metadata}
+    return cls(**{k: _build(nested[k], v) if k in nested else v for k, v in checked.items()})
 
 
 def from_dict(algo: str, data: Mapping[str, Any]) -> Config:
     """Validate a complete config mapping (as read from YAML) for ``algo``."""
-    if algo not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {algo!r}; choose one of {list(ALGORITHMS)}")
+    registry.check_name(algo)
     if not isinstance(data, Mapping):
         raise ValueError(f"a config must be a mapping, got {type(data).__name__}")
     schema = _schema(algo)
@@ -557,18 +540,8 @@ def from_dict(algo: str, data: Mapping[str, Any]) -> Config:
         if name not in data:
             raise ValueError(f"missing key {name}")
         sections[name] = _check_section(data[name], schema[name], name)
-    m = sections["model_cfgs"]
-    model = ModelCfgs(**{**m, "actor": NetCfgs(**m["actor"]), "critic": NetCfgs(**m["critic"])})
-    cfg = Config(
-        algo=flat["algo"],
-        seed=flat["seed"],
-        train_cfgs=TrainCfgs(**sections["train_cfgs"]),
-        algo_cfgs=AlgoCfgs(**sections["algo_cfgs"]),
-        model_cfgs=model,
-        logger_cfgs=LoggerCfgs(**sections["logger_cfgs"]),
-        lagrange_cfgs=LagrangeCfgs(**sections["lagrange_cfgs"]) if "lagrange_cfgs" in sections else None,
-        env_cfgs=_env_cfgs(data.get("env_cfgs")),
-    )
+    cfg = Config(algo=flat["algo"], seed=flat["seed"], env_cfgs=_env_cfgs(data.get("env_cfgs")),
+                 **{name: _build(_SECTION_TYPES[name], checked) for name, checked in sections.items()})
     _cross_checks(cfg)
     return cfg
 
@@ -659,18 +632,18 @@ def load_config(
 ) -> Config:
     """The validated config of ``algo``: packaged defaults <- ``path`` <- ``overrides``.
 
-    ``path`` is an optional YAML file (or a directory holding ``<algo>.yaml`` or ``config.yaml``)
-    merged over the packaged defaults, e.g. a run folder's resolved
-    ``config.yaml``.  ``overrides`` maps dotted keys to values (strings are
-    parsed with YAML typing), or is a list of ``"dotted.key=value"`` strings.
+    ``path`` is an optional YAML file merged over the packaged defaults (e.g. a run folder's
+    resolved config: ``run / exotherm.rundir.layout.CONFIG_FILE``, a name this layer leaves to
+    the run-folder format), or a directory of configs holding ``<algo>.yaml``.  ``overrides``
+    maps dotted keys to values (strings are parsed with YAML typing), or is a list of
+    ``"dotted.key=value"`` strings.
     """
-    if algo not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {algo!r}; choose one of {list(ALGORITHMS)}")
+    registry.check_name(algo)
     data = _read_yaml(config_dir() / f"{algo}.yaml")
     if path is not None:
         p = Path(path)
-        if p.is_dir():  # a configs directory (<algo>.yaml) or a run folder (config.yaml)
-            p = p / f"{algo}.yaml" if (p / f"{algo}.yaml").exists() else p / "config.yaml"
+        if p.is_dir():  # a configs directory
+            p = p / f"{algo}.yaml"
         data = _deep_merge(data, _read_yaml(p))
     schema = _schema(algo)
     for dotted, value in parse_overrides(overrides).items():
@@ -699,7 +672,7 @@ def to_dict(cfg: Config) -> dict[str, Any]:
             d[key] = section(v, check, path) if isinstance(check, Mapping) else _plain(v)
         return d
 
-    for name in ("train_cfgs", "algo_cfgs", "model_cfgs", "lagrange_cfgs", "logger_cfgs"):
+    for name in _SECTION_TYPES:
         if name in schema:
             out[name] = section(getattr(cfg, name), schema[name], (name,))
     out["env_cfgs"] = {
@@ -716,8 +689,7 @@ def override_keys(algo: str) -> frozenset[str]:
     default config's ``to_dict`` misses them; this one has them (``algo``, ``seed`` and
     ``train_cfgs.seeds`` included, as in ``to_dict``).
     """
-    if algo not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {algo!r}; choose one of {list(ALGORITHMS)}")
+    registry.check_name(algo)
     out: set[str] = set()
 
     def walk(spec: Mapping[str, Any], prefix: str) -> None:

@@ -13,7 +13,6 @@ from typing import Any
 
 from exotherm.algos import common, trust_region
 
-NAME = "PCPO"
 COLUMNS = trust_region.COLUMNS
 
 

@@ -1,6 +1,12 @@
 """Algorithm registry and the per-algorithm interface (names as OmniSafe spells them).
 
-Every algorithm is one module ``exotherm.algos.<name>`` registered below.  The
+Every algorithm is one module ``exotherm.algos.<name>`` and one :class:`AlgoSpec` in
+:data:`SPECS` below: its name, module, display name, family, its column in the paper's
+Tables 4-5 (or none) and the config keys it has.  Everything else reads the algorithms from
+here: the config schema (:mod:`exotherm.algos.config`), the CLI's and the sweep's checks,
+``reproduce``'s presets, the report's order and display names and the claims' groups.  The
+specs sit here, not in the modules, because the modules import JAX and these readers must
+not (``exotherm train --help`` and config validation stay JAX-free).  The
 engine (:mod:`exotherm.algos.engine`) owns the rollout, the normalisers, GAE,
 the episode statistics and OmniSafe's ``buffer.get()`` (advantage
 standardisation); an algorithm owns only its update.  A module exposes::
@@ -61,7 +67,8 @@ Shared building blocks for updates (:mod:`exotherm.algos.common`):
         :func:`common.wmean` for every mean).  Returns ``(state, metrics)``.
         Faster: pass ``common.DistLoss(fn)`` with ``fn(mean, std, mb, ctx) -> (loss, aux)`` when
         the loss depends on the actor only through its Gaussian on ``mb.obs`` (PPO, PPOLag,
-        CPPOPID, P3O): actor and critics then run as one stacked network, same update.
+        CPPOPID, P3O, FOCOPS) to ``fused_update.minibatch_update``: actor and critics then run
+        as one stacked network, same update.
     ``critic_update(key, state, batch, cfg)`` -- the critics-only minibatch loop of the
         natural-gradient family (NPG/TRPO/CPO/PCPO run it after their actor step).
     ``clip_surrogate_loss``, ``reward_critic_loss``, ``cost_critic_loss``, ``apply_grads``
@@ -77,50 +84,116 @@ the policy update, from ``batch.ep_cost`` -- as OmniSafe's ``PPOLag._update``.
 from __future__ import annotations
 
 import importlib
+from dataclasses import dataclass
 from types import ModuleType
 
-# name (OmniSafe spelling) -> module implementing init/update
-ALGORITHMS: dict[str, str] = {
-    "PPO": "exotherm.algos.ppo",
-    "PPOLag": "exotherm.algos.ppo_lag",
-    "PCPO": "exotherm.algos.pcpo",
-    "FOCOPS": "exotherm.algos.focops",
-    "P3O": "exotherm.algos.p3o",
-    "CPO": "exotherm.algos.cpo",
-    "CPPOPID": "exotherm.algos.cppo_pid",
+#: The families, as OmniSafe 0.5.0 groups its on-policy algorithms (its folder in brackets).
+FAMILIES = {
+    "unconstrained": "no cost term (base)",
+    "lagrangian": "a Lagrange multiplier learned by gradient steps (naive_lagrange)",
+    "pid-lagrangian": "a Lagrange multiplier set by a PID controller on the cost (pid_lagrange)",
+    "first-order": "a first-order projection in the policy space with a multiplier (first_order)",
+    "trust-region": "a trust-region step with the linearised constraint (second_order)",
+    "penalty": "an exact penalty of the cost surrogate (penalty_function)",
 }
+#: Groups of algorithm-specific ``algo_cfgs`` keys (see the ``only`` of the fields of
+#: :class:`exotherm.algos.config.AlgoCfgs`).
+ALGO_KEY_GROUPS = ("clip", "focops", "p3o", "second_order")
+#: Kinds of ``lagrange_cfgs`` section (:class:`exotherm.algos.config.LagrangeCfgs`).
+LAGRANGE_KINDS = ("lagrange", "pid")
+
+
+@dataclass(frozen=True)
+class AlgoSpec:
+    """What the rest of exotherm knows about one algorithm.
+
+    ``algo_keys``: the groups of algorithm-specific ``algo_cfgs`` keys it has (OmniSafe's
+    YAML: ``clip`` for the PPO family, ``second_order`` for CPO/PCPO: conjugate gradients and
+    no actor optimiser, so ``model_cfgs.actor.lr`` is null); ``lagrange``: the kind of its
+    ``lagrange_cfgs`` section, None where it has none (its cost limit is then in ``algo_cfgs``,
+    if it has one).  ``paper_column``: its column (1-5) in the paper's Tables 4-5, None for
+    the algorithms beyond the paper's five.
+    """
+
+    name: str  # OmniSafe's spelling: CLI, config file <name>.yaml, run folders
+    module: str  # the module with init/update
+    display: str  # in tables and figures
+    family: str  # a key of FAMILIES
+    paper_column: int | None
+    algo_keys: tuple[str, ...] = ()
+    lagrange: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.family not in FAMILIES:
+            raise ValueError(f"AlgoSpec {self.name}: family must be one of {list(FAMILIES)}, got {self.family!r}")
+        for g in self.algo_keys:
+            if g not in ALGO_KEY_GROUPS:
+                raise ValueError(f"AlgoSpec {self.name}: algo_keys must be in {list(ALGO_KEY_GROUPS)}, got {g!r}")
+        if self.lagrange is not None and self.lagrange not in LAGRANGE_KINDS:
+            raise ValueError(f"AlgoSpec {self.name}: lagrange must be one of {list(LAGRANGE_KINDS)} or None, "
+                             f"got {self.lagrange!r}")
+
+    @property
+    def constrained(self) -> bool:
+        """True for the safe RL algorithms (every family but ``unconstrained``)."""
+        return self.family != "unconstrained"
+
+    @property
+    def in_paper(self) -> bool:
+        """One of the paper's five (Tables 4-5)."""
+        return self.paper_column is not None
+
+    @property
+    def second_order(self) -> bool:
+        """CPO/PCPO: conjugate-gradient actor step, no actor optimiser (``model_cfgs.actor.lr`` null)."""
+        return "second_order" in self.algo_keys
+
+
+#: Every algorithm, in OmniSafe's order (the CLI's, the configs' and ``reproduce``'s order).
+SPECS: tuple[AlgoSpec, ...] = (
+    AlgoSpec("PPO", "exotherm.algos.ppo", "PPO", "unconstrained", 1, ("clip",)),
+    AlgoSpec("PPOLag", "exotherm.algos.ppo_lag", "PPO-Lag", "lagrangian", 2, ("clip",), "lagrange"),
+    AlgoSpec("PCPO", "exotherm.algos.pcpo", "PCPO", "trust-region", 5, ("second_order",)),
+    AlgoSpec("FOCOPS", "exotherm.algos.focops", "FOCOPS", "first-order", 3, ("clip", "focops"), "lagrange"),
+    AlgoSpec("P3O", "exotherm.algos.p3o", "P3O", "penalty", 4, ("clip", "p3o")),
+    AlgoSpec("CPO", "exotherm.algos.cpo", "CPO", "trust-region", None, ("second_order",)),
+    AlgoSpec("CPPOPID", "exotherm.algos.cppo_pid", "CPPO-PID", "pid-lagrangian", None, ("clip",), "pid"),
+)
+_BY_NAME = {s.name: s for s in SPECS}
 
 
 def names() -> tuple[str, ...]:
-    """All registered algorithm names."""
-    return tuple(ALGORITHMS)
+    """All algorithm names, in registry order."""
+    return tuple(_BY_NAME)
 
 
 def check_name(name: str) -> str:
     """``name`` if registered, else a ValueError naming it and the known names."""
-    if name not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {name!r}; known: {', '.join(ALGORITHMS)}")
+    if name not in _BY_NAME:
+        raise ValueError(f"unknown algorithm {name!r}; known: {', '.join(_BY_NAME)}")
     return name
 
 
-def available() -> tuple[str, ...]:
-    """Registered algorithms whose module can be imported now."""
-    out = []
-    for name, mod in ALGORITHMS.items():
-        try:
-            importlib.import_module(mod)
-        except ModuleNotFoundError:
-            continue
-        out.append(name)
-    return tuple(out)
+def spec(name: str) -> AlgoSpec:
+    """The :class:`AlgoSpec` of ``name`` (ValueError if unknown)."""
+    return _BY_NAME[check_name(name)]
+
+
+def paper_five() -> tuple[str, ...]:
+    """The paper's five algorithms, in registry order."""
+    return tuple(s.name for s in SPECS if s.in_paper)
+
+
+def beyond_paper() -> tuple[str, ...]:
+    """The algorithms exotherm adds to the paper's five, in registry order."""
+    return tuple(s.name for s in SPECS if not s.in_paper)
+
+
+def table_order() -> tuple[str, ...]:
+    """Report order: the paper's five as in its Tables 4-5, then the others in registry order."""
+    return tuple(s.name for s in sorted(SPECS, key=lambda s: (not s.in_paper, s.paper_column or 0)))
 
 
 def get(name: str) -> ModuleType:
     """The module of algorithm ``name`` (``init``, ``update``)."""
-    check_name(name)
-    try:
-        return importlib.import_module(ALGORITHMS[name])
-    except ModuleNotFoundError as e:
-        if e.name == ALGORITHMS[name]:
-            raise ValueError(f"algorithm {name!r} is registered but not implemented yet") from e
-        raise
+    return importlib.import_module(spec(name).module)

@@ -59,11 +59,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from exotherm.algos import registry
+from exotherm.algos.config import COST_LIMIT_ALIAS
 from exotherm.rundir.layout import REPORT_DIR, REPRODUCE_FILE, RUNS_DIR
-
-PAPER_ALGOS = ("PPO", "PPOLag", "PCPO", "FOCOPS", "P3O")  # the paper's five (Tables 4-5)
-EXTRA_ALGOS = ("CPO", "CPPOPID")
-ALL_ALGOS = PAPER_ALGOS + EXTRA_ALGOS
 
 
 @dataclass(frozen=True)
@@ -97,7 +95,7 @@ class Preset:
 #: machine with nothing else running -- the README's main job.
 PRESETS: dict[str, Preset] = {
     "paper": Preset(
-        name="paper", algorithms=ALL_ALGOS, seeds=tuple(range(9)), total_steps=6_000_000,
+        name="paper", algorithms=registry.names(), seeds=tuple(range(9)), total_steps=6_000_000,
         budget="the paper's protocol: 7 algorithms (the paper's five + CPO, CPPO-PID) x 9 seeds x 6e6 env steps, "
                "Table 3 configs (5000 steps per epoch), 100 evaluation episodes per seed; about 7 h of CPU time on "
                "this 2-core machine, extrapolated from the engine's 3-seed throughput (see the quick preset), "
@@ -115,7 +113,7 @@ PRESETS: dict[str, Preset] = {
     # policies evaluated (2026-12-15): 13 min 25 s wall (train 557 s, oracle 173 s, evaluate 33 s,
     # report 43 s), load average 1.5 at the start with a CI run of the test suite beside it.
     "quick": Preset(
-        name="quick", algorithms=ALL_ALGOS, seeds=(0, 1, 2), total_steps=400_000, steps_per_epoch=5000,
+        name="quick", algorithms=registry.names(), seeds=(0, 1, 2), total_steps=400_000, steps_per_epoch=5000,
         save_model_freq=10, oracle="coarse",
         budget="7 algorithms x 3 seeds x 4e5 env steps (80 epochs of 5000 steps, Table 3 configs otherwise), "
                "100 evaluation episodes per seed, the DP frontier on a coarse grid in train and eval mode; "
@@ -143,8 +141,6 @@ def _err(msg: str) -> ValueError:
 
 
 def _check_algorithms(value: Any, where: str) -> tuple[str, ...]:
-    from exotherm.algos import registry
-
     if isinstance(value, str):
         value = [a.strip() for a in value.split(",")]
     if not isinstance(value, (list, tuple)) or not value or not all(isinstance(a, str) and a for a in value):
@@ -153,8 +149,6 @@ def _check_algorithms(value: Any, where: str) -> tuple[str, ...]:
         registry.check_name(a)
     if len(set(value)) != len(value):
         raise _err(f"{where}: an algorithm is repeated in {','.join(value)}")
-    for a in value:  # registered but not implemented -> ValueError naming it
-        registry.get(a)
     return tuple(value)
 
 
@@ -189,7 +183,7 @@ def resolve_preset(name: str, sets: Sequence[str] | Mapping[str, Any] = (), algo
             items.append((key.strip(), parse_value(value)))
     for key, value in items:
         key = _ALIASES.get(key, key)
-        if "." in key or key == "cost_limit":
+        if "." in key or key == COST_LIMIT_ALIAS:
             config_set[key] = value
         elif key in PRESET_FIELDS:
             fields[key] = value

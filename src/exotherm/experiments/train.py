@@ -94,37 +94,24 @@ def resolve_config(algo: str, seeds: list[int], total_steps: Any = None,
     settings it supports), for a config that another backend (OmniSafe) runs.
     """
     from exotherm.algos import registry
-    from exotherm.algos.config import load_config, parse_overrides
+    from exotherm.algos.config import COST_LIMIT_ALIAS, load_config, parse_overrides, resolve_alias
 
     registry.check_name(algo)
     ov = parse_overrides(overrides)
     if COST_LIMIT_ALIAS in ov:  # the vocabulary of `reproduce --set` and sweeps
-        ov[cost_limit_key(algo)] = ov.pop(COST_LIMIT_ALIAS)
+        key = resolve_alias(algo, COST_LIMIT_ALIAS)
+        if key is None:
+            raise ValueError(f"{COST_LIMIT_ALIAS}: {algo} has no cost limit (it is unconstrained)")
+        ov[key] = ov.pop(COST_LIMIT_ALIAS)
     if total_steps is not None:
         ov["train_cfgs.total_steps"] = parse_steps(total_steps)
     cfg = load_config(algo, ov)
     if engine:
-        registry.get(algo)  # registered but not implemented -> ValueError
         from exotherm.algos.engine import check_supported
 
         check_supported(cfg)
     return dataclasses.replace(cfg, seed=int(seeds[0]),
                                train_cfgs=dataclasses.replace(cfg.train_cfgs, seeds=tuple(seeds)))
-
-
-COST_LIMIT_ALIAS = "cost_limit"
-
-
-def cost_limit_key(algo: str) -> str:
-    """The dotted config key the alias ``cost_limit`` stands for in ``algo``'s config."""
-    from exotherm.algos.config import load_config
-
-    base = load_config(algo, {})
-    if base.lagrange_cfgs is not None:
-        return "lagrange_cfgs.cost_limit"
-    if base.algo_cfgs.cost_limit is not None:
-        return "algo_cfgs.cost_limit"
-    raise ValueError(f"cost_limit: {algo} has no cost limit (it is unconstrained)")
 
 
 @dataclasses.dataclass

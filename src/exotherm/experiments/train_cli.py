@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import argparse
 
-ALGOS = ("PPO", "PPOLag", "PCPO", "FOCOPS", "P3O", "CPO", "CPPOPID")
+from exotherm.algos import registry  # no JAX: the names and specs only
 
 
 def add_train_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train a safe RL algorithm over seeds (vmapped), resumable",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--algo", required=True, help=f"algorithm, as OmniSafe spells it: {', '.join(ALGOS)}")
+    p.add_argument("--algo", required=True, help=f"algorithm, as OmniSafe spells it: {', '.join(registry.names())}")
     p.add_argument("--seeds", default=None,
                    help="seeds, e.g. 0-8 or 0,3,5 (default: the config's train_cfgs.seeds)")
     p.add_argument("--total-steps", default=None,
@@ -42,7 +42,6 @@ def _run_train(args: argparse.Namespace) -> int:
     if args.total_steps is not None:
         parse_steps(args.total_steps)
     if args.seeds is None:
-        from exotherm.algos import registry
         from exotherm.algos.config import load_config
 
         registry.check_name(args.algo)
@@ -60,7 +59,6 @@ def _run_train_omnisafe(args: argparse.Namespace) -> int:
     from exotherm.experiments.omnisafe_backend import DEFAULT_OUT, train_omnisafe
 
     if args.seeds is None:
-        from exotherm.algos import registry
         from exotherm.algos.config import load_config
 
         registry.check_name(args.algo)

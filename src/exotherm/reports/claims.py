@@ -32,13 +32,15 @@ import numpy as np
 import pandas as pd
 import scipy.stats
 
+from exotherm.algos import registry
 from exotherm.reports import stats
 from exotherm.reports import tables as tabs
 from exotherm.reports.study import Study, base_algo, display_name
 
 ALPHA = 0.05
-CONSTRAINED = ("PPOLag", "PCPO", "FOCOPS", "P3O")
-FIVE = ("PPO",) + CONSTRAINED
+#: The paper's five, and its four constrained ones (registry order).
+FIVE = registry.paper_five()
+CONSTRAINED = tuple(a for a in FIVE if registry.spec(a).constrained)
 
 #: metric -> label; EpRet, EpCost and EpLen come from Table 4, the others from Table 5.
 METRICS = {

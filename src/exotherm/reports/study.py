@@ -16,12 +16,13 @@ from typing import Any
 
 import pandas as pd
 
+from exotherm.algos import registry
 from exotherm.evaluation.controllers import BASELINE_ALGO
 from exotherm.rundir import layout
 
 #: The paper's algorithms first (Table 4 order), then the extra ones, then the baseline.
-ORDER = ("PPO", "PPOLag", "FOCOPS", "P3O", "PCPO", "CPO", "CPPOPID", BASELINE_ALGO)
-DISPLAY = {"PPOLag": "PPO-Lag", "CPPOPID": "CPPO-PID", BASELINE_ALGO: "PI (baseline)",
+ORDER = (*registry.table_order(), BASELINE_ALGO)
+DISPLAY = {**{s.name: s.display for s in registry.SPECS}, BASELINE_ALGO: "PI (baseline)",
            "DP-reward": "DP max E[R] (true state)", "DP-cost": "DP min E[C] (true state)",
            "DP-reward-obs": "DP max E[R] (noisy obs.)", "NMPC": "NMPC (noisy obs.)",
            "NMPC-oracle": "NMPC (true state, knows the jump)"}

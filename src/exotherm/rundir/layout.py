@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from exotherm.algos.config import cost_limit_in
 from exotherm.rundir.atomic import atomic_write_text
 
 if TYPE_CHECKING:
@@ -216,14 +217,6 @@ def read_config(run: str | Path) -> dict:
     return data
 
 
-def cost_limit_of(cfg: dict) -> float | None:
-    """The cost limit of a config mapping: ``lagrange_cfgs.cost_limit``, else ``algo_cfgs.cost_limit``."""
-    limit = (cfg.get("lagrange_cfgs") or {}).get("cost_limit")
-    if limit is None:
-        limit = (cfg.get("algo_cfgs") or {}).get("cost_limit")
-    return None if limit is None else float(limit)
-
-
 def env_of(cfg: dict, where: str) -> tuple[TaskConfig, CSTRParams]:
     """The task and reactor of a config mapping's ``env_cfgs.{task,model}``."""
     from exotherm.model.params import CSTRParams
@@ -251,7 +244,7 @@ def read_run(run: str | Path) -> RunInfo:
         algo = run.parent.name if m else run.name
     task, model = env_of(cfg, str(run / CONFIG_FILE))
     return RunInfo(path=run, algo=str(algo), seed=int(seed if seed is not None else 0), task=task, model=model,
-                   cost_limit=cost_limit_of(cfg), config=cfg)
+                   cost_limit=cost_limit_in(cfg), config=cfg)
 
 
 def read_eval_meta(folder: str | Path) -> dict | None:

@@ -10,13 +10,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from exotherm.algos import registry
+from exotherm.algos.config import COST_LIMIT_ALIAS, override_keys, resolve_alias
 from exotherm.rundir import layout
 
 SPEC_KEYS = ("name", "algorithms", "seeds", "seeds_per_unit", "total_steps", "set", "grid", "env", "evaluate",
              "num_cpus", "num_gpus", "max_retries", "storage", "compile_cache", "niceness")
 STORAGE = ("auto", "shared", "gather")
 EVAL_KEYS = ("episodes", "eval_seed", "horizon")
-COST_LIMIT_ALIAS = "cost_limit"
 MANIFEST = layout.SWEEP_MANIFEST
 RUNS_DIR = layout.RUNS_DIR
 UNIT_FILE = layout.UNIT_FILE
@@ -123,22 +124,16 @@ _VALID_KEYS: dict[str, frozenset[str]] = {}
 def valid_keys(algo: str) -> frozenset[str]:
     """Every dotted override key of ``algo``'s config (``algo_cfgs.clip``, ``env_cfgs.task.dt``, ...)."""
     if algo not in _VALID_KEYS:
-        from exotherm.algos.config import override_keys
-
         keys = set(override_keys(algo)) - {"algo", "seed", "train_cfgs.seeds"}
         _VALID_KEYS[algo] = frozenset(keys)
     return _VALID_KEYS[algo]
 
 
 def resolve_key(key: str, algo: str) -> str | None:
-    """The dotted key ``key`` stands for in ``algo``'s config, or None where ``algo`` has no such key."""
-    keys = valid_keys(algo)
-    if key == COST_LIMIT_ALIAS:
-        for k in ("lagrange_cfgs.cost_limit", "algo_cfgs.cost_limit"):
-            if k in keys:
-                return k
-        return None
-    return key if key in keys else None
+    """The dotted key ``key`` (or the alias ``cost_limit``) stands for in ``algo``'s config, or None where
+    ``algo`` has no such key."""
+    dotted = resolve_alias(algo, key)
+    return dotted if dotted in valid_keys(algo) else None
 
 
 def _check_override_key(key: Any, algos: Sequence[str], where: str) -> None:
@@ -202,7 +197,6 @@ def _num(value: Any, key: str, lo: float, integer: bool = False) -> Any:
 
 def load_spec(source: str | os.PathLike | Mapping[str, Any]) -> SweepSpec:
     """Read and validate a sweep spec (a YAML file or a mapping); ValueError naming the bad key."""
-    from exotherm.algos import registry
     from exotherm.experiments.train import parse_seeds, parse_steps
 
     data = _read_spec(source)
@@ -223,11 +217,6 @@ def load_spec(source: str | os.PathLike | Mapping[str, Any]) -> SweepSpec:
             raise _err(f"algorithms: {e}") from None
     if len(set(algos)) != len(algos):
         raise _err(f"algorithms: an algorithm is repeated in {algos}")
-    for a in algos:  # registered but not implemented yet -> a clear error now, not on a worker
-        try:
-            registry.get(a)
-        except ValueError as e:
-            raise _err(f"algorithms: {e}") from None
     algos = tuple(algos)
 
     if "seeds" not in data:
