@@ -46,8 +46,27 @@ class SweepSpec:
     raw: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
 
+class _Job:
+    """A unit of a sweep's plan with its own config folder below the output root's ``runs/``.
+
+    A subclass names the folder (``name``); ``uid`` (the key of the unit's record in the
+    manifest) is that name unless the subclass refines it.
+    """
+
+    name: str
+
+    @property
+    def dirname(self) -> str:
+        """The config folder relative to the output root: ``runs/<name>``."""
+        return f"{RUNS_DIR}/{self.name}"
+
+    @property
+    def uid(self) -> str:
+        return self.name
+
+
 @dataclass(frozen=True)
-class UnitSpec:
+class UnitSpec(_Job):
     """One unit of work: one algorithm and config, a chunk of seeds, then its evaluation.
 
     ``overrides`` (dotted key -> value, ``train_cfgs.total_steps`` included) reproduce the
@@ -72,11 +91,6 @@ class UnitSpec:
     def name(self) -> str:
         """The unit's config folder: ``<algo>-<hash>``."""
         return f"{self.algo}-{self.config_hash}"
-
-    @property
-    def dirname(self) -> str:
-        """The config folder relative to the output root: ``runs/<algo>-<hash>``."""
-        return f"{RUNS_DIR}/{self.name}"
 
     @property
     def chunk(self) -> str:
@@ -328,7 +342,7 @@ def _eval_kwargs(spec: UnitSpec) -> dict[str, Any]:
 
 
 @dataclass(frozen=True)
-class BaselineSpec:
+class BaselineSpec(_Job):
     """The PI baseline on one env variant's evaluation scenarios (one per distinct env and eval settings)."""
 
     env: Mapping[str, Any]
@@ -346,15 +360,8 @@ class BaselineSpec:
 
     @property
     def name(self) -> str:
+        """The baseline's folder: ``PI-baseline-<env hash>``."""
         return f"{layout.BASELINE_DIR}-{self.env_hash}"
-
-    @property
-    def dirname(self) -> str:
-        return f"{RUNS_DIR}/{self.name}"
-
-    @property
-    def uid(self) -> str:
-        return self.name
 
     def label(self) -> str:
         return f"{self.name} (PI baseline on {', '.join(self.variants) or 'the default env'})"
