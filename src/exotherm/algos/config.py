@@ -218,9 +218,9 @@ def _key(check: Callable[[Any], Any], default: Any = dataclasses.MISSING, *, onl
     return dataclasses.field(default=default, metadata=meta)
 
 
-def _section(cls: type, default: Any = dataclasses.MISSING) -> Any:
-    """A nested section (a dataclass of keys)."""
-    return dataclasses.field(default=default, metadata={"section": cls})
+def _section(cls: type) -> Any:
+    """A nested section (a dataclass of keys), required."""
+    return dataclasses.field(metadata={"section": cls})
 
 
 # ----------------------------------------------------------------------------- dataclasses
