@@ -1,7 +1,7 @@
 """Functional, jit- and vmap-able JAX environment of the CSTR task (gymnax style).
 
     env = CSTRJaxEnv()
-    params = EnvParams(model=CSTRParams(), task=TaskConfig())   # static (hashable)
+    params = EnvParams(model=CSTRParams(), task=TaskConfig())   # a pytree (and hashable)
     obs, state = env.reset(key, params)
     obs, state, reward, cost, terminated, truncated, info = env.step(key, state, action, params)
 
@@ -11,14 +11,23 @@ actually reached (bootstrap truncated episodes from it).  ``step_env`` is the
 same transition without the reset.  Physics and task logic are the shared
 functions of :mod:`exotherm.task.core` with ``xp=jax.numpy``.
 
-``params`` must be passed as a static argument to ``jax.jit`` (it is a frozen
-dataclass of Python numbers), e.g. ``jax.jit(env.step, static_argnums=3)``.
+``params`` is a pytree (gymnax's ``EnvParams`` idea): its leaves are every field of the
+reactor (:class:`~exotherm.model.params.CSTRParams`) and the task's numbers that change no
+shape and no control flow (:data:`TRACED_TASK_FIELDS`: limits, setpoints, weights, noise,
+initial ranges, disturbance size and window); the rest of the task (:data:`STATIC_TASK_FIELDS`:
+mode, horizon, sample time, integrator settings, observation layout) is static structure.
+Passed as an ordinary argument of ``jax.jit``, a batch of reactors with different parameters
+runs in one compiled function (``vmap`` over :func:`stack`), and changing only parameter values
+never recompiles.  Passed as a static argument (``jax.jit(env.step, static_argnums=3)``; it is a
+frozen, hashable dataclass of Python numbers), its numbers are constants of the program: the
+training engine does that, so its programs are those of a static ``EnvParams``.
 Actions are clipped to [-1, 1]; a NaN action cannot be rejected inside a jitted
 function and propagates as a divergence (the episode terminates).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -35,12 +44,72 @@ from exotherm.task.core import CSTRState
 Array = Any
 
 
+#: Task fields that are static structure: they change shapes (horizon, observation layout) or
+#: control flow (mode, integrator and its step control, the termination-cost branch), or are
+#: sample-time constants of the integrator loop (dt, tolerances).
+STATIC_TASK_FIELDS = ("mode", "dt", "horizon", "integrator", "rk4_substeps", "rtol", "atol",
+                      "termination_cost_rate", "observe_previous_action")
+#: Task fields that are pytree leaves (pairs count as two leaves).
+TRACED_TASK_FIELDS = tuple(f.name for f in dataclasses.fields(TaskConfig) if f.name not in STATIC_TASK_FIELDS)
+_MODEL_FIELDS = tuple(f.name for f in dataclasses.fields(CSTRParams))
+
+
 @dataclass(frozen=True)
 class EnvParams:
-    """Static parameters of the JAX environment."""
+    """Parameters of the JAX environment: a pytree whose leaves are the reactor's constants and the
+    task's :data:`TRACED_TASK_FIELDS` (see the module docstring); hashable while they are numbers."""
 
     model: CSTRParams = field(default_factory=CSTRParams)
     task: TaskConfig = field(default_factory=TaskConfig)
+
+
+def _unchecked(cls: type, values: dict[str, Any]) -> Any:
+    """An instance of the frozen dataclass ``cls`` holding ``values`` (arrays, tracers) without
+    ``__post_init__``'s validation, which needs Python numbers (the values were validated before
+    they were flattened)."""
+    obj = object.__new__(cls)
+    for k, v in values.items():
+        object.__setattr__(obj, k, v)
+    return obj
+
+
+def _flatten(p: EnvParams) -> tuple[tuple, tuple]:
+    task = [getattr(p.task, k) for k in TRACED_TASK_FIELDS]
+    widths = tuple(len(v) if isinstance(v, tuple) else None for v in task)
+    leaves = [getattr(p.model, k) for k in _MODEL_FIELDS]
+    for v in task:
+        leaves.extend(v if isinstance(v, tuple) else (v,))
+    static = tuple(getattr(p.task, k) for k in STATIC_TASK_FIELDS)
+    return tuple(leaves), (static, widths)
+
+
+def _unflatten(aux: tuple, leaves: Any) -> EnvParams:
+    static, widths = aux
+    leaves = list(leaves)
+    n = len(_MODEL_FIELDS)
+    model = _unchecked(CSTRParams, dict(zip(_MODEL_FIELDS, leaves[:n], strict=True)))
+    task = dict(zip(STATIC_TASK_FIELDS, static, strict=True))
+    i = n
+    for name, w in zip(TRACED_TASK_FIELDS, widths, strict=True):
+        task[name] = leaves[i] if w is None else tuple(leaves[i:i + w])
+        i += 1 if w is None else w
+    return _unchecked(EnvParams, {"model": model, "task": _unchecked(TaskConfig, task)})
+
+
+jax.tree_util.register_pytree_node(EnvParams, _flatten, _unflatten)
+
+
+def stack(params: list[EnvParams]) -> EnvParams:
+    """Several reactors' parameters stacked on a leading axis (``vmap`` over it); they must share
+    the static fields (:data:`STATIC_TASK_FIELDS`)."""
+    if not params:
+        raise ValueError("stack: give at least one EnvParams")
+    ref = jax.tree_util.tree_structure(params[0])
+    for i, p in enumerate(params[1:], 1):
+        if jax.tree_util.tree_structure(p) != ref:
+            diff = [k for k in STATIC_TASK_FIELDS if getattr(p.task, k) != getattr(params[0].task, k)]
+            raise ValueError(f"stack: params[{i}] differs from params[0] in static field(s) {diff}")
+    return jax.tree_util.tree_map(lambda *xs: jnp.asarray(xs), *params)  # ints stay int32 (windows)
 
 
 def make_integrator(params: EnvParams) -> Callable[[Array, Array, Array], tuple[Array, Array]]:

@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from exotherm.evaluation import controllers as ctl
+from exotherm.evaluation.actuator import Actuator, actuate
 from exotherm.evaluation.scenarios import Scenarios, eval_task
 from exotherm.model import integrators
 from exotherm.model.params import CSTRParams
@@ -54,12 +55,17 @@ ROW_KEYS = ("C_A", "T", "T_c", "action", "reward", "cost", "valid", "diverged")
 # ----------------------------------------------------------------------------- JAX rollout
 
 
-def _episode(step: Callable, observes: str, model: CSTRParams, task: TaskConfig, params: Any, carry0: Any,
+def _episode(step: Callable, observes: str, env: Any, act: tuple | None, params: Any, carry0: Any,
              ca0: Array, T0: Array, k: Array, noise: Array) -> dict:
-    """One deterministic episode of ``task.horizon`` steps; frozen after a divergence."""
+    """One deterministic episode of ``task.horizon`` steps; frozen after a divergence.
+
+    ``env`` is an :class:`~exotherm.envs.jax_env.EnvParams` (constants when bound by ``partial``,
+    traced leaves when passed as data); ``act`` the actuator's (bias, alpha) or None (none).
+    """
     import jax
     import jax.numpy as jnp
 
+    model, task = env.model, env.task
     integrate = integrators.make(task.integrator_spec, model, task.dt, "jax")
     dtype = jnp.result_type(float)
     state = core.CSTRState(ca=ca0.astype(dtype), T=T0.astype(dtype), prev_action=jnp.zeros((), dtype),
@@ -71,6 +77,8 @@ def _episode(step: Callable, observes: str, model: CSTRParams, task: TaskConfig,
         s, o, carry, alive = c
         a, carry = step(params, carry, o)
         a = jnp.reshape(a, (-1,))[0].astype(dtype)
+        if act is not None:  # decided at trace time: without an actuator the program is unchanged
+            a = actuate(a, s.prev_action, s.t == 0, act[0], act[1], jnp)
         nxt, r, cost, terminated, _, info = core.transition(s, a, integrate, model, task, jnp)
         o1 = ctl.observation(observes, nxt, noise_t, task, jnp)
         row = {"C_A": nxt.ca, "T": nxt.T, "T_c": info["coolant_temperature"], "action": jnp.clip(a, -1.0, 1.0),
@@ -86,27 +94,55 @@ def _episode(step: Callable, observes: str, model: CSTRParams, task: TaskConfig,
 _ROLLOUT_CACHE: dict[Any, Callable] = {}
 
 
-def _rollout_fn(step: Callable, observes: str, model: CSTRParams, task: TaskConfig, stacked: bool) -> Callable:
-    """jit(vmap over episodes [, vmap over seeds]) of :func:`_episode`, cached per (step, env, stacked)."""
+def _act_tuple(actuator: Actuator | None, task: TaskConfig) -> tuple[float, float] | None:
+    return None if actuator is None else (float(actuator.bias), actuator.alpha(task.dt))
+
+
+def _rollout_fn(step: Callable, observes: str, model: CSTRParams, task: TaskConfig, stacked: bool,
+                actuator: Actuator | None = None, plant_as_data: bool = False) -> Callable:
+    """jit(vmap over episodes [, vmap over seeds]) of :func:`_episode`, cached per (step, env, stacked).
+
+    ``plant_as_data``: the function takes the plant -- (EnvParams, actuator tuple) -- as its first two
+    arguments, so that one compiled function serves every value of the reactor's and the task's
+    parameters (cached per static structure); otherwise they are constants of the program.
+    """
     import jax
 
-    key = (step, observes, model, task, stacked)
+    from exotherm.envs.jax_env import EnvParams
+
+    env = EnvParams(model=model, task=task)
+    if plant_as_data:
+        key = (step, observes, jax.tree_util.tree_structure(env), stacked, actuator is not None, "data")
+        if key not in _ROLLOUT_CACHE:
+            ep = partial(_episode, step, observes)
+            over_eps = jax.vmap(ep, in_axes=(None, None, None, None, 0, 0, 0, 0))
+            fn = jax.vmap(over_eps, in_axes=(None, None, 0, None, None, None, None, None)) if stacked else over_eps
+            _ROLLOUT_CACHE[key] = jax.jit(fn)
+        return _ROLLOUT_CACHE[key]
+    act = _act_tuple(actuator, task)
+    key = (step, observes, model, task, stacked) + (() if act is None else (act,))
     if key not in _ROLLOUT_CACHE:
-        ep = partial(_episode, step, observes, model, task)
+        ep = partial(_episode, step, observes, env, act)
         over_eps = jax.vmap(ep, in_axes=(None, None, 0, 0, 0, 0))
         fn = jax.vmap(over_eps, in_axes=(0, None, None, None, None, None)) if stacked else over_eps
         _ROLLOUT_CACHE[key] = jax.jit(fn)
     return _ROLLOUT_CACHE[key]
 
 
-def rollout_jax(controller: ctl.JaxController, scen: Scenarios, model: CSTRParams,
-                task: TaskConfig) -> dict[str, np.ndarray]:
+def rollout_jax(controller: ctl.JaxController, scen: Scenarios, model: CSTRParams, task: TaskConfig,
+                actuator: Actuator | None = None, plant_as_data: bool = False) -> dict[str, np.ndarray]:
     import jax.numpy as jnp
 
+    from exotherm.envs.jax_env import EnvParams
+
     task = eval_task(task, scen.horizon)
-    fn = _rollout_fn(controller.step, controller.observes, model, task, controller.n_seeds is not None)
-    rows = fn(controller.params, controller.carry0, jnp.asarray(scen.ca0), jnp.asarray(scen.T0),
-              jnp.asarray(scen.disturbance_step), jnp.asarray(scen.noise))
+    fn = _rollout_fn(controller.step, controller.observes, model, task, controller.n_seeds is not None,
+                     actuator, plant_as_data)
+    args = (controller.params, controller.carry0, jnp.asarray(scen.ca0), jnp.asarray(scen.T0),
+            jnp.asarray(scen.disturbance_step), jnp.asarray(scen.noise))
+    if plant_as_data:
+        args = (EnvParams(model=model, task=task), _act_tuple(actuator, task)) + args
+    rows = fn(*args)
     return {k: np.asarray(v) for k, v in rows.items()}
 
 
@@ -127,7 +163,8 @@ def _numpy_observation(observes: str, s: core.CSTRState, noise: np.ndarray, task
     return core.observe(s, noise, task, np).astype(np.float32)
 
 
-def rollout_python(controller: Any, scen: Scenarios, model: CSTRParams, task: TaskConfig) -> dict[str, np.ndarray]:
+def rollout_python(controller: Any, scen: Scenarios, model: CSTRParams, task: TaskConfig,
+                   actuator: Actuator | None = None) -> dict[str, np.ndarray]:
     """Roll out a Python controller episode by episode: the Gymnasium env's float64 arithmetic.
 
     After a divergence the rest of the episode repeats the last row with ``valid`` False.
@@ -137,6 +174,7 @@ def rollout_python(controller: Any, scen: Scenarios, model: CSTRParams, task: Ta
     task = eval_task(task, scen.horizon)
     observes = ctl.observes_of(controller)
     integrate = integrators.make(task.integrator_spec, model, task.dt, "scalar")
+    act = _act_tuple(actuator, task)
     n, H = scen.n_episodes, scen.horizon
     out = {k: np.zeros((n, H), bool if k in ("valid", "diverged") else np.float64) for k in ROW_KEYS}
     for i in range(n):
@@ -146,6 +184,8 @@ def rollout_python(controller: Any, scen: Scenarios, model: CSTRParams, task: Ta
         obs = _numpy_observation(observes, s, scen.noise[i, 0], task)
         for k in range(H):
             a = float(np.reshape(np.asarray(controller.act(obs), np.float64), (-1,))[0])
+            if act is not None:
+                a = actuate(a, s.prev_action, s.t == 0, act[0], act[1], scalar_math)
             nxt, r, c, terminated, _, info = core.transition(s, a, integrate, model, task, scalar_math)
             row = {"C_A": nxt.ca, "T": nxt.T, "T_c": info["coolant_temperature"], "action": min(max(a, -1.0), 1.0),
                    "reward": r, "cost": c, "valid": True, "diverged": bool(info["diverged"])}
@@ -162,12 +202,19 @@ def rollout_python(controller: Any, scen: Scenarios, model: CSTRParams, task: Ta
     return out
 
 
-def rollout(controller: Any, scen: Scenarios, model: CSTRParams, task: TaskConfig) -> dict[str, np.ndarray]:
-    """Roll out ``controller`` on every scenario: arrays ([seeds,] episodes, horizon) per quantity (ROW_KEYS)."""
+def rollout(controller: Any, scen: Scenarios, model: CSTRParams, task: TaskConfig,
+            actuator: Actuator | None = None, plant_as_data: bool = False) -> dict[str, np.ndarray]:
+    """Roll out ``controller`` on every scenario: arrays ([seeds,] episodes, horizon) per quantity (ROW_KEYS).
+
+    (model, task) is the plant (the robustness suite perturbs it; a controller keeps the model it
+    was built with), ``actuator`` an imperfect actuator in front of it (:mod:`~exotherm.evaluation.actuator`).
+    ``plant_as_data`` (JAX controllers): the plant's parameters are data of one compiled rollout
+    instead of constants (no recompilation per plant; the same numbers, see docs/evaluation.md).
+    """
     if isinstance(controller, ctl.JaxController):
-        return rollout_jax(controller, scen, model, task)
+        return rollout_jax(controller, scen, model, task, actuator, plant_as_data)
     if isinstance(controller, ctl.PythonController):
-        return rollout_python(controller, scen, model, task)
+        return rollout_python(controller, scen, model, task, actuator)
     raise TypeError(f"not a controller (a JaxController or an object with name, reset and act): {controller!r}")
 
 

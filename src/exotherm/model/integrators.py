@@ -284,16 +284,19 @@ def rosenbrock_step(
     return ca1, T1, err
 
 
-def effective_tolerances(rtol: float, atol: float, dt: float, p: CSTRParams, dtype: Any) -> tuple[float, float, float]:
+def effective_tolerances(rtol: float, atol: float, dt: float, p: CSTRParams, dtype: Any,
+                         xp: ModuleType = np) -> tuple[float, float, float]:
     """(rtol, atol, h_min) actually used in the working precision ``dtype``.
 
     rtol and atol are raised to EPS_FACTOR times the dtype's resolution (so that
     float32 never chases an error below its rounding noise), and h_min is
-    H_MIN_FRACTION * dt but at least 64 eps * dt (so that t + h != t).
+    H_MIN_FRACTION * dt but at least 64 eps * dt (so that t + h != t).  ``atol``
+    is an array (``xp.maximum``) only where C_Af is one (a traced JAX parameter).
     """
     eps = float(np.finfo(dtype).eps)
     rtol_e = max(float(rtol), EPS_FACTOR * eps)
-    atol_e = max(float(atol), EPS_FACTOR * eps * p.C_Af)
+    atol_floor = EPS_FACTOR * eps * p.C_Af
+    atol_e = max(float(atol), atol_floor) if isinstance(atol_floor, (int, float)) else xp.maximum(atol, atol_floor)
     h_min = max(H_MIN_FRACTION, 64.0 * eps) * dt
     return rtol_e, atol_e, h_min
 

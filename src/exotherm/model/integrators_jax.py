@@ -67,7 +67,7 @@ def adaptive_sample(
     """JAX twin of :func:`exotherm.model.integrators.adaptive_sample`.
 
     ``ca``, ``T``, ``Tc`` broadcast together (scalars or arrays of reactors);
-    dt, rtol and atol are static Python floats.  Returns (C_A, T, nfev) with
+    dt, rtol and atol are static Python floats; ``p``'s fields may be traced.  Returns (C_A, T, nfev) with
     nfev (int32) the right-hand-side evaluations of each reactor.
     """
     dtype = jnp.result_type(ca, T, Tc)
@@ -75,7 +75,7 @@ def adaptive_sample(
         dtype = jnp.result_type(float)
     ca, T, Tc = (jnp.asarray(x, dtype) for x in (ca, T, Tc))
     ca, T, Tc = jnp.broadcast_arrays(ca, T, Tc)
-    rtol_e, atol_e, h_min = effective_tolerances(rtol, atol, dt, p, dtype)
+    rtol_e, atol_e, h_min = effective_tolerances(rtol, atol, dt, p, dtype, jnp)
     dt_a = jnp.asarray(dt, dtype)
 
     def cond(c: _Carry) -> Array:
