@@ -28,7 +28,8 @@ def parquet_bytes(df: pd.DataFrame) -> bytes:
     return buf.getvalue()
 
 
-def _task_dict(task: TaskConfig) -> dict:
+def task_dict(task: TaskConfig) -> dict:
+    """The task's fields as JSON-able data (pairs as lists)."""
     return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(task).items()}
 
 
@@ -40,7 +41,7 @@ def write_eval(folder: Path, rows: dict[str, np.ndarray], scen: Scenarios, task:
     atomic_write_bytes(out / layout.EPISODES_FILE, parquet_bytes(eps))
     atomic_write_bytes(out / layout.TRAJECTORIES_FILE, parquet_bytes(trajectories_frame(rows, scen, task)))
     meta = {"algo": algo, "seed": int(seed), "eval_seed": scen.eval_seed, "episodes": scen.n_episodes,
-            "horizon": scen.horizon, "deterministic": True, "task": _task_dict(task),
+            "horizon": scen.horizon, "deterministic": True, "task": task_dict(task),
             "model": dataclasses.asdict(model), "versions": eval_versions(), **meta_extra}
     atomic_write_bytes(out / layout.EVAL_META_FILE, (json.dumps(meta, indent=2) + "\n").encode())
     return eps

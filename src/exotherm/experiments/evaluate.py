@@ -83,6 +83,18 @@ def _group_key(info: RunInfo, pol: JaxPolicy) -> Any:
     return (info.algo, info.model, eval_task(info.task), pol.stack_key if pol.stack_key is not None else id(pol))
 
 
+def rollout_policies(algo: str, policies: Sequence[JaxPolicy], scen: Any, model: CSTRParams, task: TaskConfig,
+                     **plant: Any) -> list[dict]:
+    """The rows of each policy of one group (one algorithm and config) on ``scen``: the seeds stacked
+    and rolled out together where their networks allow it.  ``plant``: :func:`rollout`'s actuator and
+    plant_as_data (the robustness suite's perturbed plant)."""
+    if len(policies) > 1 and policies[0].stack_key is not None:
+        stacked = stack_params([p.params for p in policies])
+        rows = rollout(from_apply(algo, policies[0].apply, stacked, n_seeds=len(policies)), scen, model, task, **plant)
+        return [{k: v[j] for k, v in rows.items()} for j in range(len(policies))]
+    return [rollout(from_apply(algo, p.apply, p.params), scen, model, task, **plant) for p in policies]
+
+
 def evaluate_controller(folder: str | Path, controller: Any, model: CSTRParams, task: TaskConfig,
                         episodes: int = DEFAULT_EPISODES, eval_seed: int = DEFAULT_EVAL_SEED,
                         horizon: int = DEFAULT_HORIZON, meta_extra: dict | None = None) -> pd.DataFrame:
@@ -249,15 +261,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
         bar.set_postfix_str(f"{info0.algo} x {len(todo)} seed(s)")
         t0 = time.perf_counter()
         scen = make_scenarios(eval_seed, episodes, task)
-        pol0 = policies[todo[0]]
-        if len(todo) > 1 and pol0.stack_key is not None:
-            stacked = stack_params([policies[i].params for i in todo])
-            ctrl = from_apply(info0.algo, pol0.apply, stacked, n_seeds=len(todo))
-            rows = rollout(ctrl, scen, info0.model, task)
-            per_seed = [{k: v[j] for k, v in rows.items()} for j in range(len(todo))]
-        else:
-            per_seed = [rollout(from_apply(info0.algo, policies[i].apply, policies[i].params), scen,
-                                infos[i].model, task) for i in todo]
+        per_seed = rollout_policies(info0.algo, [policies[i] for i in todo], scen, info0.model, task)
         t_roll = time.perf_counter() - t0
         for j, i in enumerate(todo):
             frames.append(write_eval(runs[i], per_seed[j], scen, task, infos[i].model, infos[i].algo, infos[i].seed,
