@@ -60,6 +60,31 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_robustness(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("robustness", help="every controller on perturbed plants (model mismatch, disturbance, "
+                       "noise, initial states, actuator): tables and figures")
+    p.add_argument("spec", metavar="SPEC.yaml",
+                   help="the perturbations and controllers (docs/examples/robustness.yaml)")
+    p.add_argument("--runs", nargs="+", default=[], metavar="DIR",
+                   help="a run folder or a folder of run folders (every folder with progress.csv below it)")
+    p.add_argument("--out", default=None, help="output folder (default: <first --runs folder>/robustness, "
+                   "where `exotherm report` finds it)")
+    p.add_argument("--episodes", type=int, default=None,
+                   help="episodes per point and controller (default: the spec's episodes, else 30)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run_robustness)
+
+
+def _run_robustness(args: argparse.Namespace) -> int:
+    from exotherm.experiments.robustness import run_robustness
+
+    if args.episodes is not None and args.episodes < 1:
+        raise ValueError(f"--episodes must be a positive integer, got {args.episodes}")
+    print(run_robustness(args.spec, args.runs, out=args.out, episodes=args.episodes,
+                         progress=not args.no_progress).summary())
+    return 0
+
+
 def _add_report(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("report", help="tables, figures and one self-contained HTML page of a study")
     p.add_argument("runs_dir", metavar="RUNS_DIR", help="folder holding the run folders and their evaluations")
@@ -185,6 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_claims(sub)
     _add_report(sub)
     _add_oracle(sub)
+    _add_robustness(sub)
     # these modules import only the standard library at module level: the parser builds without JAX
     from exotherm.experiments.reproduce import add_reproduce_parser
     from exotherm.experiments.sweep_cli import add_sweep_parser
@@ -217,7 +243,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 #: Subcommands whose rerun resumes where a killed run stopped.
-RESUMABLE = ("train", "sweep", "reproduce", "evaluate")
+RESUMABLE = ("train", "sweep", "reproduce", "evaluate", "robustness")
 
 
 def _one_line(exc: BaseException) -> str:

@@ -20,12 +20,13 @@ from pathlib import Path
 import yaml
 
 from exotherm.reports import figures as figs
-from exotherm.reports import stats
+from exotherm.reports import robustness, stats
 from exotherm.reports import tables as tabs
 from exotherm.reports.claims import table_claims
 from exotherm.reports.frontier import load_frontiers, table_frontier, write_frontier
 from exotherm.reports.per_step import table_per_step
 from exotherm.reports.study import Study, display_name, load_study
+from exotherm.rundir import layout
 from exotherm.rundir.atomic import atomic_write_bytes
 from exotherm.rundir.versions import eval_versions as current_versions
 
@@ -155,6 +156,10 @@ def build_report(runs_dir: str | Path, out_dir: str | Path, reps: int = stats.DE
     t_front = table_frontier(study, oracle) if oracle else None
     if t_front is not None:
         tables.insert(0, t_front)
+    robust_dir = study.root / layout.ROBUSTNESS_DIR  # `exotherm robustness` beside the runs
+    robust_table = robustness.table(robust_dir) if robustness.is_robustness_dir(robust_dir) else None
+    if robust_table is not None:
+        tables.append(robust_table)
     table_files = tabs.write_tables(tables, out)
     bar.update(1)
     bar.set_postfix_str("figures")
@@ -162,6 +167,8 @@ def build_report(runs_dir: str | Path, out_dir: str | Path, reps: int = stats.DE
     if oracle:
         fig_files["figure_frontier"] = write_frontier(study, oracle, out)
     fig_files.update(figs.write_figures(study, out))
+    if robust_table is not None:
+        fig_files.update(robustness.figures(robust_dir, out))
     bar.update(1)
     bar.set_postfix_str("html")
     parts = [f"<h1>exotherm study report</h1><p>Runs: <code>{html.escape(str(study.root))}</code>. Generated "
@@ -203,9 +210,13 @@ def build_report(runs_dir: str | Path, out_dir: str | Path, reps: int = stats.DE
                 "σ = 3) over time, median across seeds × episodes with the 25-75 % quantile band shaded, setpoints "
                 "dashed, unsafe range T > T_soft hatched, T_hard dash-dotted, disturbance window grey; and the "
                 "cumulative reward per episode."}
+    robust_caption = ("Robustness (exotherm robustness, docs/evaluation.md): every controller, built for the nominal "
+                      "plant, on a perturbed plant; mean violations per episode and median return vs the perturbation "
+                      "(one line per controller), or heat maps of a two-axis grid.")
     for k, paths in fig_files.items():
         png = [p for p in paths if p.suffix == ".png"][0]
-        parts.append(f"<div id='{k}'>{_img(png, k)}<p class='note'>{html.escape(captions.get(k, k))}</p></div>")
+        cap = robust_caption if k.startswith("robustness_") else captions.get(k, k)
+        parts.append(f"<div id='{k}'>{_img(png, k)}<p class='note'>{html.escape(cap)}</p></div>")
     parts.append("<h2>Tables</h2>")
     for t in tables:
         parts.append(f"<div id='{t.name}'>{t.to_html()}</div>")

@@ -54,6 +54,12 @@ SWEEP_TOKEN_FILE = ".sweep-token"
 REPRODUCE_FILE = "reproduce.json"
 REPORT_DIR = "report"
 
+# ----------------------------------------------------------------------------- robustness suite (exotherm robustness)
+ROBUSTNESS_DIR = "robustness"  # default output beside the runs; the report embeds it when present
+ROBUSTNESS_PLAN = "plan.json"  # the validated spec and its points (which (kind, value) is which point)
+ROBUSTNESS_POINTS = "points"  # points/<point>/<controller>.parquet (episodes) and <controller>.json (meta, last)
+ROBUSTNESS_SUMMARY = "robustness"  # stem of the summary table (.md, .csv, .tex)
+
 
 def run_path(out: str | os.PathLike, algo: str, seed: int) -> Path:
     return Path(out) / algo / f"seed-{int(seed)}"

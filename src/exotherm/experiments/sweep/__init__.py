@@ -120,9 +120,9 @@ from exotherm.experiments.sweep.spec import (  # noqa: F401
     _eval_kwargs,
     _num,
     _parsed,
-    _read_spec,
     _typed_env_value,
     load_spec,
+    read_spec_file,
     resolve_key,
     valid_keys,
 )

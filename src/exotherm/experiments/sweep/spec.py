@@ -100,7 +100,8 @@ def _err(msg: str) -> ValueError:
     return ValueError(f"sweep spec: {msg}")
 
 
-def _read_spec(source: str | os.PathLike | Mapping[str, Any]) -> dict[str, Any]:
+def read_spec_file(source: str | os.PathLike | Mapping[str, Any], what: str = "sweep spec") -> dict[str, Any]:
+    """A YAML spec file (or a mapping, copied) as a dict; one-line ``ValueError`` naming ``what`` otherwise."""
     if isinstance(source, Mapping):
         return dict(source)
     import yaml
@@ -109,12 +110,14 @@ def _read_spec(source: str | os.PathLike | Mapping[str, Any]) -> dict[str, Any]:
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except OSError as e:
-        raise ValueError(f"cannot read sweep spec {path}: {e}") from None
+        raise ValueError(f"cannot read {what} {path}: {e}") from None
     except yaml.YAMLError as e:
-        raise ValueError(f"sweep spec {path} is not valid YAML: {e}") from None
+        raise ValueError(f"{what} {path} is not valid YAML: {e}") from None
     if not isinstance(data, dict):
-        raise ValueError(f"sweep spec {path} must hold a mapping at the top level")
+        raise ValueError(f"{what} {path} must hold a mapping at the top level")
     return data
+
+
 
 
 _VALID_KEYS: dict[str, frozenset[str]] = {}
@@ -205,7 +208,7 @@ def load_spec(source: str | os.PathLike | Mapping[str, Any]) -> SweepSpec:
     from exotherm.algos import registry
     from exotherm.experiments.train import parse_seeds, parse_steps
 
-    data = _read_spec(source)
+    data = read_spec_file(source)
     for key in data:
         if key not in SPEC_KEYS:
             raise _err(f"unknown key {key!r}; valid keys: {', '.join(k for k in SPEC_KEYS if not k.startswith('_'))}")

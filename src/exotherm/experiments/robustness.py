@@ -1,0 +1,376 @@
+"""``exotherm robustness SPEC.yaml --runs DIR``: every controller on perturbed plants (issue 12).
+
+    exotherm robustness docs/examples/robustness.yaml --runs runs/study --episodes 30
+
+The spec (:func:`load_spec`, validated; errors name the field) lists perturbations of the plant
+(:mod:`exotherm.evaluation.perturbations`): one-at-a-time lines (``kind`` + ``values``) and
+two-axis grids (``grid: [{kind, values}, {kind, values}]``, the full product).  At every point
+the SAME scenarios (common random numbers of the point's task, :mod:`~exotherm.evaluation.scenarios`)
+are rolled out by the protocol (:func:`exotherm.evaluation.protocol.rollout`) for every trained
+run below ``--runs`` (the seeds of an algorithm stacked, as ``exotherm evaluate`` does), the PI
+baseline and, when the spec asks for them, the NMPC and the trained policies behind the
+predictive safety filter -- all built for the NOMINAL plant.  The JAX rollouts take the perturbed
+plant as data (one compiled function for all points); the nominal point is rolled out exactly as
+``exotherm evaluate`` does, so its numbers are those of the protocol.
+
+Output (``--out``, default ``<runs>/robustness``; see ``docs/evaluation.md``)::
+
+    plan.json                               the validated spec and its points
+    points/<point>/<controller>.parquet     one row per episode (the protocol's columns + point, controller)
+    points/<point>/<controller>.json        settings, wall time, solver/filter counts; written last
+    robustness.{md,csv,tex}, figures/       summary table and figures (:mod:`exotherm.reports.robustness`)
+
+Resumable: a (point, controller) whose ``.json`` records the same settings is skipped; one that
+was interrupted (no ``.json``) is redone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from exotherm.evaluation import perturbations as pert
+from exotherm.evaluation import scenarios as sc
+from exotherm.evaluation.store import parquet_bytes, task_dict
+from exotherm.rundir import layout
+from exotherm.rundir.atomic import atomic_write_bytes, atomic_write_json, check_writable_dir
+
+SPEC_KEYS = ("episodes", "eval_seed", "horizon", "controllers", "perturbations")
+CONTROLLER_KEYS = ("runs", "pi", "nmpc", "filter", "filter_seeds")
+DEFAULT_EPISODES = 30  # per point and controller: 30 paired episodes resolve a violation rate of ~10 %
+FILTER_SUFFIX = "+filter"
+
+
+Axis = tuple[str, tuple[Any, ...]]  # (kind, values)
+
+
+@dataclass(frozen=True)
+class RobustnessSpec:
+    """A validated robustness spec (see the module docstring and docs/evaluation.md)."""
+
+    lines: tuple[Axis, ...] = ()  # one-at-a-time sweeps
+    grids: tuple[tuple[Axis, Axis], ...] = ()  # two-axis sweeps (full product)
+    episodes: int = DEFAULT_EPISODES
+    eval_seed: int = sc.DEFAULT_EVAL_SEED
+    horizon: int = sc.DEFAULT_HORIZON
+    runs: bool = True  # the trained runs below --runs
+    pi: bool = True  # the PI baseline
+    nmpc: bool = False  # the NMPC on the noisy measurement (a few ms per step: Python)
+    filter: tuple[str, ...] = ()  # algorithms also evaluated behind the predictive safety filter
+    filter_seeds: int = 1  # seeds per filtered algorithm (the first ones: ~ms per step too)
+
+    def points(self, task: Any) -> tuple[pert.Point, ...]:
+        """Every point, the nominal one first; each line with its nominal value (of the eval ``task``)."""
+        pts: list[pert.Point] = [()]
+        for kind, values in self.lines:
+            nominal = pert.nominal_value(kind, task)
+            pts += [((kind, v),) for v in sorted({*values, nominal})]
+        for (kx, vx), (ky, vy) in self.grids:
+            pts += [((kx, x), (ky, y)) for y in vy for x in vx]
+        return tuple(dict.fromkeys(pts))
+
+
+def _err(field: str, msg: str) -> ValueError:
+    return ValueError(f"robustness spec: {field}: {msg}")
+
+
+def _bool(d: Mapping, key: str, default: bool, where: str) -> bool:
+    v = d.get(key, default)
+    if not isinstance(v, bool):
+        raise _err(f"{where}{key}", f"must be true or false, got {v!r}")
+    return v
+
+
+def _int(d: Mapping, key: str, default: int, where: str, lo: int) -> int:
+    v = d.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+        raise _err(f"{where}{key}", f"must be an integer >= {lo}, got {v!r}")
+    return v
+
+
+def _axis(entry: Any, where: str, horizon: int) -> tuple[str, tuple]:
+    if not isinstance(entry, Mapping):
+        raise _err(where, f"must be a mapping with kind and values, got {entry!r}")
+    unknown = set(entry) - {"kind", "values"}
+    if unknown:
+        raise _err(f"{where}.{sorted(unknown)[0]}", "unknown key (kind, values)")
+    kind = entry.get("kind")
+    if kind not in pert.KINDS:
+        raise _err(f"{where}.kind", f"must be one of {', '.join(pert.KINDS)}, got {kind!r}")
+    values = entry.get("values")
+    if not isinstance(values, list) or not values:
+        raise _err(f"{where}.values", f"must be a non-empty list, got {values!r}")
+    out = []
+    for j, v in enumerate(values):
+        try:
+            out.append(pert.check_value(kind, v, horizon))
+        except ValueError as e:
+            raise _err(f"{where}.values[{j}]", str(e)) from None
+    if len(set(out)) != len(out):
+        raise _err(f"{where}.values", f"repeats a value: {values!r}")
+    return kind, tuple(out)
+
+
+def load_spec(source: str | Path | Mapping[str, Any]) -> RobustnessSpec:
+    """Read (YAML) and validate a robustness spec; ``ValueError`` naming the field otherwise."""
+    from exotherm.experiments.sweep.spec import read_spec_file
+
+    data = read_spec_file(source, "robustness spec")
+    unknown = set(data) - set(SPEC_KEYS)
+    if unknown:
+        raise _err(sorted(unknown)[0], f"unknown key; the keys are {', '.join(SPEC_KEYS)}")
+    episodes = _int(data, "episodes", DEFAULT_EPISODES, "", 1)
+    eval_seed = _int(data, "eval_seed", sc.DEFAULT_EVAL_SEED, "", 0)
+    horizon = _int(data, "horizon", sc.DEFAULT_HORIZON, "", 1)
+    ctl = data.get("controllers") or {}
+    if not isinstance(ctl, Mapping):
+        raise _err("controllers", f"must be a mapping, got {ctl!r}")
+    unknown = set(ctl) - set(CONTROLLER_KEYS)
+    if unknown:
+        raise _err(f"controllers.{sorted(unknown)[0]}", f"unknown key; the keys are {', '.join(CONTROLLER_KEYS)}")
+    filt = ctl.get("filter") or []
+    if not isinstance(filt, list) or not all(isinstance(a, str) and a for a in filt):
+        raise _err("controllers.filter", f"must be a list of algorithm names, got {filt!r}")
+    perts = data.get("perturbations")
+    if not isinstance(perts, list) or not perts:
+        raise _err("perturbations", f"must be a non-empty list, got {perts!r}")
+    lines: list[Axis] = []
+    grids: list[tuple[Axis, Axis]] = []
+    for i, entry in enumerate(perts):
+        where = f"perturbations[{i}]"
+        if isinstance(entry, Mapping) and "grid" in entry:
+            if set(entry) != {"grid"}:
+                raise _err(where, "a grid entry holds only grid: [{kind, values}, {kind, values}]")
+            axes = entry["grid"]
+            if not isinstance(axes, list) or len(axes) != 2:
+                raise _err(f"{where}.grid", f"must be a list of two axes, got {axes!r}")
+            ax, ay = (_axis(a, f"{where}.grid[{j}]", horizon) for j, a in enumerate(axes))
+            if ax[0] == ay[0]:
+                raise _err(f"{where}.grid[1].kind", f"must differ from grid[0].kind ({ax[0]})")
+            grids.append((ax, ay))
+        else:
+            lines.append(_axis(entry, where, horizon))
+    return RobustnessSpec(lines=tuple(lines), grids=tuple(grids), episodes=episodes, eval_seed=eval_seed,
+                          horizon=horizon, runs=_bool(ctl, "runs", True, "controllers."),
+                          pi=_bool(ctl, "pi", True, "controllers."), nmpc=_bool(ctl, "nmpc", False, "controllers."),
+                          filter=tuple(filt), filter_seeds=_int(ctl, "filter_seeds", 1, "controllers.", 1))
+
+
+def spec_dict(spec: RobustnessSpec) -> dict:
+    """The spec as JSON-able data (tuples as lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(spec)))
+
+
+# ----------------------------------------------------------------------------- controllers
+
+
+@dataclass
+class _Controller:
+    name: str
+    kind: str  # "policy" (JAX, seeds stacked), "jax" (PI) or "python" (NMPC, filtered policies)
+    fingerprint: str
+    build: Any  # () -> the list of JaxPolicy ("policy") or of controllers, one per seed
+    algo: str = ""
+    seeds: tuple[int, ...] = (0,)
+    runs: tuple[str, ...] = ("",)
+    built: Any = None
+
+    def get(self) -> Any:
+        if self.built is None:
+            self.built = self.build()
+        return self.built
+
+
+def _controllers(spec: RobustnessSpec, runs: list[Path], model: Any, task: Any) -> list[_Controller]:
+    from exotherm.evaluation.controllers import BASELINE_ALGO, pi_baseline
+    from exotherm.rundir.layout import read_run
+    from exotherm.rundir.policy_file import load_jax_policy
+
+    out: list[_Controller] = []
+    groups: dict[str, list[tuple[Path, Any, Any]]] = {}
+    for r in runs:
+        info = read_run(r)
+        groups.setdefault(info.algo, []).append((r, info, load_jax_policy(r)))
+    for algo, members in groups.items():
+        members.sort(key=lambda m: m[1].seed)
+        pols = [m[2] for m in members]
+        out.append(_Controller(algo, "policy", ",".join(p.fingerprint for p in pols), lambda pols=pols: pols,
+                               algo=algo, seeds=tuple(m[1].seed for m in members),
+                               runs=tuple(str(m[0]) for m in members)))
+    if spec.pi:
+        out.append(_Controller(BASELINE_ALGO, "jax", "PIController.tuned", lambda: [pi_baseline(model, task)]))
+    if spec.nmpc:
+        from exotherm.evaluation.controllers import nmpc_controller
+
+        out.append(_Controller("NMPC", "python", "exotherm.control.mpc:NMPC",
+                               lambda: [nmpc_controller("NMPC", model, task)]))
+    for i, algo in enumerate(spec.filter):
+        if algo not in groups:
+            raise _err(f"controllers.filter[{i}]", f"no trained runs of {algo!r} below --runs "
+                       f"(found: {', '.join(groups) or 'none'})")
+        members = groups[algo][:spec.filter_seeds]
+        out.append(_Controller(f"{algo}{FILTER_SUFFIX}", "python",
+                               "filter:" + ",".join(m[2].fingerprint for m in members),
+                               lambda members=members: [_filtered(m[0], model, task) for m in members], algo=algo,
+                               seeds=tuple(m[1].seed for m in members), runs=tuple(str(m[0]) for m in members)))
+    return out
+
+
+def _filtered(run: Path, model: Any, task: Any) -> Any:
+    from exotherm.control.safety_filter import FilteredController, PredictiveSafetyFilter
+    from exotherm.evaluation.controllers import ModelBasedController
+    from exotherm.rundir.policy_file import load_policy
+
+    name = f"{layout.read_run(run).algo}{FILTER_SUFFIX}"
+    return ModelBasedController(name, FilteredController(load_policy(run), PredictiveSafetyFilter(model, task)))
+
+
+def _counts(ctrls: Any) -> dict:
+    """Cumulative solves, solver fallbacks and filter interventions of Python controllers (for the meta)."""
+    out: dict[str, int] = {}
+    for ctrl in ctrls or ():
+        inner = getattr(ctrl, "controller", None)
+        rec = getattr(inner, "record", None)
+        counts = {}
+        if rec is not None and hasattr(rec, "fallback"):
+            counts.update(solves=len(rec.fallback), fallbacks=int(sum(rec.fallback)))
+        frec = getattr(inner, "frecord", None)
+        if frec is not None:
+            counts.update(filter_steps=len(frec.intervened), interventions=int(sum(frec.intervened)))
+        for k, v in counts.items():
+            out[k] = out.get(k, 0) + v
+    return out
+
+
+# ----------------------------------------------------------------------------- the command
+
+
+@dataclass
+class RobustnessResult:
+    out: Path
+    done: int
+    skipped: int
+    wall_s: float
+    files: list[Path]
+
+    def summary(self) -> str:
+        return (f"robustness: {self.done} (point, controller) evaluated, {self.skipped} already done, "
+                f"{self.wall_s:.1f} s\n  output: {self.out}\n  summary: "
+                + ", ".join(str(p) for p in self.files if p.suffix in (".md", ".png"))[:2000])
+
+
+def _unit_meta(spec: RobustnessSpec, name: str, plant: pert.Plant, c: _Controller) -> dict:
+    return {"point": name, "controller": c.name, "fingerprint": c.fingerprint,
+            "episodes": spec.episodes, "eval_seed": spec.eval_seed, "horizon": spec.horizon,
+            "model": dataclasses.asdict(plant.model),
+            "task": task_dict(plant.task),
+            "actuator": None if plant.actuator is None else dataclasses.asdict(plant.actuator)}
+
+
+def _is_done(meta_path: Path, key: dict) -> bool:
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return False
+    return {k: meta.get(k) for k in key} == key
+
+
+def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[str | Path] = (),
+                   out: str | Path | None = None, episodes: int | None = None, progress: bool = True,
+                   write_summary: bool = True) -> RobustnessResult:
+    """Evaluate every controller at every point of ``spec`` (resumable); write the summary and figures."""
+    from tqdm.auto import tqdm
+
+    from exotherm.evaluation.protocol import episodes_frame, rollout
+    from exotherm.experiments.evaluate import rollout_policies
+    from exotherm.model.params import CSTRParams
+    from exotherm.task.config import TaskConfig
+
+    t_start = time.perf_counter()
+    spec = spec if isinstance(spec, RobustnessSpec) else load_spec(spec)
+    if episodes is not None:
+        spec = dataclasses.replace(spec, episodes=sc.check_episodes(episodes))
+    run_dirs: list[Path] = []
+    if spec.runs or spec.filter:
+        if not runs:
+            raise ValueError("--runs: give the folder of the trained runs (or set controllers.runs: false)")
+        run_dirs = layout.find_run_dirs(runs)
+    if run_dirs:
+        infos = [layout.read_run(r) for r in run_dirs]
+        model, task = infos[0].model, sc.eval_task(infos[0].task, spec.horizon)
+        for info in infos[1:]:
+            if (info.model, sc.eval_task(info.task, spec.horizon)) != (model, task):
+                raise ValueError(f"--runs: {info.path} was trained on another task or reactor than {infos[0].path}; "
+                                 "the suite perturbs one nominal plant (give runs of one study)")
+    else:
+        model, task = CSTRParams(), sc.eval_task(TaskConfig(), spec.horizon)
+    points = spec.points(task)
+    if out is None:
+        if not runs:
+            raise ValueError("--out: give an output folder (there are no --runs to put it beside)")
+        first = Path(runs[0])
+        out = (first.parent if layout.is_run_dir(first) else first) / layout.ROBUSTNESS_DIR
+    out = check_writable_dir(out, "--out")
+    ctrls = _controllers(spec, run_dirs if spec.runs or spec.filter else [], model, task)
+    if not spec.runs:
+        ctrls = [c for c in ctrls if c.kind != "policy"]
+    if not ctrls:
+        raise ValueError("robustness spec: controllers: nothing to evaluate (no runs, pi and nmpc false)")
+    sc.check_eval_seed(spec.eval_seed)
+    plants = {p: pert.plant(p, model, task) for p in points}
+    # a point whose plant is the nominal one (UA = 0 %, noise x 1, ...) IS the nominal point: evaluated once
+    names = {p: "nominal" if pert.is_nominal(plants[p], model, task) else pert.point_name(p) for p in points}
+    units = {names[p]: plants[p] for p in points}
+    atomic_write_json(out / layout.ROBUSTNESS_PLAN, {
+        "spec": spec_dict(spec), "nominal": {"model": dataclasses.asdict(model), "task": task_dict(task)},
+        "points": [{"name": names[p], "axes": [[k, v] for k, v in p]} for p in points],
+        "controllers": list(dict.fromkeys(c.name for c in ctrls)), "runs": [str(r) for r in run_dirs]})
+    done = skipped = 0
+    bar = tqdm(total=len(units) * len(ctrls), desc="robustness", unit="unit", disable=not progress)
+    for name, plant in units.items():
+        nominal = name == "nominal"
+        folder = out / layout.ROBUSTNESS_POINTS / name
+        scen = None
+        for c in ctrls:
+            bar.set_postfix_str(f"{name} {c.name}")
+            key = _unit_meta(spec, name, plant, c)
+            meta_path = folder / f"{c.name}.json"
+            if _is_done(meta_path, key):
+                skipped += 1
+                bar.update(1)
+                continue
+            scen = scen if scen is not None else sc.make_scenarios(spec.eval_seed, spec.episodes, plant.task)
+            t0 = time.perf_counter()
+            ptask = sc.eval_task(plant.task, spec.horizon)
+            before = _counts(c.built) if c.kind == "python" else {}
+            if c.kind == "policy":
+                per_seed = rollout_policies(c.algo, c.get(), scen, plant.model, ptask, actuator=plant.actuator,
+                                            plant_as_data=not nominal)
+            else:
+                per_seed = [rollout(x, scen, plant.model, ptask, actuator=plant.actuator, plant_as_data=not nominal)
+                            for x in c.get()]
+            frames = [episodes_frame(rows, scen, ptask, c.name, seed, Path(run).name if run else "")
+                      for rows, seed, run in zip(per_seed, c.seeds, c.runs, strict=True)]
+            df = pd.concat(frames, ignore_index=True)
+            df.insert(0, "point", name)
+            df.insert(1, "controller", c.name)
+            atomic_write_bytes(folder / f"{c.name}.parquet", parquet_bytes(df))
+            counts = {k: v - before.get(k, 0) for k, v in _counts(c.built).items()} if c.kind == "python" else {}
+            atomic_write_json(meta_path, {**key, "wall_s": time.perf_counter() - t0, "seeds": list(c.seeds),
+                                          "runs": list(c.runs), "plant_as_data": not nominal, **counts})
+            done += 1
+            bar.update(1)
+    bar.close()
+    files: list[Path] = []
+    if write_summary:
+        from exotherm.reports.robustness import write_robustness
+
+        files = write_robustness(out, out)
+    return RobustnessResult(out=out, done=done, skipped=skipped, wall_s=time.perf_counter() - t_start, files=files)

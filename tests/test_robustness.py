@@ -1,0 +1,166 @@
+"""exotherm robustness (issue 12): the spec, the perturbed plant, resume, the CLI and the report hook."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from exotherm.cli import main
+from exotherm.evaluation import perturbations as pert
+from exotherm.evaluation.actuator import Actuator, actuate
+from exotherm.evaluation.controllers import pi_baseline, pi_baseline_numpy
+from exotherm.evaluation.protocol import rollout
+from exotherm.evaluation.scenarios import eval_task, make_scenarios
+from exotherm.experiments.evaluate import evaluate_runs
+from exotherm.experiments.robustness import load_spec, run_robustness
+from exotherm.model.params import CSTRParams
+from exotherm.rundir import layout
+from exotherm.task.config import TaskConfig
+from fake_runs import make_study
+
+H, EPISODES = 100, 4  # short episodes: the disturbance window 60-80 still lies inside
+PI_ONLY = {"controllers": {"runs": False, "pi": True}, "horizon": H, "episodes": EPISODES}
+
+
+@pytest.mark.parametrize("spec,field", [
+    ({"perturbations": [{"kind": "UA", "values": [10]}], "episodes": 0}, "episodes"),
+    ({"perturbations": []}, "perturbations"),
+    ({"perturbations": [{"kind": "UA", "values": [10]}], "bogus": 1}, "bogus"),
+    ({"perturbations": [{"kind": "UA", "values": [10]}, {"kind": "UAA", "values": [1]}]}, r"perturbations\[1\]\.kind"),
+    ({"perturbations": [{"kind": "UA", "values": [10]}, {"kind": "k0", "values": [5]},
+                        {"kind": "noise_scale", "values": [1, -2]}]}, r"perturbations\[2\]\.values\[1\]: must be >= 0"),
+    ({"perturbations": [{"kind": "UA", "values": [-100]}]}, r"perturbations\[0\]\.values\[0\]: must be > -100"),
+    ({"perturbations": [{"kind": "disturbance_window", "values": [[80, 60]]}]}, r"perturbations\[0\]\.values\[0\]"),
+    ({"perturbations": [{"kind": "disturbance_window", "values": [[60, 300]]}]}, r"values\[0\].*horizon \(300\)"),
+    ({"perturbations": [{"kind": "actuator_bias", "values": [1.5]}]}, r"values\[0\]: must lie in \[-1, 1\]"),
+    ({"perturbations": [{"kind": "UA", "values": []}]}, r"perturbations\[0\]\.values"),
+    ({"perturbations": [{"kind": "UA", "values": [10, 10]}]}, "repeats"),
+    ({"perturbations": [{"grid": [{"kind": "UA", "values": [1]}]}]}, r"perturbations\[0\]\.grid"),
+    ({"perturbations": [{"grid": [{"kind": "UA", "values": [1]}, {"kind": "UA", "values": [2]}]}]},
+     r"perturbations\[0\]\.grid\[1\]\.kind"),
+    ({"perturbations": [{"kind": "UA", "values": [1]}], "controllers": {"nmpc": "yes"}}, "controllers.nmpc"),
+    ({"perturbations": [{"kind": "UA", "values": [1]}], "controllers": {"filter": "PPO"}}, "controllers.filter"),
+    ({"perturbations": [{"kind": "UA", "values": [1]}], "controllers": {"filter_seeds": 0}},
+     "controllers.filter_seeds"),
+])
+def test_spec_errors_name_the_field(spec, field):
+    with pytest.raises(ValueError, match=field):
+        load_spec(spec)
+
+
+def test_spec_points_include_each_lines_nominal_value():
+    spec = load_spec({"perturbations": [{"kind": "UA", "values": [-30, 30]},
+                                        {"kind": "disturbance_magnitude", "values": [0, 40]},
+                                        {"grid": [{"kind": "k0", "values": [-10, 10]},
+                                                  {"kind": "noise_scale", "values": [0, 2]}]}]})
+    task = eval_task(TaskConfig())
+    pts = spec.points(task)
+    assert pts[0] == ()
+    assert (("UA", 0.0),) in pts and (("disturbance_magnitude", 20.0),) in pts
+    assert sum(len(p) == 2 for p in pts) == 4
+    model = CSTRParams()
+    assert pert.is_nominal(pert.plant((("UA", 0.0),), model, task), model, task)
+    p = pert.plant((("UA", -30), ("actuator_lag", 0.5)), model, task)
+    assert p.model.UA == pytest.approx(3.5e4) and p.actuator == Actuator(0.0, 0.5)
+
+
+def test_zero_actuator_is_exactly_the_ideal_one():
+    """bias 0 and tau 0 inside the perturbed programs (JAX as data, Python loop) change no number."""
+    model, task = CSTRParams(), eval_task(TaskConfig(), H)
+    scen = make_scenarios(1234, 3, task)
+    for ctrl, kw in ((pi_baseline(model, task), {"plant_as_data": True}), (pi_baseline_numpy(model, task), {})):
+        ref = rollout(ctrl, scen, model, task, **kw)
+        got = rollout(ctrl, scen, model, task, actuator=Actuator(0.0, 0.0), **kw)
+        for k in ref:
+            np.testing.assert_array_equal(got[k], ref[k], err_msg=k)
+    assert actuate(0.5, -1.0, False, 0.0, Actuator(tau=0.1).alpha(0.05)) < 0.5  # the lag lags
+    assert actuate(0.9, 0.0, True, 0.3, 0.9) == 1.0  # biased and clipped, no lag at the first step
+
+
+def test_plant_as_data_matches_constants_to_rounding():
+    model, task = CSTRParams(), eval_task(TaskConfig(), H)
+    scen = make_scenarios(1234, 3, task)
+    ctrl = pi_baseline(model, task)
+    a = rollout(ctrl, scen, model, task)
+    b = rollout(ctrl, scen, model, task, plant_as_data=True)
+    np.testing.assert_allclose(b["T"], a["T"], rtol=0, atol=0.05)  # float32 rounding (docs/model.md)
+
+
+def test_zero_perturbation_is_the_protocol_and_mismatch_changes_the_plant(tmp_path):
+    """Every zero-valued point IS the nominal point, whose numbers are exotherm evaluate's; UA -30 %
+    (less cooling) raises the PI's peak T; resume skips finished units and redoes an interrupted one."""
+    study = make_study(tmp_path / "study", {"PPOLag": [0.5, 0.7]})
+    spec = {"horizon": H, "episodes": EPISODES, "perturbations": [
+        {"kind": "UA", "values": [-30, 0]}, {"kind": "noise_scale", "values": [1]},
+        {"kind": "actuator_bias", "values": [0]}, {"kind": "init_T_widen", "values": [0]}]}
+    res = run_robustness(spec, [study], progress=False)
+    out = study / layout.ROBUSTNESS_DIR
+    plan = json.loads((out / layout.ROBUSTNESS_PLAN).read_text())
+    names = {p["name"] for p in plan["points"]}
+    assert names == {"nominal", "UA=-30"}  # UA 0, noise x1, bias 0, widen 0: the nominal point
+    assert res.done == 2 * 2 and res.skipped == 0  # 2 points x (PPOLag, PI)
+
+    ev = evaluate_runs([study], episodes=EPISODES, horizon=H, out=tmp_path / "ev", progress=False).episodes
+    nominal = pd.concat([pd.read_parquet(out / layout.ROBUSTNESS_POINTS / "nominal" / f"{c}.parquet")
+                         for c in ("PPOLag", "PI")], ignore_index=True)
+    cols = ["algo", "seed", "episode", "T0", "return", "cost", "violations", "max_T", "rmse_T", "mean_abs_dTc"]
+    pd.testing.assert_frame_equal(nominal[cols].sort_values(["algo", "seed", "episode"]).reset_index(drop=True),
+                                  ev[cols].sort_values(["algo", "seed", "episode"]).reset_index(drop=True),
+                                  check_exact=True)
+
+    pi_nom = pd.read_parquet(out / layout.ROBUSTNESS_POINTS / "nominal" / "PI.parquet")
+    pi_ua = pd.read_parquet(out / layout.ROBUSTNESS_POINTS / "UA=-30" / "PI.parquet")
+    assert (pi_ua.max_T.to_numpy() > pi_nom.max_T.to_numpy()).all()
+    np.testing.assert_array_equal(pi_ua.T0, pi_nom.T0)  # the same scenarios (common random numbers)
+
+    again = run_robustness(spec, [study], progress=False)
+    assert (again.done, again.skipped) == (0, 4)
+    (out / layout.ROBUSTNESS_POINTS / "UA=-30" / "PI.json").unlink()  # interrupted before its meta was written
+    third = run_robustness(spec, [study], progress=False)
+    assert (third.done, third.skipped) == (1, 3)
+    table = (out / f"{layout.ROBUSTNESS_SUMMARY}.md").read_text()
+    assert "UA" in table and "PPOLag" in table
+    assert (out / "figures" / "robustness_UA.png").exists()
+
+
+@pytest.mark.slow
+def test_pi_only_grid_writes_a_heat_map(tmp_path):
+    spec = {**PI_ONLY, "episodes": 2, "perturbations": [
+        {"grid": [{"kind": "UA", "values": [-20, 20]}, {"kind": "disturbance_magnitude", "values": [0, 40]}]}]}
+    res = run_robustness(spec, out=tmp_path / "rob", progress=False)
+    assert res.done == 5  # nominal + 4 cells
+    assert (tmp_path / "rob" / "figures" / "robustness_UA_x_disturbance_magnitude.png").exists()
+
+
+def test_report_embeds_a_robustness_folder(tmp_path):
+    from exotherm.reports.report import build_report
+
+    study = make_study(tmp_path / "study", {"PPOLag": [0.5]})
+    run_robustness({**PI_ONLY, "episodes": 2, "perturbations": [{"kind": "T_f", "values": [-3]}]},
+                   out=study / layout.ROBUSTNESS_DIR, progress=False)
+    res = build_report(study, tmp_path / "report", reps=50, progress=False)
+    page = res.html.read_text()
+    assert "Robustness: every controller on perturbed plants" in page and "robustness_T_f" in page
+    assert (tmp_path / "report" / f"{layout.ROBUSTNESS_SUMMARY}.csv").exists()
+
+
+def test_cli_errors_are_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("perturbations:\n  - {kind: UA, values: [10]}\n  - {kind: k0, values: [5]}\n"
+                   "  - {kind: noise_scale, values: [-1]}\n")
+    assert main(["robustness", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "perturbations[2].values[0]: must be >= 0" in err
+    assert main(["robustness", str(tmp_path / "missing.yaml")]) == 2
+    assert "cannot read robustness spec" in capsys.readouterr().err
+    good = tmp_path / "good.yaml"
+    good.write_text("perturbations:\n  - {kind: UA, values: [10]}\n")
+    assert main(["robustness", str(good)]) == 2  # runs are asked for but none given
+    assert "--runs" in capsys.readouterr().err
+    assert main(["robustness", str(good), "--runs", str(tmp_path / "nope")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    assert main(["robustness", str(good), "--runs", str(tmp_path), "--episodes", "0"]) == 2
+    assert "--episodes" in capsys.readouterr().err
