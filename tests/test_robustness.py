@@ -45,6 +45,8 @@ PI_ONLY = {"controllers": {"runs": False, "pi": True}, "horizon": H, "episodes":
     ({"perturbations": [{"kind": "UA", "values": [1]}], "controllers": {"filter": "PPO"}}, "controllers.filter"),
     ({"perturbations": [{"kind": "UA", "values": [1]}], "controllers": {"filter_seeds": 0}},
      "controllers.filter_seeds"),
+    ({"perturbations": [{"kind": "UA", "values": [1]}], "controllers": {"python_episodes": 0}},
+     "controllers.python_episodes"),
 ])
 def test_spec_errors_name_the_field(spec, field):
     with pytest.raises(ValueError, match=field):
@@ -65,6 +67,20 @@ def test_spec_points_include_each_lines_nominal_value():
     assert pert.is_nominal(pert.plant((("UA", 0.0),), model, task), model, task)
     p = pert.plant((("UA", -30), ("actuator_lag", 0.5)), model, task)
     assert p.model.UA == pytest.approx(3.5e4) and p.actuator == Actuator(0.0, 0.5)
+
+
+def test_python_episodes_and_only(tmp_path):
+    spec = load_spec({"perturbations": [{"kind": "UA", "values": [5]}], "episodes": 30,
+                      "controllers": {"python_episodes": 10}})
+    assert (spec.episodes_of("python"), spec.episodes_of("policy"), spec.episodes_of("jax")) == (10, 30, 30)
+    study = make_study(tmp_path / "study", {"PPOLag": [0.5]})
+    small = {"horizon": H, "episodes": 2, "perturbations": [{"kind": "UA", "values": [-10]}]}
+    res = run_robustness(small, [study], out=tmp_path / "o", only=["PI"], progress=False)
+    assert res.done == 2 and not list((tmp_path / "o").rglob("PPOLag.json"))
+    plan = json.loads((tmp_path / "o" / layout.ROBUSTNESS_PLAN).read_text())
+    assert plan["controllers"] == ["PPOLag", "PI"]  # the spec's, whatever a process evaluates
+    with pytest.raises(ValueError, match="--only: no controller 'NMPC'"):
+        run_robustness(small, [study], out=tmp_path / "o", only=["NMPC"], progress=False)
 
 
 def test_zero_actuator_is_exactly_the_ideal_one():
@@ -164,3 +180,5 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert "no such file" in capsys.readouterr().err
     assert main(["robustness", str(good), "--runs", str(tmp_path), "--episodes", "0"]) == 2
     assert "--episodes" in capsys.readouterr().err
+    assert main(["robustness", str(good), "--runs", str(tmp_path), "--only", ","]) == 2
+    assert "--only" in capsys.readouterr().err

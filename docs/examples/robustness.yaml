@@ -15,6 +15,7 @@ controllers:
   nmpc: true            # NMPC on the noisy measurement, nominal model
   filter: [PPOLag]      # algorithms also evaluated behind the safety filter (nominal model)
   filter_seeds: 1       # seeds per filtered algorithm (the first ones)
+  python_episodes: 30   # episodes of the NMPC and filtered rows (the first ones of the same scenarios)
 perturbations:
   - {kind: UA, values: [-30, -20, -10, 10, 20, 30]}        # % of the nominal UA (less UA: less cooling)
   - {kind: k0, values: [-30, -10, 10, 30]}                 # % of the pre-exponential factor

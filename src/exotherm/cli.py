@@ -71,6 +71,9 @@ def _add_robustness(sub: argparse._SubParsersAction) -> None:
                    "where `exotherm report` finds it)")
     p.add_argument("--episodes", type=int, default=None,
                    help="episodes per point and controller (default: the spec's episodes, else 30)")
+    p.add_argument("--only", default=None, metavar="NAME[,NAME]",
+                   help="evaluate only these controllers (as named in the table, e.g. NMPC,PPOLag+filter): "
+                   "several processes can share one output folder")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_robustness)
 
@@ -80,8 +83,11 @@ def _run_robustness(args: argparse.Namespace) -> int:
 
     if args.episodes is not None and args.episodes < 1:
         raise ValueError(f"--episodes must be a positive integer, got {args.episodes}")
+    only = [n.strip() for n in args.only.split(",") if n.strip()] if args.only is not None else None
+    if only is not None and not only:
+        raise ValueError(f"--only must name at least one controller, got {args.only!r}")
     print(run_robustness(args.spec, args.runs, out=args.out, episodes=args.episodes,
-                         progress=not args.no_progress).summary())
+                         progress=not args.no_progress, only=only).summary())
     return 0
 
 

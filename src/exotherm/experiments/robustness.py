@@ -43,7 +43,7 @@ from exotherm.rundir import layout
 from exotherm.rundir.atomic import atomic_write_bytes, atomic_write_json, check_writable_dir
 
 SPEC_KEYS = ("episodes", "eval_seed", "horizon", "controllers", "perturbations")
-CONTROLLER_KEYS = ("runs", "pi", "nmpc", "filter", "filter_seeds")
+CONTROLLER_KEYS = ("runs", "pi", "nmpc", "filter", "filter_seeds", "python_episodes")
 DEFAULT_EPISODES = 30  # per point and controller: 30 paired episodes resolve a violation rate of ~10 %
 FILTER_SUFFIX = "+filter"
 
@@ -65,6 +65,13 @@ class RobustnessSpec:
     nmpc: bool = False  # the NMPC on the noisy measurement (a few ms per step: Python)
     filter: tuple[str, ...] = ()  # algorithms also evaluated behind the predictive safety filter
     filter_seeds: int = 1  # seeds per filtered algorithm (the first ones: ~ms per step too)
+    python_episodes: int | None = None  # episodes of the NMPC and filtered rows (the first ones); None: episodes
+
+    def episodes_of(self, kind: str) -> int:
+        """Episodes of a controller of ``kind``: the Python ones may take the first ``python_episodes``."""
+        if kind == "python" and self.python_episodes is not None:
+            return min(self.python_episodes, self.episodes)
+        return self.episodes
 
     def points(self, task: Any) -> tuple[pert.Point, ...]:
         """Every point, the nominal one first; each line with its nominal value (of the eval ``task``)."""
@@ -160,7 +167,9 @@ def load_spec(source: str | Path | Mapping[str, Any]) -> RobustnessSpec:
     return RobustnessSpec(lines=tuple(lines), grids=tuple(grids), episodes=episodes, eval_seed=eval_seed,
                           horizon=horizon, runs=_bool(ctl, "runs", True, "controllers."),
                           pi=_bool(ctl, "pi", True, "controllers."), nmpc=_bool(ctl, "nmpc", False, "controllers."),
-                          filter=tuple(filt), filter_seeds=_int(ctl, "filter_seeds", 1, "controllers.", 1))
+                          filter=tuple(filt), filter_seeds=_int(ctl, "filter_seeds", 1, "controllers.", 1),
+                          python_episodes=None if ctl.get("python_episodes") is None else _int(
+                              ctl, "python_episodes", 1, "controllers.", 1))
 
 
 def spec_dict(spec: RobustnessSpec) -> dict:
@@ -268,7 +277,7 @@ class RobustnessResult:
 
 def _unit_meta(spec: RobustnessSpec, name: str, plant: pert.Plant, c: _Controller) -> dict:
     return {"point": name, "controller": c.name, "fingerprint": c.fingerprint,
-            "episodes": spec.episodes, "eval_seed": spec.eval_seed, "horizon": spec.horizon,
+            "episodes": spec.episodes_of(c.kind), "eval_seed": spec.eval_seed, "horizon": spec.horizon,
             "model": dataclasses.asdict(plant.model),
             "task": task_dict(plant.task),
             "actuator": None if plant.actuator is None else dataclasses.asdict(plant.actuator)}
@@ -284,8 +293,12 @@ def _is_done(meta_path: Path, key: dict) -> bool:
 
 def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[str | Path] = (),
                    out: str | Path | None = None, episodes: int | None = None, progress: bool = True,
-                   write_summary: bool = True) -> RobustnessResult:
-    """Evaluate every controller at every point of ``spec`` (resumable); write the summary and figures."""
+                   write_summary: bool = True, only: Sequence[str] | None = None) -> RobustnessResult:
+    """Evaluate every controller at every point of ``spec`` (resumable); write the summary and figures.
+
+    ``only``: evaluate just these controllers (names as in the table, e.g. ``NMPC``, ``PPOLag+filter``),
+    so that several processes can share the (point, controller) units of one output folder.
+    """
     from tqdm.auto import tqdm
 
     from exotherm.evaluation.protocol import episodes_frame, rollout
@@ -324,6 +337,12 @@ def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[s
     if not ctrls:
         raise ValueError("robustness spec: controllers: nothing to evaluate (no runs, pi and nmpc false)")
     sc.check_eval_seed(spec.eval_seed)
+    all_names = list(dict.fromkeys(c.name for c in ctrls))
+    if only:
+        unknown = [n for n in only if n not in all_names]
+        if unknown:
+            raise ValueError(f"--only: no controller {unknown[0]!r} in this spec; its controllers are "
+                             f"{', '.join(all_names)}")
     plants = {p: pert.plant(p, model, task) for p in points}
     # a point whose plant is the nominal one (UA = 0 %, noise x 1, ...) IS the nominal point: evaluated once
     names = {p: "nominal" if pert.is_nominal(plants[p], model, task) else pert.point_name(p) for p in points}
@@ -331,13 +350,15 @@ def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[s
     atomic_write_json(out / layout.ROBUSTNESS_PLAN, {
         "spec": spec_dict(spec), "nominal": {"model": dataclasses.asdict(model), "task": task_dict(task)},
         "points": [{"name": names[p], "axes": [[k, v] for k, v in p]} for p in points],
-        "controllers": list(dict.fromkeys(c.name for c in ctrls)), "runs": [str(r) for r in run_dirs]})
+        "controllers": all_names, "runs": [str(r) for r in run_dirs]})
+    if only:
+        ctrls = [c for c in ctrls if c.name in only]
     done = skipped = 0
     bar = tqdm(total=len(units) * len(ctrls), desc="robustness", unit="unit", disable=not progress)
     for name, plant in units.items():
         nominal = name == "nominal"
         folder = out / layout.ROBUSTNESS_POINTS / name
-        scen = None
+        scens: dict[int, Any] = {}
         for c in ctrls:
             bar.set_postfix_str(f"{name} {c.name}")
             key = _unit_meta(spec, name, plant, c)
@@ -346,7 +367,8 @@ def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[s
                 skipped += 1
                 bar.update(1)
                 continue
-            scen = scen if scen is not None else sc.make_scenarios(spec.eval_seed, spec.episodes, plant.task)
+            n = spec.episodes_of(c.kind)  # episode i depends only on (eval seed, i): the first n of the set
+            scen = scens[n] = scens[n] if n in scens else sc.make_scenarios(spec.eval_seed, n, plant.task)
             t0 = time.perf_counter()
             ptask = sc.eval_task(plant.task, spec.horizon)
             before = _counts(c.built) if c.kind == "python" else {}

@@ -102,7 +102,9 @@ def table(folder: str | Path) -> Table | None:
         disp[label] = [f.format(v) for v in df[col]]
     plan = _plan(Path(folder))
     spec = plan["spec"]
-    notes = (f"{spec['episodes']} episodes per point and controller on common random numbers (eval seed "
+    python = (f" (NMPC and filtered rows: the first {spec['python_episodes']} of them)"
+              if spec.get("python_episodes") and spec["python_episodes"] < spec["episodes"] else "")
+    notes = (f"{spec['episodes']} episodes per point and controller{python} on common random numbers (eval seed "
              f"{spec['eval_seed']}; the scenarios of each point's task), the protocol's eval mode, horizon "
              f"{spec['horizon']}. Each perturbation changes the plant only; every controller keeps the nominal "
              "model. Model parameters: % change; disturbance magnitude: K; noise: x nominal sigma; "
