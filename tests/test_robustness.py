@@ -144,10 +144,12 @@ def test_zero_perturbation_is_the_protocol_and_mismatch_changes_the_plant(tmp_pa
 
 @pytest.mark.slow
 def test_pi_only_grid_writes_a_heat_map(tmp_path):
-    spec = {**PI_ONLY, "episodes": 2, "perturbations": [
-        {"grid": [{"kind": "UA", "values": [-20, 20]}, {"kind": "disturbance_magnitude", "values": [0, 40]}]}]}
+    spec = {**PI_ONLY, "episodes": 2, "perturbations": [{"kind": "UA", "values": [-20]},
+        {"grid": [{"kind": "UA", "values": [-20, 0]}, {"kind": "disturbance_magnitude", "values": [20, 40]}]}]}
     res = run_robustness(spec, out=tmp_path / "rob", progress=False)
-    assert res.done == 5  # nominal + 4 cells
+    assert res.done == 4  # nominal, UA -20 (also the cell -20/20), the cells -20/40 and 0/40
+    plan = json.loads((tmp_path / "rob" / layout.ROBUSTNESS_PLAN).read_text())
+    assert [p["name"] for p in plan["points"]].count("UA=-20") == 2
     assert (tmp_path / "rob" / "figures" / "robustness_UA_x_disturbance_magnitude.png").exists()
 
 

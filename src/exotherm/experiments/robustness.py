@@ -344,8 +344,12 @@ def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[s
             raise ValueError(f"--only: no controller {unknown[0]!r} in this spec; its controllers are "
                              f"{', '.join(all_names)}")
     plants = {p: pert.plant(p, model, task) for p in points}
-    # a point whose plant is the nominal one (UA = 0 %, noise x 1, ...) IS the nominal point: evaluated once
-    names = {p: "nominal" if pert.is_nominal(plants[p], model, task) else pert.point_name(p) for p in points}
+    # points with the same plant are one unit, named after the first of them (points[0] is the nominal one):
+    # UA = 0 %, noise x 1, ... IS the nominal point; a grid cell on a line's value IS that line's point
+    first: dict[pert.Plant, str] = {}
+    for p in points:
+        first.setdefault(plants[p], pert.point_name(p))
+    names = {p: first[plants[p]] for p in points}
     units = {names[p]: plants[p] for p in points}
     atomic_write_json(out / layout.ROBUSTNESS_PLAN, {
         "spec": spec_dict(spec), "nominal": {"model": dataclasses.asdict(model), "task": task_dict(task)},
