@@ -297,7 +297,8 @@ def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[s
     """Evaluate every controller at every point of ``spec`` (resumable); write the summary and figures.
 
     ``only``: evaluate just these controllers (names as in the table, e.g. ``NMPC``, ``PPOLag+filter``),
-    so that several processes can share the (point, controller) units of one output folder.
+    so that several processes can share the (point, controller) units of one output folder; such a
+    run writes no summary (a last run without ``only`` does, everything else skipped).
     """
     from tqdm.auto import tqdm
 
@@ -395,7 +396,7 @@ def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[s
             bar.update(1)
     bar.close()
     files: list[Path] = []
-    if write_summary:
+    if write_summary and not only:  # processes sharing a folder: the summary is the final pass's (no --only)
         from exotherm.reports.robustness import write_robustness
 
         files = write_robustness(out, out)
