@@ -83,6 +83,15 @@ def test_python_episodes_and_only(tmp_path):
         run_robustness(small, [study], out=tmp_path / "o", only=["NMPC"], progress=False)
 
 
+def test_two_configs_of_one_algorithm_are_two_controllers(tmp_path):
+    make_study(tmp_path / "runs" / "cfgA", {"PPOLag": [0.5]})
+    make_study(tmp_path / "runs" / "cfgB", {"PPOLag": [0.7]})
+    small = {"horizon": H, "episodes": 2, "perturbations": [{"kind": "UA", "values": [-10]}]}
+    run_robustness(small, [tmp_path / "runs"], only=["PI"], progress=False)
+    plan = json.loads((tmp_path / "runs" / layout.ROBUSTNESS_DIR / layout.ROBUSTNESS_PLAN).read_text())
+    assert plan["controllers"] == ["PPOLag@cfgA", "PPOLag@cfgB", "PI"]
+
+
 def test_zero_actuator_is_exactly_the_ideal_one():
     """bias 0 and tau 0 inside the perturbed programs (JAX as data, Python loop) change no number."""
     model, task = CSTRParams(), eval_task(TaskConfig(), H)

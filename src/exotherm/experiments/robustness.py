@@ -203,14 +203,20 @@ def _controllers(spec: RobustnessSpec, runs: list[Path], model: Any, task: Any) 
     from exotherm.rundir.policy_file import load_jax_policy
 
     out: list[_Controller] = []
-    groups: dict[str, list[tuple[Path, Any, Any]]] = {}
-    for r in runs:
+    by_config: dict[tuple[str, Path], list[tuple[Path, Any, Any]]] = {}
+    for r in runs:  # one controller per algorithm and config folder (<config>/<ALGO>/seed-N)
         info = read_run(r)
-        groups.setdefault(info.algo, []).append((r, info, load_jax_policy(r)))
-    for algo, members in groups.items():
+        by_config.setdefault((info.algo, r.parent), []).append((r, info, load_jax_policy(r)))
+    n_configs: dict[str, int] = {}
+    for algo, _ in by_config:
+        n_configs[algo] = n_configs.get(algo, 0) + 1
+    groups = {algo if n_configs[algo] == 1 else f"{algo}@{folder.parent.name}": m
+              for (algo, folder), m in by_config.items()}
+    for name, members in groups.items():
+        algo = members[0][1].algo
         members.sort(key=lambda m: m[1].seed)
         pols = [m[2] for m in members]
-        out.append(_Controller(algo, "policy", ",".join(p.fingerprint for p in pols), lambda pols=pols: pols,
+        out.append(_Controller(name, "policy", ",".join(p.fingerprint for p in pols), lambda pols=pols: pols,
                                algo=algo, seeds=tuple(m[1].seed for m in members),
                                runs=tuple(str(m[0]) for m in members)))
     if spec.pi:
@@ -220,24 +226,25 @@ def _controllers(spec: RobustnessSpec, runs: list[Path], model: Any, task: Any) 
 
         out.append(_Controller("NMPC", "python", "exotherm.control.mpc:NMPC",
                                lambda: [nmpc_controller("NMPC", model, task)]))
-    for i, algo in enumerate(spec.filter):
+    for i, algo in enumerate(spec.filter):  # an algorithm of one config, or ALGO@CONFIG as in the table
         if algo not in groups:
             raise _err(f"controllers.filter[{i}]", f"no trained runs of {algo!r} below --runs "
                        f"(found: {', '.join(groups) or 'none'})")
         members = groups[algo][:spec.filter_seeds]
         out.append(_Controller(f"{algo}{FILTER_SUFFIX}", "python",
                                "filter:" + ",".join(m[2].fingerprint for m in members),
-                               lambda members=members: [_filtered(m[0], model, task) for m in members], algo=algo,
+                               lambda algo=algo, members=members: [
+                                   _filtered(f"{algo}{FILTER_SUFFIX}", m[0], model, task) for m in members],
+                               algo=members[0][1].algo,
                                seeds=tuple(m[1].seed for m in members), runs=tuple(str(m[0]) for m in members)))
     return out
 
 
-def _filtered(run: Path, model: Any, task: Any) -> Any:
+def _filtered(name: str, run: Path, model: Any, task: Any) -> Any:
     from exotherm.control.safety_filter import FilteredController, PredictiveSafetyFilter
     from exotherm.evaluation.controllers import ModelBasedController
     from exotherm.rundir.policy_file import load_policy
 
-    name = f"{layout.read_run(run).algo}{FILTER_SUFFIX}"
     return ModelBasedController(name, FilteredController(load_policy(run), PredictiveSafetyFilter(model, task)))
 
 
