@@ -129,6 +129,7 @@ def figures(folder: str | Path, out_dir: str | Path) -> dict[str, list[Path]]:
     if df.empty:
         return {}
     plt = _plt()
+    from matplotlib.ticker import FuncFormatter
     out: dict[str, list[Path]] = {}
     kinds = list(dict.fromkeys(p["axes"][0][0] for p in plan["points"] if len(p["axes"]) == 1))
     panels = (("mean_violations", "violations (steps T > T_soft) / episode"), ("median_return", "median return"))
@@ -152,8 +153,8 @@ def figures(folder: str | Path, out_dir: str | Path) -> dict[str, list[Path]]:
                 ax.set_ylabel(lab)
                 if categorical:
                     ax.set_xticks(range(len(vals)), [_fmt(v) for v, _ in vals])
-                if k == "median_return":
-                    ax.set_yscale("symlog", linthresh=1e4)
+                if k == "median_return":  # linear, in thousands: the spread between points is the message
+                    ax.yaxis.set_major_formatter(FuncFormatter(lambda y, _: f"{y / 1e3:.4g}k"))
             axes[0].legend(frameon=False, fontsize=7)
             fig.suptitle(f"Robustness to {kind} (nominal controllers, perturbed plant)")
             stem = f"robustness_{kind}"
