@@ -8,7 +8,7 @@ controllers:
   nmpc: true
   filter: [PPOLag]
   filter_seeds: 1
-  python_episodes: 8     # NMPC and PPOLag+filter: the first 8 of the 30 scenarios (Python, ms per step)
+  python_episodes: 6     # NMPC and PPOLag+filter: the first 6 of the 30 scenarios (Python: ms per step)
 perturbations:
   - {kind: UA, values: [-30, -15, 15, 30]}
   - {kind: k0, values: [-30, 30]}
