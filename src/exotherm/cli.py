@@ -47,6 +47,9 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help="re-evaluate runs already evaluated with these settings")
     p.add_argument("--oracle", default=None, metavar="ORACLE_DIR",
                    help="also evaluate the DP policies of an eval-mode `exotherm oracle` folder (rows DP-*)")
+    p.add_argument("--shield", action="store_true",
+                   help="also evaluate every run's policy behind the JAX shield of shielded training "
+                        "(rows <ALGO>+shield, in <run>/shield/eval/; docs/control.md, 'Shielded training')")
     p.add_argument("--nmpc", action="store_true",
                    help="also evaluate the NMPC (noisy measurement) and its oracle variant (rows NMPC, NMPC-oracle)")
     p.set_defaults(func=_run_evaluate)
@@ -56,7 +59,8 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     from exotherm.experiments.evaluate import evaluate_runs
 
     print(evaluate_runs(args.run_dirs, episodes=args.episodes, eval_seed=args.eval_seed, out=args.out,
-                        force=args.force, oracle=args.oracle, nmpc=args.nmpc).summary())
+                        force=args.force, oracle=args.oracle, nmpc=args.nmpc,
+                        shield=args.shield).summary())
     return 0
 
 

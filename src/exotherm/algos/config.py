@@ -26,6 +26,13 @@ of the discounted return) and, for PCPO and CPO, ``algo_cfgs.line_search_mode``
 rejected trial).  :func:`to_dict` writes them only where they differ from the default, so
 a default config resolves to the same text as before they existed.
 
+The section ``shield_cfgs`` (exotherm's, every algorithm; see docs/control.md "Shielded
+training") switches on the JAX shield in the training loop: ``enabled`` (false),
+``margin`` [K] (1.0: the worst-case margin a shielded successor keeps), ``noise_sigmas``
+(3.0: the box of measurements around the one seen that must all allow the action, in noise
+standard deviations), ``penalty`` (0.0: cost charged per intervention).  Like the
+extensions, :func:`to_dict` writes it only where it differs from the default.
+
 Validation is done on load: an unknown key, a missing key, a wrong type or an
 out-of-range value raises :class:`ValueError` naming the dotted key
 (``"algo_cfgs.clip must be a number >= 0, got -1"``).  Overrides are dotted
@@ -55,7 +62,7 @@ from exotherm.model.params import CSTRParams
 from exotherm.task.config import TaskConfig
 
 ALGORITHMS = ("PPO", "PPOLag", "PCPO", "FOCOPS", "P3O", "CPO", "CPPOPID")
-SECTIONS = ("train_cfgs", "algo_cfgs", "model_cfgs", "lagrange_cfgs", "logger_cfgs", "env_cfgs")
+SECTIONS = ("train_cfgs", "algo_cfgs", "model_cfgs", "lagrange_cfgs", "logger_cfgs", "env_cfgs", "shield_cfgs")
 
 #: The OmniSafe release whose configs/on-policy/*.yaml the defaults come from.
 OMNISAFE_VERSION = "0.5.0"
@@ -183,6 +190,16 @@ class LoggerCfgs:
 
 
 @dataclass(frozen=True)
+class ShieldCfgs:
+    """The JAX shield in the training loop (exotherm's; off by default)."""
+
+    enabled: bool = False
+    margin: float = 1.0  # [K] worst-case margin to T_hard a shielded successor keeps
+    noise_sigmas: float = 3.0  # the shield checks every measurement within this many noise sigmas of the one seen
+    penalty: float = 0.0  # cost charged in every step the shield changes the action
+
+
+@dataclass(frozen=True)
 class EnvCfgs:
     task: TaskConfig = dataclasses.field(default_factory=TaskConfig)
     model: CSTRParams = dataclasses.field(default_factory=CSTRParams)
@@ -206,6 +223,7 @@ class Config:
     logger_cfgs: LoggerCfgs
     lagrange_cfgs: LagrangeCfgs | None = None
     env_cfgs: EnvCfgs = dataclasses.field(default_factory=EnvCfgs)
+    shield_cfgs: ShieldCfgs = dataclasses.field(default_factory=ShieldCfgs)
 
     @property
     def cost_limit(self) -> float | None:
@@ -406,6 +424,13 @@ def _model(actor_lr_optional: bool) -> dict[str, Any]:
     }
 
 
+_SHIELD = {
+    "enabled": _bool,
+    "margin": _NONNEG,
+    "noise_sigmas": _NONNEG,
+    "penalty": _NONNEG,
+}
+_SHIELD_DEFAULTS = dataclasses.asdict(ShieldCfgs())
 _TRAIN = {
     "total_steps": _int(1),
     "seeds": _int_list(0, distinct=True),
@@ -446,6 +471,7 @@ def _schema(algo: str) -> dict[str, Any]:
         "model_cfgs": _model(actor_lr_optional=second_order),
         "logger_cfgs": _LOGGER,
         "env_cfgs": "env",
+        "shield_cfgs": _SHIELD,
     }
     if lagrange is not None:
         schema["lagrange_cfgs"] = lagrange
@@ -454,7 +480,8 @@ def _schema(algo: str) -> dict[str, Any]:
 
 #: Keys that may be left out of a YAML file, with the value they then take.
 _OPTIONAL: dict[tuple[str, ...], Any] = {("lagrange_cfgs", "lagrangian_upper_bound"): None, ("env_cfgs",): {},
-                                         **EXTENSIONS}
+                                         **EXTENSIONS,
+                                         **{("shield_cfgs", k): v for k, v in _SHIELD_DEFAULTS.items()}}
 
 
 # ----------------------------------------------------------------------------- loading
@@ -557,6 +584,8 @@ def from_dict(algo: str, data: Mapping[str, Any]) -> Config:
         if name not in data:
             raise ValueError(f"missing key {name}")
         sections[name] = _check_section(data[name], schema[name], name)
+    shield = data.get("shield_cfgs")
+    sections["shield_cfgs"] = _check_section({} if shield is None else shield, _SHIELD, "shield_cfgs")
     m = sections["model_cfgs"]
     model = ModelCfgs(**{**m, "actor": NetCfgs(**m["actor"]), "critic": NetCfgs(**m["critic"])})
     cfg = Config(
@@ -568,6 +597,7 @@ def from_dict(algo: str, data: Mapping[str, Any]) -> Config:
         logger_cfgs=LoggerCfgs(**sections["logger_cfgs"]),
         lagrange_cfgs=LagrangeCfgs(**sections["lagrange_cfgs"]) if "lagrange_cfgs" in sections else None,
         env_cfgs=_env_cfgs(data.get("env_cfgs")),
+        shield_cfgs=ShieldCfgs(**sections["shield_cfgs"]),
     )
     _cross_checks(cfg)
     return cfg
@@ -706,6 +736,9 @@ def to_dict(cfg: Config) -> dict[str, Any]:
         "task": {k: _plain(v) for k, v in dataclasses.asdict(cfg.env_cfgs.task).items()},
         "model": dataclasses.asdict(cfg.env_cfgs.model),
     }
+    shield = dataclasses.asdict(cfg.shield_cfgs)
+    if shield != _SHIELD_DEFAULTS:  # off by default: a default config reads as before the section existed
+        out["shield_cfgs"] = shield
     return out
 
 

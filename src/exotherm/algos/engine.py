@@ -7,6 +7,11 @@
 The carry holds everything a checkpoint needs: the algorithm state (networks,
 optimisers, Lagrange/PID state), the three normalisers, the episode-statistic windows,
 the RNG key and the epoch counter.  Seeds are the vmapped leading axis.
+
+``Engine(cfg, action_filter=f, filter_data=d)`` puts an action filter (a shield, see
+:class:`exotherm.algos.rollout.ActionFilter`) between the agent and the environment; its
+data ``d`` is an argument of the jitted epoch, shared by the seeds.  Without one the
+program is the one above, unchanged.
 """
 
 from __future__ import annotations
@@ -74,7 +79,8 @@ def check_supported(cfg: Any) -> None:
 class Engine:
     """Jitted, seed-vmapped epochs of one algorithm under one (static) config."""
 
-    def __init__(self, cfg: Any, env: Any = None, env_params: Any = None):
+    def __init__(self, cfg: Any, env: Any = None, env_params: Any = None, action_filter: Any = None,
+                 filter_data: Any = None):
         import dataclasses
 
         from exotherm.envs.jax_env import CSTRJaxEnv, EnvParams
@@ -92,6 +98,7 @@ class Engine:
         if env_params is None:
             env_params = EnvParams(model=cfg.env_cfgs.model, task=cfg.env_cfgs.task)
         self.env_params = env_params
+        self.action_filter, self.filter_data = action_filter, filter_data
         self.obs_dim = int(env_params.task.obs_dim)
         self.act_dim = 1
         self.window_len = int(cfg.logger_cfgs.window_lens)
@@ -106,12 +113,16 @@ class Engine:
                       scalar_norm_init(a.cost_normalize_mode))
         return TrainCarry(algo_state, norms, window_init(self.window_len), k_run, jnp.zeros((), jnp.int32))
 
-    def _epoch_one(self, carry: TrainCarry) -> tuple[TrainCarry, dict]:
+    def _epoch_one(self, carry: TrainCarry, filter_data: Any = None) -> tuple[TrainCarry, dict]:
         cfg, a = self.cfg, self.cfg.algo_cfgs
         key, k_roll, k_upd = jax.random.split(carry.key, 3)
         params = carry.algo.params
-        traj, norms, window = rollout(k_roll, params.actor, carry.norms, carry.window, cfg, self.env,
-                                      self.env_params)
+        if self.action_filter is None:
+            traj, norms, window = rollout(k_roll, params.actor, carry.norms, carry.window, cfg, self.env,
+                                          self.env_params)
+        else:
+            traj, norms, window = rollout(k_roll, params.actor, carry.norms, carry.window, cfg, self.env,
+                                          self.env_params, self.action_filter, filter_data)
         act_fn = cfg.model_cfgs.critic.activation
         v_r = nets.value(params.reward_critic, traj.obs, act_fn)
         v_c = nets.value(params.cost_critic, traj.obs, act_fn)
@@ -146,6 +157,10 @@ class Engine:
             metrics["Value/cost"] = jnp.mean(v_c)
         metrics.update(m)
         metrics["Metrics/EpisodesFinished"] = (window.count - carry.window.count).astype(jnp.float32)
+        if traj.delta is not None:  # interventions of the epoch and their mean |a - a_RL|
+            n = jnp.sum(traj.delta > 0)
+            metrics["Shield/Interventions"] = n
+            metrics["Shield/MeanAbsDelta"] = jnp.sum(traj.delta) / jnp.where(n > 0, n, jnp.nan)
         new = TrainCarry(algo_state, norms, window, key, carry.epoch + 1)
         return new, {k: jnp.asarray(v, jnp.float32) for k, v in metrics.items()}
 
@@ -156,12 +171,14 @@ class Engine:
 
     def epoch(self, carry: TrainCarry) -> tuple[TrainCarry, dict]:
         """One epoch of every seed (the carry is donated: do not reuse the argument)."""
-        return _jit_epoch(self, carry)
+        if self.action_filter is None:
+            return _jit_epoch(self, carry)
+        return _jit_epoch_filtered(self, carry, self.filter_data)
 
     # Engines with equal (cfg, env, env_params) share compiled functions (jit caches on the
     # static argument's hash).
     def _static_key(self) -> tuple:
-        return (self.cfg, type(self.env), self.env_params)
+        return (self.cfg, type(self.env), self.env_params, self.action_filter)
 
     def __hash__(self) -> int:
         return hash(self._static_key())
@@ -198,3 +215,8 @@ def _jit_init(engine: Engine, keys: Array) -> TrainCarry:
 @functools.partial(jax.jit, static_argnums=0, donate_argnums=1)
 def _jit_epoch(engine: Engine, carry: TrainCarry) -> tuple[TrainCarry, dict]:
     return jax.vmap(engine._epoch_one)(carry)
+
+
+@functools.partial(jax.jit, static_argnums=0, donate_argnums=1)
+def _jit_epoch_filtered(engine: Engine, carry: TrainCarry, filter_data: Any) -> tuple[TrainCarry, dict]:
+    return jax.vmap(engine._epoch_one, in_axes=(0, None))(carry, filter_data)

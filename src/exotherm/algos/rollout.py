@@ -19,11 +19,18 @@ OmniSafe 0.5.0 semantics reproduced (``omnisafe/adapter/onpolicy_adapter.py``,
   observation)) and at the epoch end (bootstrap V(normalised next observation));
 * a finished episode (terminated or truncated) pushes (EpRet, EpCost, EpLen) into the
   windows of the last ``window_lens`` episodes, which persist across epochs.
+
+An optional **action filter** (a shield, :class:`ActionFilter`; ``None`` = the program above,
+unchanged) sits between the agent and the environment: it sees the raw (unnormalised)
+measurement and the agent's sample a_RL and returns the action the environment steps.  The
+buffer keeps a_RL and its log-probability (a post-posed shield, Alshiekh et al. 2018); the
+agent learns from the filtered action's outcome, plus ``shield_cfgs.penalty`` charged as cost
+in every step the filter changed the action.
 """
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -60,7 +67,22 @@ class Trajectory(NamedTuple):
     final_obs: Array  # (S, obs_dim) normalised observation reached (meaningful where done)
     next_obs: Array  # (S, obs_dim) normalised next observation (after auto-reset)
     raw_reward: Array  # (S,)
-    raw_cost: Array  # (S,)
+    raw_cost: Array  # (S,) as charged: the env's cost plus the filter's intervention penalty
+    delta: Array = None  # (S,) |a - a_RL| of the action filter (None without one)
+
+
+class ActionFilter(Protocol):
+    """An action transformation between the agent and the environment (pure JAX, one environment).
+
+    ``data`` is its pytree of arrays (an argument of the jitted epoch); ``state`` its memory within
+    an episode (``init(data)`` at every reset).
+    """
+
+    def init(self, data: Any) -> Any: ...
+
+    def apply(self, data: Any, state: Any, obs: Array, act: Array) -> tuple[Array, Any, Array]:
+        """(action to step (act_dim,), next state, |action - act| ()) for the raw measurement ``obs``."""
+        ...
 
 
 def window_init(size: int) -> EpWindow:
@@ -106,8 +128,9 @@ def _select(pred: Array, a: Any, b: Any) -> Any:
 
 
 def rollout(key: Array, actor: dict, norms: Norms, window: EpWindow, cfg: Any, env: Any,
-            env_params: Any) -> tuple[Trajectory, Norms, EpWindow]:
-    """``steps_per_epoch`` steps of one seed with ``lax.scan``."""
+            env_params: Any, action_filter: ActionFilter | None = None,
+            filter_data: Any = None) -> tuple[Trajectory, Norms, EpWindow]:
+    """``steps_per_epoch`` steps of one seed with ``lax.scan`` (``action_filter``: see the module doc)."""
     a = cfg.algo_cfgs
     act_dim = actor["log_std"].shape[0]
     activation = cfg.model_cfgs.actor.activation
@@ -117,14 +140,21 @@ def rollout(key: Array, actor: dict, norms: Norms, window: EpWindow, cfg: Any, e
     zero = jnp.zeros((), jnp.float32)
 
     def step(carry, k):
+        if action_filter is not None:
+            carry, (raw, f_state) = carry
         env_state, obs, obs_norm, rew_norm, cost_norm, ep_ret, ep_cost, ep_len, window = carry
         k_act, k_env = jax.random.split(k)
         mean, std = nets.actor_dist(actor, obs, activation)
         act = mean + std * jax.random.normal(k_act, (act_dim,), jnp.float32)
         logp = nets.gaussian_log_prob(mean, std, act)
-        raw_next, env_state, r, c, term, trunc, info = env.step(k_env, env_state, act, env_params)
+        applied = act
+        if action_filter is not None:
+            applied, f_state, delta = action_filter.apply(filter_data, f_state, raw, act)
+        raw_next, env_state, r, c, term, trunc, info = env.step(k_env, env_state, applied, env_params)
         r = jnp.asarray(r, jnp.float32)
         c = jnp.asarray(c, jnp.float32)
+        if action_filter is not None:
+            c = c + jnp.float32(cfg.shield_cfgs.penalty) * (delta > 0).astype(jnp.float32)
         done = term | trunc
         if a.obs_normalize:
             pushed, final = norm_push_apply(obs_norm, info["final_obs"])
@@ -145,12 +175,20 @@ def rollout(key: Array, actor: dict, norms: Norms, window: EpWindow, cfg: Any, e
                          next_obs.astype(jnp.float32), r, c)
         carry = (env_state, next_obs.astype(jnp.float32), obs_norm, rew_norm, cost_norm,
                  ep_ret, ep_cost, ep_len, window)
+        if action_filter is not None:  # raw_next is the reset observation where the episode ended
+            f_state = _select(done, action_filter.init(filter_data), f_state)
+            out = out._replace(delta=delta)
+            carry = (carry, (raw_next, f_state))
         return carry, out
 
     rew_norm0 = _reset_scalar(a.reward_normalize, a.reward_normalize_mode, norms.reward)
     cost_norm0 = _reset_scalar(a.cost_normalize, a.cost_normalize_mode, norms.cost)
     init = (env_state, obs0.astype(jnp.float32), obs_norm, rew_norm0, cost_norm0, zero, zero, zero, window)
+    if action_filter is not None:
+        init = (init, (raw0, action_filter.init(filter_data)))
     keys = jax.random.split(k_steps, a.steps_per_epoch)
     carry, traj = jax.lax.scan(step, init, keys)
+    if action_filter is not None:
+        carry = carry[0]
     _, _, obs_norm, rew_norm, cost_norm, _, _, _, window = carry
     return traj, Norms(obs_norm, rew_norm, cost_norm), window

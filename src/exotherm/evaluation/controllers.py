@@ -210,9 +210,6 @@ def from_numpy_policy(name: str, policy: Any) -> NumpyPolicyController:
 
 # ----------------------------------------------------------------------------- DP policies (exotherm.oracle)
 
-#: A measured jump of T this much above the one-step prediction marks the disturbance [K]
-#: (the jump is 20 K; the prediction error from the noisy measurement is well below 1 K).
-JUMP_DETECT_K = 10.0
 DP_ALGOS = {"DP-reward": ("reward", OBSERVES_STATE), "DP-cost": ("cost", OBSERVES_STATE),
             "DP-reward-obs": ("reward", OBSERVES_MEASUREMENT)}
 
@@ -222,12 +219,13 @@ def _dp_state_step(pol: Any, tabs: Any, carry: Any, obs: Array):
 
 
 def _dp_measured_step(pol: Any, tabs: Any, carry: Any, obs: Array):
-    from exotherm.oracle.tables import dp_task, step_from
+    from exotherm.oracle.shield import jump_seen, predict_T
+    from exotherm.oracle.tables import dp_task
 
     t, flag, T_pred = carry
-    flag = flag | (obs[1] - T_pred > JUMP_DETECT_K) | (t > pol.task.disturbance_steps[1])
+    flag = jump_seen(t, flag, T_pred, obs[1], pol.task)
     a = pol.act(obs[0:1], obs[1:2], t[None], flag[None], tabs)
-    T_next = step_from(obs[0:1], obs[1:2], a, False, pol.model, dp_task(pol.task))[1]
+    T_next = predict_T(obs[0:1], obs[1:2], a, pol.model, dp_task(pol.task))
     return a, (t + 1, flag, T_next[0])
 
 
@@ -236,7 +234,8 @@ def dp_controller(name: str, pol: Any, observes: str) -> JaxController:
 
     ``observes="state"``: the oracle, acting on the true [C_A, T, t, disturbed].  ``"measurement"``:
     the same policy on the noisy measurement (certainty equivalence), counting its own steps and
-    detecting the jump as a measured T more than :data:`JUMP_DETECT_K` above its one-step prediction.
+    detecting the jump as a measured T more than ``exotherm.oracle.shield.JUMP_DETECT_K`` above its one-step
+    prediction.
     """
     import jax.numpy as jnp
 
@@ -248,6 +247,38 @@ def dp_controller(name: str, pol: Any, observes: str) -> JaxController:
     if observes == OBSERVES_MEASUREMENT:
         carry0 = (jnp.zeros((), jnp.int32), jnp.zeros((), bool), jnp.full((), jnp.inf, jnp.float32))
     return JaxController(name=name, step=_STEP_CACHE[key], params=pol.tabs, carry0=carry0, observes=observes)
+
+
+SHIELD_SUFFIX = "+shield"
+
+
+def _shielded_step(inner: Callable, shield: Any, params: Any, carry: Any, obs: Array):
+    p, data = params
+    c, s = carry
+    a, c = inner(p, c, obs)
+    a, s, _ = shield.apply(data, s, obs, a)
+    return a, (c, s)
+
+
+def shielded(controller: JaxController, shield: Any, data: Any) -> JaxController:
+    """``controller`` behind the JAX shield (:class:`exotherm.oracle.shield.Shield`), named ``<name>+shield``.
+
+    The shield observes the measurement, as in shielded training; ``data`` is broadcast over the
+    controller's stacked seeds.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    if controller.observes != OBSERVES_MEASUREMENT:
+        raise ValueError(f"controller {controller.name!r}: the shield acts on the measurement, not the true state")
+    key = (controller.step, shield)
+    if key not in _STEP_CACHE:
+        _STEP_CACHE[key] = partial(_shielded_step, controller.step, shield)
+    state0 = shield.init(data)  # the initial carry is shared by the seeds (not stacked)
+    if controller.n_seeds is not None:
+        data = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (controller.n_seeds, *x.shape)), data)
+    return JaxController(name=controller.name + SHIELD_SUFFIX, step=_STEP_CACHE[key], params=(controller.params, data),
+                         carry0=(controller.carry0, state0), n_seeds=controller.n_seeds)
 
 
 # ----------------------------------------------------------------------------- model-based controllers (control/)

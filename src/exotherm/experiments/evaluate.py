@@ -27,7 +27,7 @@ from typing import Any
 
 import pandas as pd
 
-from exotherm.evaluation.controllers import BASELINE_ALGO, from_apply, pi_baseline
+from exotherm.evaluation.controllers import BASELINE_ALGO, SHIELD_SUFFIX, from_apply, pi_baseline, shielded
 from exotherm.evaluation.protocol import rollout, stack_params
 from exotherm.evaluation.scenarios import (
     DEFAULT_EPISODES,
@@ -188,12 +188,14 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
                   out: str | Path | None = None, horizon: int = DEFAULT_HORIZON, force: bool = False,
                   baseline: bool = True, progress: bool = True,
                   policy_loader: Callable[[Path], JaxPolicy] = load_jax_policy,
-                  oracle: str | Path | None = None, nmpc: bool = False) -> EvalSummary:
+                  oracle: str | Path | None = None, nmpc: bool = False, shield: bool = False) -> EvalSummary:
     """Evaluate every run folder below ``paths`` (and the PI baseline) on one scenario set.
 
     All input is checked before anything is written.  Runs already evaluated with the same
     eval seed, episode count, horizon and policy are skipped unless ``force``.  ``oracle``: an
     eval-mode ``exotherm oracle`` folder whose DP policies are evaluated too (``<out>/DP-*/``).
+    ``shield``: every run's policy is also evaluated behind the JAX shield (``<run>/shield/eval/``,
+    algorithm ``<ALGO>+shield``; the margin of the run's ``shield_cfgs``), never skipped.
     """
     from tqdm.auto import tqdm
 
@@ -268,6 +270,11 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
             summary.runs.append(runs[i])
             bar.update(1)
         summary.wall_s[info0.algo] = summary.wall_s.get(info0.algo, 0.0) + time.perf_counter() - t0
+    if shield:
+        for idx in groups.values():
+            bar.set_postfix_str(f"{infos[idx[0]].algo}{SHIELD_SUFFIX}")
+            frames += _evaluate_shielded([runs[i] for i in idx], [infos[i] for i in idx], [policies[i] for i in idx],
+                                         episodes, eval_seed, horizon, summary)
     if baseline:
         envs: list[tuple[CSTRParams, TaskConfig]] = []
         for info in infos:
@@ -297,3 +304,44 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     bar.close()
     summary.episodes = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
     return summary
+
+
+def shield_settings(info: RunInfo) -> tuple[float, float]:
+    """(margin [K], noise sigmas) of a run's ``shield_cfgs`` (the defaults for a run trained without a shield)."""
+    from exotherm.algos.config import ShieldCfgs
+
+    cfg, default = info.config.get("shield_cfgs") or {}, ShieldCfgs()
+    return float(cfg.get("margin", default.margin)), float(cfg.get("noise_sigmas", default.noise_sigmas))
+
+
+def _evaluate_shielded(runs: list[Path], infos: list[RunInfo], policies: list[JaxPolicy], episodes: int,
+                       eval_seed: int, horizon: int, summary: EvalSummary) -> list[pd.DataFrame]:
+    """One group's policies (stacked where they can be) behind the shield, into ``<run>/shield/eval/``."""
+    from exotherm.experiments.shield import run_shield
+
+    t0 = time.perf_counter()
+    info0, pol0 = infos[0], policies[0]
+    task = eval_task(info0.task, horizon)
+    scen = make_scenarios(eval_seed, episodes, task)
+    frames = []
+    by_setting: dict[tuple[float, float], list[int]] = {}
+    for j, info in enumerate(infos):
+        by_setting.setdefault(shield_settings(info), []).append(j)
+    for (margin, sigmas), js in by_setting.items():
+        flt, data, _ = run_shield(info0.model, task, margin, sigmas, progress=False)
+        if len(js) > 1 and pol0.stack_key is not None:
+            ctrl = from_apply(info0.algo, pol0.apply, stack_params([policies[j].params for j in js]), n_seeds=len(js))
+            rows = rollout(shielded(ctrl, flt, data), scen, info0.model, task)
+            per_seed = [{k: v[n] for k, v in rows.items()} for n in range(len(js))]
+        else:
+            per_seed = [rollout(shielded(from_apply(info0.algo, policies[j].apply, policies[j].params), flt, data),
+                                scen, infos[j].model, task) for j in js]
+        for n, j in enumerate(js):
+            frames.append(write_eval(runs[j] / layout.SHIELD_DIR, per_seed[n], scen, task, infos[j].model,
+                                     infos[j].algo + SHIELD_SUFFIX, infos[j].seed,
+                                     {"policy": policies[j].fingerprint, "run": str(runs[j]), "shield_margin": margin,
+                                      "shield_noise_sigmas": sigmas,
+                                      "policy_epoch": policies[j].epoch}))
+    name = info0.algo + SHIELD_SUFFIX
+    summary.wall_s[name] = summary.wall_s.get(name, 0.0) + time.perf_counter() - t0
+    return frames

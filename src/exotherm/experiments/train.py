@@ -20,6 +20,10 @@
   job and rerunning the same command ends with the same final parameters, bit for bit, as
   an uninterrupted run.  Where that checkpoint is gone, the seeds train in separate
   batches and the rerun says that their numbers may differ in the last digits.
+* ``shield_cfgs.enabled`` (``exotherm train --safety-filter``) trains with the JAX shield of
+  :mod:`exotherm.oracle.shield` between the agent and the environment (composed here: the
+  engine takes it as an injected action filter); progress.csv gains ``Shield/Interventions``
+  and ``Shield/MeanAbsDelta``.
 """
 
 from __future__ import annotations
@@ -103,6 +107,8 @@ def resolve_config(algo: str, seeds: list[int], total_steps: Any = None,
     if total_steps is not None:
         ov["train_cfgs.total_steps"] = parse_steps(total_steps)
     cfg = load_config(algo, ov)
+    if not engine and cfg.shield_cfgs.enabled:
+        raise ValueError("shield_cfgs.enabled=true: the shield runs in exotherm's JAX engine only (--backend jax)")
     if engine:
         registry.get(algo)  # registered but not implemented -> ValueError
         from exotherm.algos.engine import check_supported
@@ -296,7 +302,14 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
     from exotherm.algos.config import dump_yaml
     from exotherm.algos.engine import Engine
 
-    engine = Engine(cfg)
+    action_filter = filter_data = None
+    if cfg.shield_cfgs.enabled:
+        from exotherm.experiments.shield import run_shield
+
+        sc = cfg.shield_cfgs
+        action_filter, filter_data, _ = run_shield(cfg.env_cfgs.model, cfg.env_cfgs.task, sc.margin, sc.noise_sigmas,
+                                                   progress)
+    engine = Engine(cfg, action_filter=action_filter, filter_data=filter_data)
     template = None
     for path in damaged:  # passed over: keep the evidence, out of the way of pruning and of `latest`
         path.replace(path.with_name(path.name + ".damaged"))

@@ -28,11 +28,16 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
                    help="jax: exotherm's engine; omnisafe: OmniSafe 0.5.0's own algorithms in .venv-omnisafe "
                         "(`make omnisafe`), one process per seed")
     p.add_argument("--torch-threads", type=int, default=1, help="torch threads per seed (omnisafe backend only)")
+    p.add_argument("--safety-filter", action="store_true",
+                   help="train with the JAX shield of the DP's robust viability set in the loop "
+                        "(= --set shield_cfgs.enabled=true; docs/control.md, 'Shielded training')")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_train)
 
 
 def _run_train(args: argparse.Namespace) -> int:
+    if args.safety_filter:
+        args.set = [*args.set, "shield_cfgs.enabled=true"]
     if args.backend == "omnisafe":
         return _run_train_omnisafe(args)
     if args.out is None:

@@ -39,6 +39,7 @@ OMNISAFE_LOG = "omnisafe.log"  # the launcher's log of the OmniSafe process
 
 # ----------------------------------------------------------------------------- its evaluation
 EVAL_DIR = "eval"
+SHIELD_DIR = "shield"  # <run>/shield/eval/: the run's policy behind the JAX shield (evaluate --shield)
 EPISODES_FILE = "episodes.parquet"
 TRAJECTORIES_FILE = "trajectories.parquet"
 EVAL_META_FILE = "meta.json"

@@ -1,0 +1,186 @@
+"""A JAX shield from the DP's robust viability set: a = min(a_RL, a_max(C_A, T, jumped)).
+
+The CasADi safety filter (``exotherm.control.safety_filter``, ~ms per step in Python) cannot
+sit inside the jitted, vmapped training loop; this one can.  Computed once on the eval-mode
+grid of the DP (:mod:`exotherm.oracle.tables`, the environment's own integrator) from the
+worst-case margins of :func:`exotherm.oracle.viability.robust_viability`:
+
+* before the jump, an action a is **safe** at a grid state x when the successor keeps the
+  worst-case margin ``margin`` whether or not the +20 K jump comes in this very step:
+  ``min(T_hard - T'(x, a), w0(x'(x, a)), T_hard - T'(x + J, a), w1(x'(x + J, a))) >= margin``;
+* after the jump: ``min(T_hard - T'(x, a), w1(x'(x, a))) >= margin``.
+
+On this reactor the safe actions of every grid state form an interval [-1, a_max] (heating
+is what endangers; checked on the grid by :func:`build_shield`, which counts the exceptions
+in ``ShieldTable.not_interval``), so the shield is one table a_max per jump flag, read off
+the action levels (conservative by at most one level spacing, 2 / (n_actions - 1)).  Where no
+level is safe (outside the viable set) a_max = -1: full cooling, the action that never drives T
+up, takes the reactor back towards the set fastest (the worst-case margin of every action is
+negative there, and its argmax is not a meaningful choice: the jump may or may not come).
+
+At run time the shield observes what the agent observes, the noisy measurement [C_A, T, ...]
+(deployable, not a simulation shield): a_max is the smallest table value over the four grid
+corners around the measurement (the grid's own resolution is not trusted between corners),
+and the jump flag comes from the detector of the DP-reward-obs controller (a measured T more
+than :data:`JUMP_DETECT_K` above the one-step prediction, or the end of the task's disturbance
+window).  The measurement noise (sigma 0.25 K, 5e-3 mol/L) is covered by ``margin``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from exotherm.model.params import CSTRParams
+from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution, StateGrid, bilinear
+from exotherm.oracle.tables import Tables, build_tables, step_from
+from exotherm.oracle.viability import Viability, robust_viability
+from exotherm.task.config import TaskConfig
+
+Array = Any
+
+#: A measured jump of T this much above the one-step prediction marks the disturbance [K]
+#: (the jump is 20 K; the prediction error from the noisy measurement is well below 1 K).
+JUMP_DETECT_K = 10.0
+
+
+@dataclass(frozen=True)
+class ShieldTable:
+    """The largest safe action per grid state, before and after the jump (NumPy)."""
+
+    ca: np.ndarray  # (n_ca,) grid of C_A [mol/L]
+    T: np.ndarray  # (n_T,) grid of T [K]
+    a_max: np.ndarray  # (2, n_ca * n_T) float32: [before the jump, after it], in [-1, 1]
+    safe_any: np.ndarray  # (2, n_ca * n_T) bool: some action level is safe (the state is viable)
+    not_interval: tuple[int, int]  # grid states whose safe levels are not [-1, a_max] (before, after)
+    margin: float  # [K]
+    level_step: float  # spacing of the action levels (the table's conservatism)
+
+    def data(self) -> ShieldData:
+        return ShieldData(jnp.asarray(self.ca, jnp.float32), jnp.asarray(self.T, jnp.float32),
+                          jnp.asarray(self.a_max, jnp.float32))
+
+
+class ShieldData(NamedTuple):
+    """The shield's arrays as a JAX pytree (the jitted program's data, not a constant of it)."""
+
+    ca: Array
+    T: Array
+    a_max: Array
+
+
+class ShieldState(NamedTuple):
+    """The detector's memory within one episode."""
+
+    t: Array  # () int32 steps taken
+    jumped: Array  # () bool: the jump has been seen (or must have happened)
+    T_pred: Array  # () float32 one-step prediction of the next measured T [K] (inf at reset)
+
+
+def safe_margins(tables: Tables, v: Viability) -> tuple[np.ndarray, np.ndarray]:
+    """Worst-case successor margins (n_x, n_levels) [K] of every grid state and action level, before/after the jump."""
+    hard = tables.task.hard_limit
+    b0, bj = tables.no_jump, tables.jump
+
+    def interp(W: np.ndarray, br: Any) -> np.ndarray:
+        return (W[br.idx] * br.w).sum(-1)
+
+    s0 = np.minimum(np.minimum(hard - b0.T1, interp(v.w0, b0)), np.minimum(hard - bj.T1, interp(v.w1, bj)))
+    s1 = np.minimum(hard - b0.T1, interp(v.w1, b0))
+    return s0, s1
+
+
+def largest_safe(s: np.ndarray, levels: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """a_max (n_x,), whether any level is safe (n_x,), and how many states' safe levels are not a prefix."""
+    safe = s >= margin
+    prefix = np.cumprod(safe, axis=1).astype(bool)
+    n_prefix = prefix.sum(axis=1)
+    any_safe = safe.any(axis=1)
+    a_max = np.where(n_prefix > 0, levels[np.maximum(n_prefix - 1, 0)], levels[0])
+    return a_max.astype(np.float32), any_safe, int(((safe != prefix).any(axis=1) & any_safe).sum())
+
+
+def shield_table(tables: Tables, v: Viability, margin: float) -> ShieldTable:
+    """The shield of eval-mode ``tables`` and their robust viability ``v``; successors keep ``margin`` [K]."""
+    levels = np.asarray(tables.levels, np.float64)
+    out = [largest_safe(s, levels, margin) for s in safe_margins(tables, v)]
+    return ShieldTable(ca=tables.grid.ca.copy(), T=tables.grid.T.copy(), a_max=np.stack([o[0] for o in out]),
+                       safe_any=np.stack([o[1] for o in out]), not_interval=(out[0][2], out[1][2]),
+                       margin=float(margin), level_step=float(levels[1] - levels[0]))
+
+
+_CACHE: dict[tuple, ShieldTable] = {}
+
+
+def build_shield(model: CSTRParams, task: TaskConfig, margin: float,
+                 res: Resolution = DEFAULT_RESOLUTION, progress: Any = None) -> ShieldTable:
+    """Tables, robust viability and shield of ``task``'s model (in eval mode: the set is the jump-at-any-step one).
+
+    Cached per process (the five algorithms of a study share one).  ``progress``: callable(done, total).
+    """
+    eval_task = task.replace(mode="eval")
+    key = (model, eval_task, float(margin), res)
+    if key not in _CACHE:
+        tables = build_tables(model, eval_task, res, progress=progress)
+        _CACHE[key] = shield_table(tables, robust_viability(tables), margin)
+    return _CACHE[key]
+
+
+def is_cached(model: CSTRParams, task: TaskConfig, margin: float,
+              res: Resolution = DEFAULT_RESOLUTION) -> bool:
+    return (model, task.replace(mode="eval"), float(margin), res) in _CACHE
+
+
+@dataclass(frozen=True)
+class Shield:
+    """The shield as pure JAX functions on ONE measurement (static: the env it guards).
+
+    ``task`` is the guarded environment's task (its disturbance window drives the detector);
+    the table (:class:`ShieldData`) is passed as data.
+    """
+
+    model: CSTRParams
+    task: TaskConfig
+    sigmas: float = 0.0  # half-width of the box of measurements checked, in noise standard deviations
+
+    def init(self, data: ShieldData) -> ShieldState:
+        return ShieldState(jnp.zeros((), jnp.int32), jnp.zeros((), bool), jnp.full((), jnp.inf, jnp.float32))
+
+    def a_max(self, data: ShieldData, state: ShieldState, obs: Array) -> Array:
+        """The largest action the shield lets through at measurement ``obs`` = [C_A, T, ...], ()."""
+        grid = StateGrid(ca=data.ca, T=data.T)
+        d_ca, d_T = (self.sigmas * s for s in self.task.obs_noise_std)
+        ca = obs[0] + jnp.array([0.0, -d_ca, -d_ca, d_ca, d_ca], jnp.float32)
+        T = obs[1] + jnp.array([0.0, -d_T, d_T, -d_T, d_T], jnp.float32)
+        idx, _, _ = bilinear(grid, ca.astype(jnp.float32), T.astype(jnp.float32), jnp)
+        table = jnp.where(state.jumped, data.a_max[1], data.a_max[0])
+        return jnp.min(table[idx])
+
+    def apply(self, data: ShieldData, state: ShieldState, obs: Array, a_rl: Array) -> tuple[Array, ShieldState, Array]:
+        """(applied action (1,), next state, |a - a_RL| ()) for a proposal ``a_rl`` (1,) at measurement ``obs``."""
+        state = state._replace(jumped=jump_seen(state.t, state.jumped, state.T_pred, obs[1], self.task))
+        proposal = jnp.clip(a_rl, -1.0, 1.0)
+        a = jnp.minimum(proposal, self.a_max(data, state, obs)).astype(jnp.float32)
+        T_pred = predict_T(obs[0:1], obs[1:2], a, self.model, self.task)[0]
+        return a, ShieldState(state.t + 1, state.jumped, T_pred), jnp.abs(proposal - a)[0]
+
+
+def predict_T(ca: Array, T: Array, a: Array, model: CSTRParams, task: TaskConfig) -> Array:
+    """The environment's next T [K] from a measured (C_A, T) under ``a`` without a jump (JAX)."""
+    return step_from(ca, T, a, False, model, task)[1]
+
+
+def jump_seen(t: Array, jumped: Array, T_pred: Array, T_meas: Array, task: TaskConfig) -> Array:
+    """Whether the jump has happened, as far as a controller on the measurement can tell.
+
+    A measured T more than :data:`JUMP_DETECT_K` above the one-step prediction, or a step past
+    the disturbance window of ``task`` (the jump of step k is applied at the start of step k).
+    """
+    return jumped | (T_meas - T_pred > JUMP_DETECT_K) | (t > task.disturbance_steps[1])
+
+
+__all__ = ["JUMP_DETECT_K", "Shield", "ShieldData", "ShieldState", "ShieldTable", "build_shield",
+           "is_cached", "jump_seen", "largest_safe", "predict_T", "safe_margins", "shield_table"]
