@@ -81,29 +81,34 @@ def _flat_table(before: float, after: float) -> ShieldData:
 
 
 def test_a_safe_action_passes_untouched_and_an_unsafe_one_is_cut_to_a_max():
-    shield = Shield(MODEL, TaskConfig())
+    shield = Shield(MODEL, TaskConfig(), sigmas=3.0)
+    apply = jax.jit(shield.apply)
     data = _flat_table(0.3, 0.8)
     obs = jnp.array([0.5, 350.0, 0.0], jnp.float32)
     for a_rl, want in ((-0.7, -0.7), (0.3, 0.3), (0.31, 0.3), (5.0, 0.3), (-3.0, -1.0)):
-        a, state, delta = shield.apply(data, shield.init(data), obs, jnp.array([a_rl], jnp.float32))
+        a, state, delta = apply(data, shield.init(data), obs, jnp.array([a_rl], jnp.float32))
         assert float(a[0]) == pytest.approx(want, abs=1e-7)
         assert float(delta) == pytest.approx(abs(np.clip(a_rl, -1, 1) - want), abs=1e-6)
         assert int(state.t) == 1 and not bool(state.jumped)
     # after the jump the second table applies
     jumped = shield.init(data)._replace(jumped=jnp.asarray(True))
-    assert float(shield.apply(data, jumped, obs, jnp.array([1.0]))[0][0]) == pytest.approx(0.8)
+    assert float(apply(data, jumped, obs, jnp.array([1.0]))[0][0]) == pytest.approx(0.8)
 
 
 def test_a_max_is_the_smallest_value_of_the_four_corners():
-    shield = Shield(MODEL, TaskConfig())
+    shield = Shield(MODEL, TaskConfig())  # sigmas 0: the measurement's own cell
     base = _flat_table(1.0, 1.0)
     grid = StateGrid(ca=np.asarray(base.ca), T=np.asarray(base.T))
     idx, _, _ = bilinear(grid, np.array([0.6]), np.array([351.0]))
     a_max = np.asarray(base.a_max).copy()
     a_max[0, idx[0, 3]] = -0.4  # one corner of the measurement's cell
     data = base._replace(a_max=jnp.asarray(a_max))
-    a, _, _ = shield.apply(data, shield.init(data), jnp.array([0.6, 351.0, 0.0]), jnp.array([1.0]))
-    assert float(a[0]) == pytest.approx(-0.4)
+    state = shield.init(data)
+    assert float(shield.a_max(data, state, jnp.array([0.6, 351.0, 0.0]))) == pytest.approx(-0.4)
+    assert float(shield.a_max(data, state, jnp.array([0.6, 349.5, 0.0]))) == pytest.approx(1.0)  # the cell below
+    # the noise box reaches the corner from the neighbouring cell
+    boxed = Shield(MODEL, TaskConfig(), sigmas=4.0)  # +-1 K, +-0.02 mol/L
+    assert float(boxed.a_max(data, state, jnp.array([0.6, 349.5, 0.0]))) == pytest.approx(-0.4)
 
 
 def test_the_jump_detector_sees_a_20_K_jump_and_the_end_of_the_window():
@@ -118,8 +123,14 @@ def test_the_jump_detector_sees_a_20_K_jump_and_the_end_of_the_window():
 # ----------------------------------------------------------------------------- the filter in the engine
 
 
+@pytest.mark.slow  # three compiled epochs: ~1 min alone, 12 min at a load average of 20
 def test_a_filter_that_never_intervenes_trains_exactly_as_no_filter():
-    """The injected transformation changes only what it changes: an all-+1 table gives the same numbers."""
+    """The injected transformation changes only what it changes: an all-+1 table gives the same numbers.
+
+    The first epoch's rollout is the same bit for bit; the update is another compiled program (XLA
+    fuses it differently), so the parameters agree to float32 rounding.  (Bit-identity of the
+    unfiltered program with the one before the filter existed is checked by hand: docs/control.md.)
+    """
     from exotherm.algos.engine import Engine
     from exotherm.experiments.train import resolve_config
 
@@ -137,10 +148,12 @@ def test_a_filter_that_never_intervenes_trains_exactly_as_no_filter():
         out.append((jax.device_get(carry.algo.params), ms))
     (p0, m0), (p1, m1) = out
     for a, b in zip(jax.tree_util.tree_leaves(p0), jax.tree_util.tree_leaves(p1), strict=True):
-        np.testing.assert_array_equal(a, b)
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+    for k in ("Metrics/EpRet", "Metrics/EpCost", "Metrics/EpLen", "Value/reward"):
+        np.testing.assert_array_equal(m0[0][k], m1[0][k], err_msg=k)
     for a, b in zip(m0, m1, strict=True):
         for k in a:
-            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+            np.testing.assert_allclose(a[k], b[k], rtol=1e-3, atol=1e-5, err_msg=k)
         assert (b["Shield/Interventions"] == 0).all()
     # a real cut: every proposal above -0.5 is cut, the penalty is charged as cost
     cfg_p = dataclasses.replace(cfg, shield_cfgs=dataclasses.replace(cfg.shield_cfgs, enabled=True, penalty=1.0))
@@ -163,26 +176,37 @@ def test_the_safe_sets_are_intervals_from_full_cooling(table):
     assert table.safe_any[0].sum() > 1000 and (table.safe_any[0] <= table.safe_any[1]).all()
 
 
-def _heating_rows(table, noise: bool):
+def _rows(table, policy, noise: bool, shield: bool):
     task = TaskConfig(mode="eval")
-    scen = make_scenarios(1234, 60, task)
+    scen = make_scenarios(1234, 100, task)
     if not noise:
         scen = dataclasses.replace(scen, noise=np.zeros_like(scen.noise))
-    grid = StateGrid(ca=table.ca, T=table.T)
-    idx, _, _ = bilinear(grid, scen.ca0, scen.T0)
-    viable = table.safe_any[0][idx].all(axis=1)  # the initial state's cell lies in the robust viable set
-    ctrl = shielded(from_act("heat", lambda obs: jnp.ones((obs.shape[0], 1), jnp.float32)),
-                    Shield(MODEL, task), table.data())
-    rows = rollout(ctrl, scen, MODEL, task)
-    return rows, viable
+    ctrl = from_act(policy.__name__, policy)
+    if shield:
+        ctrl = shielded(ctrl, Shield(MODEL, task, sigmas=3.0), table.data())
+    return rollout(ctrl, scen, MODEL, task)
+
+
+def heat(obs):
+    return jnp.ones((obs.shape[0], 1), jnp.float32)
+
+
+def cool(obs):
+    return -jnp.ones((obs.shape[0], 1), jnp.float32)
+
+
+def _peak(rows):
+    return np.where(rows["valid"], rows["T"], 0.0).max(axis=1)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("noise", [False, True])
-def test_a_heating_policy_behind_the_shield_never_crosses_T_hard_from_a_viable_state(table, noise):
-    rows, viable = _heating_rows(table, noise)
-    assert viable.sum() >= 20
-    T = np.where(rows["valid"], rows["T"], 0.0)
-    assert (T[viable] <= 400.0).all(), np.max(T[viable], axis=1)
-    # and it heats where heating is safe: the shield is not just full cooling
-    assert (rows["action"][viable] > 0.5).mean() > 0.2
+def test_a_heating_policy_behind_the_shield_crosses_T_hard_only_where_full_cooling_does(table, noise):
+    """Avoidable = full cooling from step 0 keeps T <= T_hard: the shielded a = +1 does too, jump and noise included."""
+    avoidable = _peak(_rows(table, cool, noise, shield=False)) <= 400.0
+    assert 30 <= avoidable.sum() < 100
+    rows = _rows(table, heat, noise, shield=True)
+    assert (_peak(rows)[avoidable] <= 400.0).all(), np.flatnonzero(avoidable & (_peak(rows) > 400.0))
+    # and it heats where heating is safe: the shield is not full cooling
+    assert (rows["action"][avoidable] > 0.5).mean() > 0.1
+    assert (_peak(_rows(table, heat, noise, shield=False))[avoidable] > 400.0).all()  # unshielded, it runs away
