@@ -210,3 +210,21 @@ def test_a_heating_policy_behind_the_shield_crosses_T_hard_only_where_full_cooli
     # and it heats where heating is safe: the shield is not full cooling
     assert (rows["action"][avoidable] > 0.5).mean() > 0.1
     assert (_peak(_rows(table, heat, noise, shield=False))[avoidable] > 400.0).all()  # unshielded, it runs away
+
+
+def test_the_shielded_controller_cuts_every_action_of_stacked_seeds():
+    from exotherm.evaluation.controllers import from_apply
+    from exotherm.evaluation.protocol import stack_params
+    from exotherm.evaluation.scenarios import eval_task
+
+    task = eval_task(TaskConfig(mode="eval"), 20)
+    scen = make_scenarios(1234, 3, task)
+
+    def apply(params, obs):  # seed 0 heats, seed 1 cools a little
+        return jnp.broadcast_to(params, (obs.shape[0], 1))
+
+    ctrl = from_apply("toy", apply, stack_params([jnp.array([1.0]), jnp.array([-0.8])]), n_seeds=2)
+    rows = rollout(shielded(ctrl, Shield(MODEL, task), _flat_table(-0.5, -0.5)), scen, MODEL, task)
+    assert ctrl.name + "+shield" == "toy+shield"
+    np.testing.assert_allclose(rows["action"][0], -0.5)  # cut
+    np.testing.assert_allclose(rows["action"][1], -0.8, rtol=1e-6)  # untouched
