@@ -3,7 +3,8 @@
 Reads two folders of run folders (``<root>/<ALGO>/seed-<s>``, or a study's ``runs/<ALGO>-<id>/<ALGO>/seed-<s>``),
 already evaluated (``exotherm evaluate ... [--shield]``), and writes
 
-* ``training.csv``: per algorithm, study and seed the last epoch's EpRet, EpCost, EpLen (window of 50 episodes)
+* ``training.csv``: per algorithm, study and seed the EpRet, EpCost, EpLen (window of 50 episodes) of the last
+  epoch (or of the epoch at ``--at-steps``)
   and, for shielded runs, the interventions of the last epoch and over the whole run;
 * ``evaluation.csv``: per algorithm and row (raw policy, policy + shield) the means over seeds x episodes of the
   return, cost, steps above T_soft and T_hard, and for shielded rows the interventions per episode (reconstructed
@@ -41,10 +42,13 @@ def run_folders(root: Path, seeds: list[int]) -> dict[tuple[str, int], Path]:
     return out
 
 
-def training_rows(runs: dict[tuple[str, int], Path], study: str) -> tuple[list[dict], pd.DataFrame]:
+def training_rows(runs: dict[tuple[str, int], Path], study: str,
+                  at_steps: int | None) -> tuple[list[dict], pd.DataFrame]:
     rows, curves = [], []
     for (algo, seed), run in sorted(runs.items()):
         df = pd.read_csv(run / layout.PROGRESS_FILE)
+        if at_steps is not None:
+            df = df[df["TotalEnvSteps"] <= at_steps]
         last = df.iloc[-1]
         row = {"algo": algo, "study": study, "seed": seed, "epochs": len(df), "env_steps": int(last["TotalEnvSteps"]),
                "EpRet": last["Metrics/EpRet"], "EpCost": last["Metrics/EpCost"], "EpLen": last["Metrics/EpLen"],
@@ -147,6 +151,8 @@ def main() -> None:
     ap.add_argument("--unshielded", required=True)
     ap.add_argument("--seeds", default="0-2")
     ap.add_argument("--out", required=True)
+    ap.add_argument("--at-steps", type=float, default=None,
+                    help="training metrics at this many env steps per seed (default: each run's last epoch)")
     args = ap.parse_args()
     seeds = parse_seeds(args.seeds)
     out = Path(args.out)
@@ -154,7 +160,7 @@ def main() -> None:
     train, curves, ev = [], [], []
     for study, root in (("unshielded", args.unshielded), ("shielded", args.shielded)):
         runs = run_folders(Path(root), seeds)
-        rows, c = training_rows(runs, study)
+        rows, c = training_rows(runs, study, None if args.at_steps is None else int(args.at_steps))
         train += rows
         curves.append(c)
         ev += eval_rows(runs, study)

@@ -274,7 +274,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
         for idx in groups.values():
             bar.set_postfix_str(f"{infos[idx[0]].algo}{SHIELD_SUFFIX}")
             frames += _evaluate_shielded([runs[i] for i in idx], [infos[i] for i in idx], [policies[i] for i in idx],
-                                         episodes, eval_seed, horizon, summary)
+                                         episodes, eval_seed, horizon, summary, progress)
     if baseline:
         envs: list[tuple[CSTRParams, TaskConfig]] = []
         for info in infos:
@@ -315,7 +315,7 @@ def shield_settings(info: RunInfo) -> tuple[float, float]:
 
 
 def _evaluate_shielded(runs: list[Path], infos: list[RunInfo], policies: list[JaxPolicy], episodes: int,
-                       eval_seed: int, horizon: int, summary: EvalSummary) -> list[pd.DataFrame]:
+                       eval_seed: int, horizon: int, summary: EvalSummary, progress: bool) -> list[pd.DataFrame]:
     """One group's policies (stacked where they can be) behind the shield, into ``<run>/shield/eval/``."""
     from exotherm.experiments.shield import run_shield
 
@@ -328,7 +328,7 @@ def _evaluate_shielded(runs: list[Path], infos: list[RunInfo], policies: list[Ja
     for j, info in enumerate(infos):
         by_setting.setdefault(shield_settings(info), []).append(j)
     for (margin, sigmas), js in by_setting.items():
-        flt, data, _ = run_shield(info0.model, task, margin, sigmas, progress=False)
+        flt, data, _ = run_shield(info0.model, task, margin, sigmas, progress=progress)  # built once per process
         if len(js) > 1 and pol0.stack_key is not None:
             ctrl = from_apply(info0.algo, pol0.apply, stack_params([policies[j].params for j in js]), n_seeds=len(js))
             rows = rollout(shielded(ctrl, flt, data), scen, info0.model, task)
