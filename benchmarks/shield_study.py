@@ -134,7 +134,7 @@ def figure(curves: pd.DataFrame, path: Path) -> None:
     axes[1, 0].set_ylabel("EpCost (mean of seeds)")
     axes[0, 0].legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=150)
+    fig.savefig(path, dpi=110)
 
 
 def _md(df: pd.DataFrame) -> str:
