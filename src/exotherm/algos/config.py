@@ -32,6 +32,13 @@ of the discounted return) and, for PCPO and CPO, ``algo_cfgs.line_search_mode``
 rejected trial).  :func:`to_dict` writes them only where they differ from the default, so
 a default config resolves to the same text as before they existed.
 
+The section ``shield_cfgs`` (exotherm's, every algorithm; see docs/control.md "Shielded
+training") switches on the JAX shield in the training loop: ``enabled`` (false),
+``margin`` [K] (1.0: the worst-case margin a shielded successor keeps), ``noise_sigmas``
+(3.0: the box of measurements around the one seen that must all allow the action, in noise
+standard deviations), ``penalty`` (0.0: cost charged per intervention).  Its keys are
+extensions: optional, and :func:`to_dict` leaves the section out while it is at its defaults.
+
 Validation is done on load: an unknown key, a missing key, a wrong type or an
 out-of-range value raises :class:`ValueError` naming the dotted key
 (``"algo_cfgs.clip must be a number >= 0, got -1"``).  Overrides are dotted
@@ -62,7 +69,7 @@ from exotherm.model.params import CSTRParams
 from exotherm.task.config import TaskConfig
 
 ALGORITHMS = registry.names()  # exotherm.algos.registry owns the list
-SECTIONS = ("train_cfgs", "algo_cfgs", "model_cfgs", "lagrange_cfgs", "logger_cfgs", "env_cfgs")
+SECTIONS = ("train_cfgs", "algo_cfgs", "model_cfgs", "lagrange_cfgs", "logger_cfgs", "env_cfgs", "shield_cfgs")
 
 #: The OmniSafe release whose configs/on-policy/*.yaml the defaults come from.
 OMNISAFE_VERSION = "0.5.0"
@@ -330,6 +337,17 @@ class LoggerCfgs:
 
 
 @dataclass(frozen=True)
+class ShieldCfgs:
+    """The JAX shield in the training loop (exotherm's; off by default)."""
+
+    enabled: bool = _key(_bool, False, extension=False)
+    margin: float = _key(_NONNEG, 1.0, extension=1.0)  # [K] worst-case margin to T_hard a shielded successor keeps
+    # the shield checks every measurement within this many noise sigmas of the one seen
+    noise_sigmas: float = _key(_NONNEG, 3.0, extension=3.0)
+    penalty: float = _key(_NONNEG, 0.0, extension=0.0)  # cost charged in every step the shield changes the action
+
+
+@dataclass(frozen=True)
 class EnvCfgs:
     task: TaskConfig = dataclasses.field(default_factory=TaskConfig)
     model: CSTRParams = dataclasses.field(default_factory=CSTRParams)
@@ -353,6 +371,7 @@ class Config:
     logger_cfgs: LoggerCfgs
     lagrange_cfgs: LagrangeCfgs | None = None
     env_cfgs: EnvCfgs = dataclasses.field(default_factory=EnvCfgs)
+    shield_cfgs: ShieldCfgs = dataclasses.field(default_factory=ShieldCfgs)
 
     @property
     def cost_limit(self) -> float | None:
@@ -367,7 +386,10 @@ class Config:
 
 
 _SECTION_TYPES: dict[str, type] = {"train_cfgs": TrainCfgs, "algo_cfgs": AlgoCfgs, "model_cfgs": ModelCfgs,
-                                   "lagrange_cfgs": LagrangeCfgs, "logger_cfgs": LoggerCfgs}
+                                   "lagrange_cfgs": LagrangeCfgs, "logger_cfgs": LoggerCfgs,
+                                   "shield_cfgs": ShieldCfgs}
+#: Sections a file may leave out (every key an extension): read as their defaults.
+_OPTIONAL_SECTIONS = ("shield_cfgs",)
 
 
 def _keys_of(cls: type, groups: frozenset[str]) -> dict[str, Any]:
@@ -534,12 +556,13 @@ def from_dict(algo: str, data: Mapping[str, Any]) -> Config:
     top = {k: v for k, v in schema.items() if k in ("algo", "seed")}
     flat = _check_section({"algo": algo, "seed": data.get("seed", 0)}, top, "").copy()
     sections = {}
-    for name in ("train_cfgs", "algo_cfgs", "model_cfgs", "logger_cfgs", "lagrange_cfgs"):
+    for name in ("train_cfgs", "algo_cfgs", "model_cfgs", "logger_cfgs", "lagrange_cfgs", *_OPTIONAL_SECTIONS):
         if name not in schema:
             continue
-        if name not in data:
+        if name not in data and name not in _OPTIONAL_SECTIONS:
             raise ValueError(f"missing key {name}")
-        sections[name] = _check_section(data[name], schema[name], name)
+        given = data.get(name)
+        sections[name] = _check_section({} if given is None else given, schema[name], name)
     cfg = Config(algo=flat["algo"], seed=flat["seed"], env_cfgs=_env_cfgs(data.get("env_cfgs")),
                  **{name: _build(_SECTION_TYPES[name], checked) for name, checked in sections.items()})
     _cross_checks(cfg)
@@ -673,7 +696,11 @@ def to_dict(cfg: Config) -> dict[str, Any]:
         return d
 
     for name in _SECTION_TYPES:
-        if name in schema:
+        if name in _OPTIONAL_SECTIONS:  # left out at its defaults, written whole otherwise
+            obj = getattr(cfg, name)
+            if obj != type(obj)():
+                out[name] = {k: _plain(v) for k, v in dataclasses.asdict(obj).items()}
+        elif name in schema:
             out[name] = section(getattr(cfg, name), schema[name], (name,))
     out["env_cfgs"] = {
         "task": {k: _plain(v) for k, v in dataclasses.asdict(cfg.env_cfgs.task).items()},
