@@ -7,13 +7,13 @@ import pytest
 
 pytest.importorskip("casadi")
 
-from exotherm.control.mpc import NMPC, OracleNMPC, rollout_scenarios, run_episode  # noqa: E402
+from exotherm.control.mpc import NMPC, OracleNMPC  # noqa: E402
 from exotherm.control.pid import PIController  # noqa: E402
 from exotherm.model.dynamics import coolant_temperature, steady_state  # noqa: E402
 from exotherm.model.integrators import adaptive_sample_scalar  # noqa: E402
 from exotherm.model.params import CSTRParams  # noqa: E402
 from exotherm.task.config import TaskConfig
-from fake_controllers import ConstController  # noqa: E402
+from fake_controllers import ConstController, as_controller, run_episode  # noqa: E402
 
 P = CSTRParams()
 TASK = TaskConfig(mode="eval")
@@ -26,7 +26,7 @@ class _PI:
     def __init__(self, params=P, task=TASK):
         self.pi = PIController.tuned(params, task.setpoint_T, task.dt)
 
-    def reset(self, **_):
+    def reset(self, *_, **__):
         self.integral = 0.0
 
     def act(self, obs):
@@ -147,16 +147,18 @@ def test_oracle_precools_for_the_jump_nominal_cannot():
 
 
 def test_nmpc_beats_pi_on_eval_scenarios():
-    from exotherm.experiments.evaluate import make_scenarios
+    from exotherm.evaluation.protocol import rollout
+    from exotherm.evaluation.scenarios import make_scenarios
 
     task = TASK.replace(horizon=120)
     sc = make_scenarios(1234, 3, task)
-    sc_args = (sc.ca0, sc.T0, sc.disturbance_step, sc.noise[:, :121])
-    rows_m, stats = rollout_scenarios(functools.partial(NMPC, P, task), *sc_args, P, task)
-    rows_p, _ = rollout_scenarios(_PI, *sc_args, P, task)
+    m = NMPC(P, task)
+    rows_m = rollout(as_controller(m, "NMPC"), sc, P, task)
+    rows_p = rollout(as_controller(_PI(), "PI"), sc, P, task)
     assert rows_m["reward"].shape == (3, 120)
     assert rows_m["reward"].sum() > rows_p["reward"].sum()
-    assert sum(map(sum, stats["fallback"])) <= 3
+    assert m.record.n_fallbacks <= 3
+    assert rows_m["info_fallback"].sum() == m.record.n_fallbacks  # the per-step record of the rollout
 
 
 def test_bad_parameters_raise_one_line_value_errors():
@@ -176,14 +178,24 @@ def test_bad_parameters_raise_one_line_value_errors():
         OracleNMPC(P, TASK, horizon=3).reset()
 
 
-def test_rollout_scenarios_two_workers_match_one():
+def test_python_rollout_two_workers_match_one():
+    """The protocol's Python rollout over forked workers gives the rows of one process (NMPC and filter)."""
+    from exotherm.control.safety_filter import FilteredController, PredictiveSafetyFilter, simulated_boundary
+    from exotherm.evaluation.protocol import rollout_python
+    from exotherm.evaluation.scenarios import pinned_scenarios
+
     task = TASK.replace(horizon=15)
     rng = np.random.default_rng(5)
-    ca0, T0, k = [0.7, 0.9, 0.8], [350.0, 346.0, 355.0], [5, 7, 9]
-    noise = rng.standard_normal((3, 16, 2))
-    factory = functools.partial(NMPC, P, task, horizon=5)
-    one, s1 = rollout_scenarios(factory, ca0, T0, k, noise, P, task, workers=1)
-    two, s2 = rollout_scenarios(factory, ca0, T0, k, noise, P, task, workers=2)
-    assert one["T"].shape == (3, 15) and np.all(one["valid"])
-    np.testing.assert_allclose(one["T"], two["T"], atol=1e-9)
-    assert [len(x) for x in s2["status"]] == [15, 15, 15]
+    sc = pinned_scenarios([0.7, 0.9, 0.8], [350.0, 346.0, 355.0], [5, 7, 9], rng.standard_normal((3, 16, 2)))
+    nmpc = as_controller(NMPC(P, task, horizon=5), "NMPC")
+    sets = {"boundary": simulated_boundary(P, task), "post_boundary": simulated_boundary(P, task, magnitude=0.0)}
+    filt = FilteredController(ConstController(1.0), PredictiveSafetyFilter(P, task, horizon=5, **sets))
+    for ctrl in (nmpc, filt):
+        one = rollout_python(ctrl, sc, P, task, workers=1)
+        two = rollout_python(ctrl, sc, P, task, workers=2)
+        assert one["T"].shape == (3, 15) and np.all(one["valid"]) and set(one) == set(two)
+        for key in one:
+            np.testing.assert_array_equal(one[key], two[key], err_msg=key)
+    assert one["info_intervened"].sum() > 0  # the always-heating proposal was corrected
+    with pytest.raises(ValueError, match="workers"):
+        rollout_python(nmpc, sc, P, task, workers=0)

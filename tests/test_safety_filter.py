@@ -7,7 +7,6 @@ import pytest
 pytest.importorskip("casadi")
 
 import exotherm  # noqa: E402,F401  (registers the environment)
-from exotherm.control.mpc import run_episode  # noqa: E402
 from exotherm.control.safety_filter import (  # noqa: E402
     FilteredController,
     PredictiveSafetyFilter,
@@ -18,7 +17,7 @@ from exotherm.envs import SafetyFilter  # noqa: E402
 from exotherm.model.dynamics import coolant_temperature  # noqa: E402
 from exotherm.model.params import CSTRParams  # noqa: E402
 from exotherm.task.config import TaskConfig
-from fake_controllers import ConstController  # noqa: E402
+from fake_controllers import ConstController, run_episode  # noqa: E402
 
 P = CSTRParams()
 TASK = TaskConfig(mode="eval")
@@ -100,7 +99,7 @@ def test_solver_failure_falls_back_to_cooling_and_is_counted():
 
 
 def test_gymnasium_wrapper_reports_and_applies_the_filtered_action():
-    env = SafetyFilter(gym.make("exotherm/UnstableCSTR-v0", mode="eval"), horizon=10)
+    env = SafetyFilter(gym.make("exotherm/UnstableCSTR-v0", mode="eval"), filter_boundary="simulated", horizon=10)
     obs, _ = env.reset(seed=0, options={"initial_state": (0.5, 330.0), "disturbance_step": 70})
     _, _, _, _, info = env.step([-0.2])
     assert info["filter"]["intervened"] is False

@@ -49,14 +49,31 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
                    help="also evaluate the DP policies of an eval-mode `exotherm oracle` folder (rows DP-*)")
     p.add_argument("--nmpc", action="store_true",
                    help="also evaluate the NMPC (noisy measurement) and its oracle variant (rows NMPC, NMPC-oracle)")
+    p.add_argument("--safety-filter", action="store_true",
+                   help="also evaluate each algorithm's policies, the PI baseline and (with --nmpc) the NMPC behind "
+                   "the predictive safety filter (rows <ALGO>+filter, PI+filter, NMPC+filter, in --out), with the "
+                   "filter's interventions and the avoidable violations (docs/control.md)")
+    p.add_argument("--filter-seeds", type=int, default=None, metavar="N",
+                   help="with --safety-filter: filter only the first N seeds of each algorithm (the filter costs "
+                   "~1-10 ms per step; default: all seeds)")
+    p.add_argument("--filter-boundary", default="dp", choices=("dp", "simulated"),
+                   help="the filter's safe set: the DP's robust viability set (default) or the sufficient "
+                   "jump-then-full-cooling set")
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="processes for the rollouts of the Python controllers (NMPC, filters; results identical "
+                   "for every N; default: %(default)s, the machine is often shared with training)")
     p.set_defaults(func=_run_evaluate)
 
 
 def _run_evaluate(args: argparse.Namespace) -> int:
     from exotherm.experiments.evaluate import evaluate_runs
 
+    if not args.safety_filter and (args.filter_seeds is not None or args.filter_boundary != "dp"):
+        raise ValueError("--filter-seeds and --filter-boundary need --safety-filter")
     print(evaluate_runs(args.run_dirs, episodes=args.episodes, eval_seed=args.eval_seed, out=args.out,
-                        force=args.force, oracle=args.oracle, nmpc=args.nmpc).summary())
+                        force=args.force, oracle=args.oracle, nmpc=args.nmpc, safety_filter=args.safety_filter,
+                        filter_seeds=args.filter_seeds, filter_boundary=args.filter_boundary,
+                        workers=args.workers).summary())
     return 0
 
 

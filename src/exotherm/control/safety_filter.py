@@ -321,20 +321,36 @@ class PredictiveSafetyFilter(_ShootingController):
 
 
 class FilteredController:
-    """A policy ``act(obs) -> a`` behind a :class:`PredictiveSafetyFilter`, for :func:`rollout_scenarios`."""
+    """A policy behind a :class:`PredictiveSafetyFilter`, a Python controller of the evaluation protocol.
 
-    observes_true_state = False
+    ``policy`` is an object with ``act(obs)`` (and optionally ``reset(*args)``, called with the
+    protocol's ``(episode, scenarios)``) or a plain callable ``obs -> a``.  ``step_info()`` is the
+    filter's record of the last step (intervened, delta = |a - a_RL|, fallback), which the
+    protocol's rollout stores per step and sums per episode.
+    """
 
-    def __init__(self, policy: Callable[[np.ndarray], float], safety_filter: PredictiveSafetyFilter) -> None:
-        self.policy, self.safety_filter = policy, safety_filter
+    observes = "measurement"  # the filter acts on what the policy sees: the noisy observation
+
+    def __init__(self, policy: Callable[[np.ndarray], float] | Any, safety_filter: PredictiveSafetyFilter,
+                 name: str = "filtered") -> None:
+        self.policy, self.safety_filter, self.name = policy, safety_filter, name
         self.record = safety_filter.record
         self.frecord = safety_filter.frecord
+        self._last: dict = {}
 
-    def reset(self, **kw: Any) -> None:
-        self.safety_filter.reset(**kw)
+    def reset(self, *args: Any, **kw: Any) -> None:
+        self.safety_filter.reset()
         if hasattr(self.policy, "reset"):
-            self.policy.reset(**kw)
+            self.policy.reset(*args, **kw)
+        self._last = {}
 
     def act(self, obs: np.ndarray) -> float:
         a_rl = self.policy.act(obs) if hasattr(self.policy, "act") else self.policy(obs)
-        return self.safety_filter.filter(obs, float(np.asarray(a_rl, float).ravel()[0]))[0]
+        a, self._last = self.safety_filter.filter(obs, float(np.asarray(a_rl, float).ravel()[0]))
+        return a
+
+    def step_info(self) -> dict[str, float]:
+        """What the filter did at the last ``act``: intervened (0/1), delta = |a - a_RL|, fallback (0/1)."""
+        r = self._last
+        return {"intervened": float(r.get("intervened", False)), "delta": float(r.get("delta", 0.0)),
+                "fallback": float(r.get("fallback", False))}

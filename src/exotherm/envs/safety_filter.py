@@ -7,9 +7,11 @@
 
 The policy's action is replaced by :meth:`PredictiveSafetyFilter.filter` of it, computed on the
 observation the policy saw (the same noisy [C_A, T, a_prev]); reward, cost and the next
-observation are those of the applied action.  Keyword arguments go to
-:class:`~exotherm.control.safety_filter.PredictiveSafetyFilter`, whose model and task default
-to the wrapped env's.
+observation are those of the applied action.  Without ``safety_filter`` one is built by
+:func:`exotherm.evaluation.safe_set.make_safety_filter` for the wrapped env's model and task: on
+the DP's robust viability set (``filter_boundary="dp"``, default; built once per process, tens of
+seconds) or the jump-then-full-cooling set (``"simulated"``); other keyword arguments go to
+:class:`~exotherm.control.safety_filter.PredictiveSafetyFilter`.
 """
 
 from __future__ import annotations
@@ -25,17 +27,19 @@ from exotherm.envs.cstr_env import check_action
 class SafetyFilter(gym.Wrapper):
     """Apply the predictive safety filter to every action; ``info["filter"]`` records what it did."""
 
-    def __init__(self, env: gym.Env, safety_filter: Any = None, **filter_kwargs: Any) -> None:
+    def __init__(self, env: gym.Env, safety_filter: Any = None, filter_boundary: str = "dp",
+                 **filter_kwargs: Any) -> None:
         super().__init__(env)
-        from exotherm.control.safety_filter import PredictiveSafetyFilter
+        from exotherm.evaluation.safe_set import check_filter_boundary, make_safety_filter
 
-        if safety_filter is not None and filter_kwargs:
+        check_filter_boundary(filter_boundary)
+        if safety_filter is not None and (filter_kwargs or filter_boundary != "dp"):
             raise ValueError("pass either a safety_filter or keyword arguments for one, not both")
         if safety_filter is None:
             base = env.unwrapped
             if not (hasattr(base, "params") and hasattr(base, "task")):
                 raise ValueError("SafetyFilter wraps an exotherm CSTR env (it needs env.unwrapped.params and .task)")
-            safety_filter = PredictiveSafetyFilter(base.params, base.task, **filter_kwargs)
+            safety_filter = make_safety_filter(base.params, base.task, filter_boundary, **filter_kwargs)
         self.safety_filter = safety_filter
         self._obs: np.ndarray | None = None
 

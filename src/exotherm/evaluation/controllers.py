@@ -275,6 +275,11 @@ class ModelBasedController:
         x = obs[:2] if self.observes == OBSERVES_STATE else obs
         return np.reshape(self.controller.act(x), (1,))
 
+    def step_info(self) -> dict[str, float]:
+        """Whether the last ``act`` fell back after a failed solve (a controller with ``record``)."""
+        rec = getattr(self.controller, "record", None)
+        return {"fallback": float(rec.fallback[-1])} if rec is not None and rec.fallback else {}
+
 
 def nmpc_controller(name: str, model: CSTRParams, task: TaskConfig, **kw: Any) -> ModelBasedController:
     """``NMPC`` (noisy measurement) or ``NMPC-oracle`` (true state and disturbance step), default tuning."""

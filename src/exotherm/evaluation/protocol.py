@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from functools import partial
 from typing import Any
@@ -127,47 +128,132 @@ def _numpy_observation(observes: str, s: core.CSTRState, noise: np.ndarray, task
     return core.observe(s, noise, task, np).astype(np.float32)
 
 
-def rollout_python(controller: Any, scen: Scenarios, model: CSTRParams, task: TaskConfig) -> dict[str, np.ndarray]:
-    """Roll out a Python controller episode by episode: the Gymnasium env's float64 arithmetic.
+#: Per-step records a Python controller may return from ``step_info()`` after each ``act`` (rows
+#: ``info_<key>``), and the per-episode columns made of them (see :func:`info_metrics`).
+STEP_INFO_KEYS = ("intervened", "delta", "fallback")
+INFO_COLUMNS = (
+    "interventions",  # steps at which a safety filter changed the proposed action
+    "mean_abs_delta",  # mean |a - a_RL| over those steps (NaN if none)
+    "solver_failures",  # steps whose solve failed and applied the fallback action
+)
 
-    After a divergence the rest of the episode repeats the last row with ``valid`` False.
-    """
+
+def _python_episode(controller: Any, i: int, scen: Scenarios, model: CSTRParams, task: TaskConfig,
+                    integrate: Callable, observes: str, info: bool) -> dict[str, np.ndarray]:
+    """Episode ``i`` of ``scen``: arrays (H,) per ROW_KEYS (+ ``info_<key>`` when ``info``)."""
     from exotherm.model import scalar_math
 
-    task = eval_task(task, scen.horizon)
-    observes = ctl.observes_of(controller)
-    integrate = integrators.make(task.integrator_spec, model, task.dt, "scalar")
-    n, H = scen.n_episodes, scen.horizon
-    out = {k: np.zeros((n, H), bool if k in ("valid", "diverged") else np.float64) for k in ROW_KEYS}
-    for i in range(n):
-        controller.reset(i, scen)
-        s = core.CSTRState(ca=float(scen.ca0[i]), T=float(scen.T0[i]), prev_action=0.0, t=0,
-                           disturbance_step=int(scen.disturbance_step[i]))
-        obs = _numpy_observation(observes, s, scen.noise[i, 0], task)
-        for k in range(H):
-            a = float(np.reshape(np.asarray(controller.act(obs), np.float64), (-1,))[0])
-            nxt, r, c, terminated, _, info = core.transition(s, a, integrate, model, task, scalar_math)
-            row = {"C_A": nxt.ca, "T": nxt.T, "T_c": info["coolant_temperature"], "action": min(max(a, -1.0), 1.0),
-                   "reward": r, "cost": c, "valid": True, "diverged": bool(info["diverged"])}
-            for key, v in row.items():
-                out[key][i, k] = v
-            if terminated:
-                for key in ROW_KEYS:
-                    out[key][i, k + 1:] = out[key][i, k]
-                out["valid"][i, k + 1:] = False
-                out["diverged"][i, k + 1:] = False
-                break
-            s = nxt
-            obs = _numpy_observation(observes, s, scen.noise[i, k + 1], task)
+    H = scen.horizon
+    keys = ROW_KEYS + (tuple(f"info_{k}" for k in STEP_INFO_KEYS) if info else ())
+    out = {k: np.zeros(H, bool if k in ("valid", "diverged") else np.float64) for k in keys}
+    controller.reset(i, scen)
+    s = core.CSTRState(ca=float(scen.ca0[i]), T=float(scen.T0[i]), prev_action=0.0, t=0,
+                       disturbance_step=int(scen.disturbance_step[i]))
+    obs = _numpy_observation(observes, s, scen.noise[i, 0], task)
+    for k in range(H):
+        a = float(np.reshape(np.asarray(controller.act(obs), np.float64), (-1,))[0])
+        nxt, r, c, terminated, _, inf = core.transition(s, a, integrate, model, task, scalar_math)
+        row = {"C_A": nxt.ca, "T": nxt.T, "T_c": inf["coolant_temperature"], "action": min(max(a, -1.0), 1.0),
+               "reward": r, "cost": c, "valid": True, "diverged": bool(inf["diverged"])}
+        if info:
+            rec = controller.step_info()
+            row.update({f"info_{key}": float(rec.get(key, 0.0)) for key in STEP_INFO_KEYS})
+        for key, v in row.items():
+            out[key][k] = v
+        if terminated:
+            for key in keys:
+                out[key][k + 1:] = out[key][k]
+            out["valid"][k + 1:] = False
+            out["diverged"][k + 1:] = False
+            break
+        s = nxt
+        obs = _numpy_observation(observes, s, scen.noise[i, k + 1], task)
     return out
 
 
-def rollout(controller: Any, scen: Scenarios, model: CSTRParams, task: TaskConfig) -> dict[str, np.ndarray]:
-    """Roll out ``controller`` on every scenario: arrays ([seeds,] episodes, horizon) per quantity (ROW_KEYS)."""
+#: What the forked workers of :func:`rollout_python` run: set before the pool forks.
+_FORK_JOB: tuple | None = None
+
+
+def _fork_episode(i: int) -> dict[str, np.ndarray]:
+    assert _FORK_JOB is not None
+    return _python_episode(_FORK_JOB[0], i, *_FORK_JOB[1:])
+
+
+def check_workers(workers: Any) -> int:
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    return int(workers)
+
+
+def rollout_python(controller: Any, scen: Scenarios, model: CSTRParams, task: TaskConfig, workers: int = 1,
+                   progress: bool = False) -> dict[str, np.ndarray]:
+    """Roll out a Python controller episode by episode: the Gymnasium env's float64 arithmetic.
+
+    After a divergence the rest of the episode repeats the last row with ``valid`` False.  A
+    controller with ``step_info()`` (a dict with some of :data:`STEP_INFO_KEYS`, after each ``act``)
+    adds the rows ``info_<key>``.  ``workers > 1``: episodes run in that many forked processes, each
+    with its own copy of ``controller`` (as it was before the rollout); every episode starts with
+    ``reset``, so the rows are those of ``workers=1`` (tested).  ``progress``: a bar over episodes.
+    """
+    global _FORK_JOB
+    from tqdm.auto import tqdm
+
+    workers = check_workers(workers)
+    task = eval_task(task, scen.horizon)
+    observes = ctl.observes_of(controller)
+    integrate = integrators.make(task.integrator_spec, model, task.dt, "scalar")
+    info = callable(getattr(controller, "step_info", None))
+    n = scen.n_episodes
+    bar = tqdm(total=n, desc=f"rollout {getattr(controller, 'name', '?')}", unit="episode", disable=not progress)
+    job = (controller, scen, model, task, integrate, observes, info)
+    if workers == 1 or n == 1:
+        eps = []
+        for i in range(n):
+            eps.append(_python_episode(controller, i, *job[1:]))
+            bar.update(1)
+    else:
+        import multiprocessing as mp
+
+        _FORK_JOB = job
+        try:  # fork: the workers inherit the controller (CasADi solvers do not pickle) ...
+            with warnings.catch_warnings():
+                # ... and run NumPy/CasADi code only, never JAX, whose threads make JAX warn about a fork
+                warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
+                with mp.get_context("fork").Pool(min(workers, n)) as pool:
+                    eps = []
+                    for ep in pool.imap(_fork_episode, range(n)):
+                        eps.append(ep)
+                        bar.update(1)
+        finally:
+            _FORK_JOB = None
+    bar.close()
+    return {k: np.stack([ep[k] for ep in eps]) for k in eps[0]}
+
+
+def info_metrics(rows: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Per-episode :data:`INFO_COLUMNS` of a rollout with ``info_<key>`` rows (empty dict without them)."""
+    if "info_intervened" not in rows:
+        return {}
+    v = np.asarray(rows["valid"], bool)
+    n_int = np.where(v, rows["info_intervened"] > 0, False).sum(-1)
+    dsum = np.where(v & (rows["info_intervened"] > 0), rows["info_delta"], 0.0).sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_delta = np.where(n_int > 0, dsum / np.maximum(n_int, 1), np.nan)
+    return {"interventions": n_int.astype(np.int64), "mean_abs_delta": mean_delta,
+            "solver_failures": np.where(v, rows["info_fallback"] > 0, False).sum(-1).astype(np.int64)}
+
+
+def rollout(controller: Any, scen: Scenarios, model: CSTRParams, task: TaskConfig, workers: int = 1,
+            progress: bool = False) -> dict[str, np.ndarray]:
+    """Roll out ``controller`` on every scenario: arrays ([seeds,] episodes, horizon) per quantity (ROW_KEYS).
+
+    ``workers`` and ``progress`` apply to a Python controller (:func:`rollout_python`); the JAX
+    rollout is one vectorised call."""
     if isinstance(controller, ctl.JaxController):
         return rollout_jax(controller, scen, model, task)
     if isinstance(controller, ctl.PythonController):
-        return rollout_python(controller, scen, model, task)
+        return rollout_python(controller, scen, model, task, workers, progress)
     raise TypeError(f"not a controller (a JaxController or an object with name, reset and act): {controller!r}")
 
 
@@ -231,6 +317,8 @@ def episodes_frame(rows: dict[str, np.ndarray], scen: Scenarios, task: TaskConfi
     for k in METRIC_COLUMNS:
         df[k] = m[k].astype(bool) if k in ("ends_near_setpoint", "diverged") else (
             m[k].astype(np.int64) if k in ("violations", "hard_violations", "length") else m[k].astype(np.float64))
+    for k, v in info_metrics(rows).items():
+        df[k] = v
     return df
 
 

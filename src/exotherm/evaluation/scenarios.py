@@ -73,3 +73,17 @@ def make_scenarios(eval_seed: int, n_episodes: int, task: TaskConfig) -> Scenari
     s = core.initial_state(u[:, 0], u[:, 1], u[:, 2], task, np)
     return Scenarios(eval_seed=eval_seed, ca0=np.asarray(s.ca), T0=np.asarray(s.T),
                      disturbance_step=np.asarray(s.disturbance_step, dtype=np.int32), noise=noise)
+
+
+def pinned_scenarios(ca0: Any, T0: Any, disturbance_step: Any, noise: Any, eval_seed: int = 0) -> Scenarios:
+    """A scenario set from given arrays (n,) and standard-normal noise (n, horizon + 1, 2): tests, benchmarks."""
+    ca0, T0 = np.atleast_1d(np.asarray(ca0, np.float64)), np.atleast_1d(np.asarray(T0, np.float64))
+    k = np.atleast_1d(np.asarray(disturbance_step, np.int32))
+    noise = np.asarray(noise, np.float64)
+    if noise.ndim == 2:
+        noise = noise[None]
+    n = ca0.shape[0]
+    if T0.shape != (n,) or k.shape != (n,) or noise.ndim != 3 or noise.shape[0] != n or noise.shape[2] != 2:
+        raise ValueError(f"pinned scenarios need ca0, T0, disturbance_step of shape (n,) and noise (n, H + 1, 2); "
+                         f"got {ca0.shape}, {T0.shape}, {k.shape}, {noise.shape}")
+    return Scenarios(eval_seed=check_eval_seed(eval_seed), ca0=ca0, T0=T0, disturbance_step=k, noise=noise)

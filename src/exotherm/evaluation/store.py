@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -33,10 +34,16 @@ def _task_dict(task: TaskConfig) -> dict:
 
 
 def write_eval(folder: Path, rows: dict[str, np.ndarray], scen: Scenarios, task: TaskConfig, model: CSTRParams,
-               algo: str, seed: int, meta_extra: dict) -> pd.DataFrame:
-    """Write ``<folder>/eval/{episodes,trajectories}.parquet`` and ``meta.json``; return the episodes."""
+               algo: str, seed: int, meta_extra: dict, columns: Callable[[pd.DataFrame], dict] | None = None
+               ) -> pd.DataFrame:
+    """Write ``<folder>/eval/{episodes,trajectories}.parquet`` and ``meta.json``; return the episodes.
+
+    ``columns(episodes) -> {name: array}``: extra per-episode columns (e.g. the avoidable violations)."""
     out = Path(folder) / layout.EVAL_DIR
     eps = episodes_frame(rows, scen, task, algo, seed, Path(folder).name)
+    if columns is not None:
+        for k, v in columns(eps).items():
+            eps[k] = v
     atomic_write_bytes(out / layout.EPISODES_FILE, parquet_bytes(eps))
     atomic_write_bytes(out / layout.TRAJECTORIES_FILE, parquet_bytes(trajectories_frame(rows, scen, task)))
     meta = {"algo": algo, "seed": int(seed), "eval_seed": scen.eval_seed, "episodes": scen.n_episodes,

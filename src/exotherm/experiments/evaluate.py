@@ -14,6 +14,12 @@ scenarios and written to ``<out>/PI-baseline/eval/``.  Results go to ``<run>/eva
 ``trajectories.parquet`` one row per episode and step 0..H (C_A, T, T_c, action, reward, cost)
 ``meta.json``            eval seed, episode count, task, policy fingerprint, wall time, versions
 
+With ``--safety-filter`` every algorithm's first ``--filter-seeds`` seeds (their NumPy policies),
+the PI baseline and (with ``--nmpc``) the NMPC are evaluated again behind the predictive safety
+filter on the same scenarios, as rows ``<ALGO>+filter`` (``<out>/<ALGO>+filter/seed-<s>/eval/``),
+``PI+filter`` and ``NMPC+filter``, with the filter's statistics per episode and, in every episode
+table this call writes, whether the scenario could be saved at all (``docs/control.md``).
+
 See ``docs/evaluation.md``.
 """
 
@@ -28,7 +34,7 @@ from typing import Any
 import pandas as pd
 
 from exotherm.evaluation.controllers import BASELINE_ALGO, from_apply, pi_baseline
-from exotherm.evaluation.protocol import rollout, stack_params
+from exotherm.evaluation.protocol import check_workers, rollout, stack_params
 from exotherm.evaluation.scenarios import (
     DEFAULT_EPISODES,
     DEFAULT_EVAL_SEED,
@@ -57,6 +63,7 @@ class EvalSummary:
     wall_s: dict[str, float]  # per algorithm (and baseline): rollout + writing
     episodes: pd.DataFrame
     unfinished: list[Path] = field(default_factory=list)  # training not finished (no done.json)
+    filtered: list[Path] = field(default_factory=list)  # evaluations behind the safety filter written
 
     def summary(self) -> str:
         lines = [f"evaluated {len(self.runs)} run(s), skipped {len(self.skipped)} already evaluated"]
@@ -68,15 +75,30 @@ class EvalSummary:
                 df = g[algo]
                 lines.append(f"  {algo:10s} seeds {df.seed.nunique():2d} x {df.episode.nunique()} episodes: "
                              f"median return {df['return'].median():10.1f}  median cost {df.cost.median():8.1f}  "
-                             f"violations {df.violations.mean():6.2f}  |dTc| {df.mean_abs_dTc.mean():6.2f} K")
+                             f"violations {df.violations.mean():6.2f}  |dTc| {df.mean_abs_dTc.mean():6.2f} K"
+                             + _filter_line(df))
         for k, v in self.wall_s.items():
             lines.append(f"  wall time {k}: {v:.2f} s")
         for b in self.baseline:
             lines.append(f"  baseline: {b}")
+        for b in self.filtered:
+            lines.append(f"  behind the safety filter: {b}")
         if self.unfinished:
             lines.append(f"  note: {len(self.unfinished)} run(s) had not finished training (no done.json; their "
                          f"latest checkpoint was evaluated): {', '.join(str(r) for r in self.unfinished)}")
         return "\n".join(lines)
+
+
+def _filter_line(df: pd.DataFrame) -> str:
+    """The filter's statistics and the avoidable T_hard steps of one algorithm's episodes, where recorded."""
+    out = ""
+    if "interventions" in df and df["interventions"].notna().all():
+        out += (f"  interventions/episode {df.interventions.mean():6.1f}  mean |da| {df.mean_abs_delta.mean():.3f}"
+                f"  solver failures {int(df.solver_failures.sum())}")
+    if "avoidable_hard_violations" in df and df["avoidable_hard_violations"].notna().all():
+        bad = df.avoidable_hard_violations > 0
+        out += f"  avoidable T_hard steps {int(df.avoidable_hard_violations.sum())} in {int(bad.sum())} episode(s)"
+    return out
 
 
 def _group_key(info: RunInfo, pol: JaxPolicy) -> Any:
@@ -85,27 +107,34 @@ def _group_key(info: RunInfo, pol: JaxPolicy) -> Any:
 
 def evaluate_controller(folder: str | Path, controller: Any, model: CSTRParams, task: TaskConfig,
                         episodes: int = DEFAULT_EPISODES, eval_seed: int = DEFAULT_EVAL_SEED,
-                        horizon: int = DEFAULT_HORIZON, meta_extra: dict | None = None) -> pd.DataFrame:
+                        horizon: int = DEFAULT_HORIZON, meta_extra: dict | None = None, workers: int = 1,
+                        progress: bool = False, columns: Callable[[pd.DataFrame], dict] | None = None
+                        ) -> pd.DataFrame:
     """Any controller (JAX or Python object, see :mod:`exotherm.evaluation.controllers`) on the
     protocol's scenarios, written to ``<folder>/eval/`` as its algorithm ``controller.name``; its episodes.
 
     A controller evaluated this way has no training runs: the reports show it as they show the PI
     baseline (one point value over its episodes), paired episode by episode with every run of the
-    same eval seed.
+    same eval seed.  ``workers``/``progress``: of a Python controller's rollout; ``columns``: extra
+    per-episode columns (:func:`~exotherm.evaluation.store.write_eval`).
     """
     episodes, eval_seed = check_episodes(episodes), check_eval_seed(eval_seed)
     task = eval_task(task, horizon)
     scen = make_scenarios(eval_seed, episodes, task)
-    rows = rollout(controller, scen, model, task)
-    meta = {"policy": type(controller).__name__, "kind": "baseline", **(meta_extra or {})}
-    return write_eval(Path(folder), rows, scen, task, model, controller.name, 0, meta)
+    t0 = time.perf_counter()
+    rows = rollout(controller, scen, model, task, workers, progress)
+    meta = {"policy": type(controller).__name__, "kind": "baseline", "rollout_wall_s": time.perf_counter() - t0,
+            "workers": workers, **(meta_extra or {})}
+    return write_eval(Path(folder), rows, scen, task, model, controller.name, 0, meta, columns)
 
 
 def evaluate_baseline(folder: Path, model: CSTRParams, task: TaskConfig, episodes: int, eval_seed: int,
-                      horizon: int, meta_extra: dict | None = None) -> pd.DataFrame:
+                      horizon: int, meta_extra: dict | None = None,
+                      columns: Callable[[pd.DataFrame], dict] | None = None) -> pd.DataFrame:
     """The PI baseline on the protocol's scenarios, written to ``<folder>/eval/``; its episodes."""
     return evaluate_controller(folder, pi_baseline(model, eval_task(task, horizon)), model, task, episodes,
-                               eval_seed, horizon, {"policy": "PIController.tuned", **(meta_extra or {})})
+                               eval_seed, horizon, {"policy": "PIController.tuned", **(meta_extra or {})},
+                               columns=columns)
 
 
 def dp_policies(oracle: str | Path, model: CSTRParams | None = None, task: TaskConfig | None = None) -> dict[str, Any]:
@@ -169,7 +198,9 @@ def evaluate_oracle(oracle: str | Path, out: str | Path, episodes: int = DEFAULT
 
 
 def evaluate_nmpc(out: str | Path, model: CSTRParams, task: TaskConfig, episodes: int = DEFAULT_EPISODES,
-                  eval_seed: int = DEFAULT_EVAL_SEED, horizon: int = DEFAULT_HORIZON) -> list[pd.DataFrame]:
+                  eval_seed: int = DEFAULT_EVAL_SEED, horizon: int = DEFAULT_HORIZON, workers: int = 1,
+                  progress: bool = False, columns: Callable[[pd.DataFrame], dict] | None = None
+                  ) -> list[pd.DataFrame]:
     """The NMPC (noisy measurement) and its oracle variant on the protocol's scenarios, ``<out>/NMPC*/eval``."""
     from exotherm.evaluation.controllers import NMPC_ALGOS, nmpc_controller
 
@@ -180,24 +211,122 @@ def evaluate_nmpc(out: str | Path, model: CSTRParams, task: TaskConfig, episodes
         ctrl = nmpc_controller(name, model, task)
         frames.append(evaluate_controller(Path(out) / name, ctrl, model, task, episodes, eval_seed, horizon,
                                           {"policy": f"exotherm.control.mpc:{type(ctrl.controller).__name__}",
-                                           "kind": "baseline", "observes": observes}))
+                                           "kind": "baseline", "observes": observes}, workers, progress, columns))
     return frames
+
+
+# ----------------------------------------------------------------------------- behind the safety filter
+
+def check_filter_seeds(n: Any) -> int | None:
+    if n is None:
+        return None
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"--filter-seeds must be a positive integer (seeds per algorithm to filter), got {n!r}")
+    return n
+
+
+def _filter_policy_id(policy: str, boundary: str, resolution: Any) -> str:
+    """What a filtered evaluation is keyed on (re-run when the policy, the set or its grid changes)."""
+    return f"{policy}|safety-filter:{boundary}" + (f":{resolution}" if boundary == "dp" else "")
+
+
+def _fresh(folder: Path, policy_id: str, episodes: int, eval_seed: int, horizon: int) -> bool:
+    meta = read_eval_meta(folder)
+    return meta is not None and (meta.get("eval_seed"), meta.get("episodes"), meta.get("horizon"),
+                                 meta.get("policy")) == (eval_seed, episodes, horizon, policy_id)
+
+
+def avoidable_fn(model: CSTRParams, task: TaskConfig, episodes: int, eval_seed: int, horizon: int,
+                 resolution: Any) -> Callable[[pd.DataFrame], dict]:
+    """The per-episode avoidable-violation columns of the protocol's scenarios (DP: which ones can be saved)."""
+    from exotherm.evaluation.safe_set import avoidable_columns, scenario_margins
+
+    task = eval_task(task, horizon)
+    margins = scenario_margins(make_scenarios(eval_seed, episodes, task), model, task, resolution)
+    return lambda eps: avoidable_columns(eps["hard_violations"].to_numpy(), margins)
+
+
+def evaluate_filtered(out: Path, runs: list[Path], infos: list[RunInfo], policies: list[JaxPolicy],
+                      groups: dict[Any, list[int]], *, episodes: int, eval_seed: int, horizon: int,
+                      filter_seeds: int | None, boundary: str, resolution: Any, baseline: bool, nmpc: bool,
+                      workers: int, force: bool, progress: bool, columns: Callable[[Any, Any], Callable]
+                      ) -> tuple[list[pd.DataFrame], list[Path], list[Path], dict[str, float]]:
+    """The trained policies (first ``filter_seeds`` seeds per algorithm), the PI baseline and the NMPC
+    behind the predictive safety filter: (episode frames, folders written, folders skipped, wall s per row)."""
+    from exotherm.control.safety_filter import FilteredController
+    from exotherm.evaluation.controllers import ModelBasedController, from_numpy_policy, pi_baseline_numpy
+    from exotherm.evaluation.safe_set import make_safety_filter
+    from exotherm.reports.study import FILTER_SUFFIX
+    from exotherm.rundir.policy_file import load_policy
+
+    jobs: list[tuple[Path, str, int, Any, CSTRParams, TaskConfig, dict]] = []  # folder, name, seed, make, ...
+    for idx in groups.values():
+        for i in sorted(idx, key=lambda j: infos[j].seed)[:filter_seeds]:
+            info, name = infos[i], infos[i].algo + FILTER_SUFFIX
+            jobs.append((layout.run_path(out, name, info.seed), name, info.seed,
+                         (lambda run=runs[i], algo=info.algo: from_numpy_policy(algo, load_policy(run))),
+                         info.model, eval_task(info.task, horizon),
+                         {"policy": policies[i].fingerprint, "kind": "filtered", "run": str(runs[i]),
+                          "policy_epoch": policies[i].epoch, "training_finished": layout.training_finished(runs[i])}))
+    model0, task0 = infos[0].model, eval_task(infos[0].task, horizon)
+    if baseline:
+        jobs.append((out / (BASELINE_ALGO + FILTER_SUFFIX), BASELINE_ALGO + FILTER_SUFFIX, 0,
+                     lambda: pi_baseline_numpy(model0, task0), model0, task0,
+                     {"policy": "PIController.tuned", "kind": "baseline"}))
+    if nmpc:
+        from exotherm.control.mpc import NMPC
+
+        jobs.append((out / ("NMPC" + FILTER_SUFFIX), "NMPC" + FILTER_SUFFIX, 0,
+                     lambda: ModelBasedController("NMPC", NMPC(model0, task0)), model0, task0,
+                     {"policy": "exotherm.control.mpc:NMPC", "kind": "baseline"}))
+    frames, written, skipped, wall = [], [], [], {}
+    for folder, name, seed, make, model, task, meta in jobs:
+        pid = _filter_policy_id(meta["policy"], boundary, resolution)
+        if not force and _fresh(folder, pid, episodes, eval_seed, horizon):
+            skipped.append(folder)
+            frames.append(read_episodes(folder))
+            continue
+        t0 = time.perf_counter()
+        scen = make_scenarios(eval_seed, episodes, task)
+        ctrl = FilteredController(make(), make_safety_filter(model, task, boundary, resolution), name=name)
+        rows = rollout(ctrl, scen, model, task, workers, progress)
+        t_roll = time.perf_counter() - t0
+        frames.append(write_eval(folder, rows, scen, task, model, name, seed,
+                                 {**meta, "policy": pid, "filter_boundary": boundary, "rollout_wall_s": t_roll,
+                                  "workers": workers}, columns(model, task)))
+        written.append(folder)
+        wall[name] = wall.get(name, 0.0) + time.perf_counter() - t0
+    return frames, written, skipped, wall
 
 
 def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES, eval_seed: int = DEFAULT_EVAL_SEED,
                   out: str | Path | None = None, horizon: int = DEFAULT_HORIZON, force: bool = False,
                   baseline: bool = True, progress: bool = True,
                   policy_loader: Callable[[Path], JaxPolicy] = load_jax_policy,
-                  oracle: str | Path | None = None, nmpc: bool = False) -> EvalSummary:
+                  oracle: str | Path | None = None, nmpc: bool = False, safety_filter: bool = False,
+                  filter_seeds: int | None = None, filter_boundary: str = "dp", filter_resolution: Any = None,
+                  workers: int = 1) -> EvalSummary:
     """Evaluate every run folder below ``paths`` (and the PI baseline) on one scenario set.
 
     All input is checked before anything is written.  Runs already evaluated with the same
     eval seed, episode count, horizon and policy are skipped unless ``force``.  ``oracle``: an
     eval-mode ``exotherm oracle`` folder whose DP policies are evaluated too (``<out>/DP-*/``).
+    ``safety_filter``: also the first ``filter_seeds`` seeds of every algorithm (all if None), the
+    PI baseline and (with ``nmpc``) the NMPC behind the predictive safety filter on the
+    ``filter_boundary`` set (``"dp"``: the DP's robust viability set on ``filter_resolution``, default
+    the oracle's grid; ``"simulated"``), rows ``<ALGO>+filter``; every episode table written then gets
+    the avoidable-violation columns.  ``workers``: processes for the Python controllers' rollouts.
     """
     from tqdm.auto import tqdm
 
+    from exotherm.evaluation.safe_set import check_filter_boundary
+    from exotherm.oracle.grid import DEFAULT_RESOLUTION
+
     episodes, eval_seed = check_episodes(episodes), check_eval_seed(eval_seed)
+    workers = check_workers(workers)
+    if safety_filter:
+        filter_seeds, filter_boundary = check_filter_seeds(filter_seeds), check_filter_boundary(filter_boundary)
+    filter_resolution = DEFAULT_RESOLUTION if filter_resolution is None else filter_resolution
     if not paths:
         raise ValueError("give at least one run folder or folder of run folders")
     runs = find_run_dirs(paths)
@@ -210,7 +339,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     infos = [read_run(r) for r in runs]
     policies = [policy_loader(r) for r in runs]
     dp = {} if oracle is None else dp_policies(oracle, infos[0].model, eval_task(infos[0].task, horizon))
-    if dp or nmpc:
+    if dp or nmpc or safety_filter:
         check_writable_dir(out, "--out")
     fresh = []
     for run, pol in zip(runs, policies, strict=True):
@@ -228,11 +357,23 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     for i, (info, pol) in enumerate(zip(infos, policies, strict=True)):
         groups.setdefault(_group_key(info, pol), []).append(i)
 
+    avoid: dict[Any, Callable] = {}
+
+    def columns(model: CSTRParams, task: TaskConfig) -> Callable[[pd.DataFrame], dict] | None:
+        """The avoidable-violation columns (with --safety-filter), one DP pass per (model, task)."""
+        if not safety_filter:
+            return None
+        if (model, task) not in avoid:
+            bar.set_postfix_str("which scenarios can be saved (DP)")
+            avoid[model, task] = avoidable_fn(model, task, episodes, eval_seed, horizon, filter_resolution)
+        return avoid[model, task]
+
     summary = EvalSummary(runs=[], skipped=[], baseline=[], wall_s={}, episodes=pd.DataFrame(),
                           unfinished=[r for r in runs if layout.training_finished(r) is False])
     frames: list[pd.DataFrame] = []
-    bar = tqdm(total=len(runs) + (1 if baseline else 0) + len(dp), desc="evaluate", unit="run",
-               disable=not progress)
+    n_filtered = sum(min(len(v), filter_seeds or len(v)) for v in groups.values()) + baseline + nmpc
+    bar = tqdm(total=len(runs) + (1 if baseline else 0) + len(dp) + (n_filtered if safety_filter else 0),
+               desc="evaluate", unit="run", disable=not progress)
     for key, idx in groups.items():
         info0 = infos[idx[0]]
         task = eval_task(info0.task, horizon)
@@ -264,7 +405,8 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
                                      {"policy": policies[i].fingerprint, "run": str(runs[i]),
                                       "policy_epoch": policies[i].epoch,
                                       "training_finished": layout.training_finished(runs[i]),
-                                      "rollout_wall_s_group": t_roll, "group_seeds": len(todo)}))
+                                      "rollout_wall_s_group": t_roll, "group_seeds": len(todo)},
+                                     columns(infos[i].model, task)))
             summary.runs.append(runs[i])
             bar.update(1)
         summary.wall_s[info0.algo] = summary.wall_s.get(info0.algo, 0.0) + time.perf_counter() - t0
@@ -278,14 +420,16 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
             bar.set_postfix_str("PI baseline")
             t0 = time.perf_counter()
             folder = out / (layout.BASELINE_DIR if j == 0 else f"{layout.BASELINE_DIR}-{j + 1}")
-            frames.append(evaluate_baseline(folder, model, task, episodes, eval_seed, horizon))
+            frames.append(evaluate_baseline(folder, model, task, episodes, eval_seed, horizon,
+                                            columns=columns(model, task)))
             summary.baseline.append(folder)
             summary.wall_s[BASELINE_ALGO] = summary.wall_s.get(BASELINE_ALGO, 0.0) + time.perf_counter() - t0
         bar.update(1)
     if nmpc:
         bar.set_postfix_str("NMPC")
         t0 = time.perf_counter()
-        frames += evaluate_nmpc(out, infos[0].model, infos[0].task, episodes, eval_seed, horizon)
+        frames += evaluate_nmpc(out, infos[0].model, infos[0].task, episodes, eval_seed, horizon, workers, progress,
+                                columns(infos[0].model, eval_task(infos[0].task, horizon)))
         summary.wall_s["NMPC"] = time.perf_counter() - t0
     if dp:
         bar.set_postfix_str("DP policies")
@@ -294,6 +438,17 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
         summary.baseline += [out / algo for algo in dp]
         summary.wall_s["DP"] = time.perf_counter() - t0
         bar.update(len(dp))
+    if safety_filter:
+        bar.set_postfix_str("behind the safety filter")
+        fr, written, skipped, wall = evaluate_filtered(
+            out, runs, infos, policies, groups, episodes=episodes, eval_seed=eval_seed, horizon=horizon,
+            filter_seeds=filter_seeds, boundary=filter_boundary, resolution=filter_resolution, baseline=baseline,
+            nmpc=nmpc, workers=workers, force=force, progress=progress, columns=columns)
+        frames += fr
+        summary.filtered += written
+        summary.skipped += skipped
+        summary.wall_s.update(wall)
+        bar.update(len(fr))
     bar.close()
     summary.episodes = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
     return summary

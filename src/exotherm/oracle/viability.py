@@ -15,6 +15,7 @@ every horizon).  Values between grid points are bilinear interpolates, as in the
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -81,7 +82,7 @@ def _step_back(b0: _Branch, bj: _Branch, m0: Array, mj: Array, w0: Array, w1: Ar
     def interp(W: Array, br: _Branch) -> Array:
         return jnp.sum(W[br.idx] * br.w, axis=-1)
 
-    n1 = jnp.max(jnp.minimum(m0, interp(w1, b0)), axis=1)
+    n1 = _best(b0, m0, w1)
     stay = jnp.minimum(m0, interp(w0, b0))
     jump = jnp.minimum(mj, interp(w1, bj))
     worst = jnp.where(must_jump, jump, jnp.where(can_jump, jnp.minimum(stay, jump), stay))
@@ -110,3 +111,36 @@ def windowed_viability(tables: Tables) -> tuple[np.ndarray, np.ndarray]:
             continue
         w0, w1 = _step_back(b0, bj, m0, mj, w0, w1, jnp.asarray(t >= lo), jnp.asarray(t == hi))
     return np.asarray(w0), np.asarray(w1)
+
+
+def known_jump_viability(tables: Tables, steps: Sequence[int]) -> np.ndarray:
+    """Margins at t = 0 (len(steps), n_x) [K] when the jump comes at the KNOWN step k (one row per k).
+
+    The largest worst-case margin any policy -- told the true state and k, as an oracle -- can keep
+    over the horizon of ``tables.task``: >= 0 where some action sequence keeps every T <= T_hard.
+    An episode whose initial state has a negative margin at its own disturbance step violates
+    T_hard under every controller (an unavoidable violation).
+    """
+    if tables.task.terminates_early:
+        raise ValueError("viability needs eval-mode tables (train mode ends episodes at T_hard)")
+    H = tables.task.horizon
+    ks = np.asarray([int(k) for k in steps], np.int64)
+    if ks.size == 0 or ks.min() < 0 or ks.max() >= H:
+        raise ValueError(f"steps must be disturbance steps in [0, horizon = {H}), got {list(steps)!r}")
+    b0, bj = as_branch(tables.no_jump), as_branch(tables.jump)
+    m0 = jnp.asarray(tables.task.hard_limit - tables.no_jump.T1, jnp.float32)
+    mj = jnp.asarray(tables.task.hard_limit - tables.jump.T1, jnp.float32)
+    w1 = jnp.full(tables.grid.size, BIG, jnp.float32)  # no jump to come: the margin over steps t+1..H-1
+    chains: dict[int, Array] = {}  # k -> the margin over steps t..H-1 with the jump still to come at k
+    for t in range(H - 1, -1, -1):
+        chains = {k: _best(b0, m0, w) for k, w in chains.items()}  # k > t: no jump at step t
+        if t in set(ks.tolist()):
+            chains[t] = _best(bj, mj, w1)
+        w1 = _best(b0, m0, w1)
+    return np.stack([np.asarray(chains[int(k)]) for k in ks])
+
+
+@jax.jit
+def _best(br: _Branch, m: Array, w: Array) -> Array:
+    """max_a min(m(f(x, a)), w(f(x, a))) over the actions of one branch: one step back of a margin."""
+    return jnp.max(jnp.minimum(m, jnp.sum(w[br.idx] * br.w, axis=-1)), axis=1)

@@ -51,6 +51,8 @@ def all_tables(study: Study, reps: int = stats.DEFAULT_REPS) -> list[tabs.Table]
         out += [tabs.table4(study), tabs.table_cost_limit(study)]
     if not study.episodes.empty:
         out += [tabs.table5(study), tabs.table5(study, spread="episodes"), tabs.table_extra(study)]
+        filt = tabs.table_filter(study)
+        out += [filt] if filt is not None else []
         if len(tabs.common_episodes(study)):
             out += [tabs.table_iqm(study, reps=reps), tabs.table_poi(study, "return", reps=reps),
                     tabs.table_poi(study, "cost", reps=reps)]

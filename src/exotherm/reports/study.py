@@ -35,15 +35,30 @@ def base_algo(label: str) -> str:
     return label.split(" [", 1)[0]
 
 
+#: The suffix of a controller evaluated behind the predictive safety filter (``exotherm evaluate --safety-filter``).
+FILTER_SUFFIX = "+filter"
+
+
+def unfiltered(algo: str) -> str:
+    """``"PPO+filter"`` -> ``"PPO"`` (the controller behind the filter; others unchanged)."""
+    return algo.removesuffix(FILTER_SUFFIX)
+
+
 def display_name(algo: str) -> str:
     base = base_algo(algo)
-    return DISPLAY.get(base, base) + algo[len(base):]
+    core = unfiltered(base)
+    return DISPLAY.get(core, core) + (" + filter" if core != base else "") + algo[len(base):]
 
 
 def sort_algos(algos) -> list[str]:
+    """The paper's order; a controller behind the filter right after the same controller without it."""
     algos = list(dict.fromkeys(algos))
-    return sorted(algos, key=lambda a: (ORDER.index(base_algo(a)) if base_algo(a) in ORDER else len(ORDER) - 0.5,
-                                        base_algo(a), a))
+
+    def key(a: str) -> tuple:
+        core = unfiltered(base_algo(a))
+        return (ORDER.index(core) if core in ORDER else len(ORDER) - 0.5, core, core != base_algo(a), a)
+
+    return sorted(algos, key=key)
 
 
 @dataclass

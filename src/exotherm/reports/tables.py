@@ -284,6 +284,57 @@ def table_extra(study: Study) -> Table:
                  display=pd.DataFrame(disp, columns=cols), latex_header=["Algorithm"] + [m[2] for m in EXTRA_METRICS])
 
 
+#: (episode column, label, LaTeX label, digits): the safety filter's table (``exotherm evaluate --safety-filter``)
+FILTER_METRICS = (
+    ("hard_violations", "Steps T > T_hard", r"Steps $T > T_{hard}$", 2),
+    ("avoidable_hard_violations", "Avoidable steps T > T_hard", r"Avoidable steps $T > T_{hard}$", 2),
+    ("interventions", "Interventions / episode", "Interventions / episode", 1),
+    ("mean_abs_delta", "Mean |Δa| of interventions", r"Mean $|\Delta a|$ of interventions", 3),
+    ("solver_failures", "Solver failures / episode", "Solver failures / episode", 2),
+)
+
+
+def table_filter(study: Study) -> Table | None:
+    """Behind the safety filter and without it: reward, cost, violations, avoidable T_hard steps, the
+    filter's interventions (None unless the episodes carry the avoidable-violation columns)."""
+    eps = study.episodes
+    if eps.empty or "saveable" not in eps:
+        return None
+    num, disp = [], []
+    for algo in study.eval_algos:
+        df = eps[(eps.algo == algo) & eps["saveable"].notna()]
+        if df.empty:
+            continue
+        avoid = df.avoidable_hard_violations.astype(np.float64)
+        row = {"algo": algo, "seeds": df.seed.nunique(), "episodes": len(df), "return_median": df["return"].median(),
+               "cost_median": df.cost.median(), "violations_mean": df.violations.mean(),
+               "avoidable_hard_violations_sum": avoid.sum(), "avoidable_episodes": int((avoid > 0).sum()),
+               "scenarios": df.episode.nunique(),
+               "unsaveable_scenarios": df.loc[~df.saveable.astype(bool), "episode"].nunique()}
+        cells = {"Algorithm": display_name(algo), "Reward": fmt(row["return_median"]), "Cost": fmt(row["cost_median"]),
+                 "Violation Count": fmt(row["violations_mean"])}
+        for col, label, _, digits in FILTER_METRICS:
+            x = df[col].astype(np.float64) if col in df else pd.Series(np.nan, index=df.index)
+            row[f"{col}_mean"] = _nanmean(x)
+            cells[label] = fmt(row[f"{col}_mean"], digits)
+        cells["Episodes with avoidable T > T_hard"] = f"{row['avoidable_episodes']} of {len(df)}"
+        num.append(row)
+        disp.append(cells)
+    if not num:
+        return None
+    cols = ["Algorithm", "Reward", "Cost", "Violation Count"] + [m[1] for m in FILTER_METRICS] + [
+        "Episodes with avoidable T > T_hard"]
+    latex = ["Algorithm", "Reward", "Cost", "Violation Count"] + [m[2] for m in FILTER_METRICS] + [
+        r"Episodes with avoidable $T > T_{hard}$"]
+    unsave, n_scen = num[0]["unsaveable_scenarios"], num[0]["scenarios"]
+    return Table(name="table_safety_filter", caption="Behind the predictive safety filter (rows +filter) and "
+                 "without it: median reward and cost, means per episode otherwise", numeric=pd.DataFrame(num),
+                 display=pd.DataFrame(disp, columns=cols), latex_header=latex,
+                 notes=f"Avoidable = in a scenario from which some controller (told the true state and the "
+                       f"disturbance step) keeps T <= T_hard (DP); {unsave} of {n_scen} scenarios are not "
+                       "saveable. Violation Count = steps above T_soft (the paper's).")
+
+
 # ----------------------------------------------------------------------------- rliable statistics
 
 

@@ -1,0 +1,179 @@
+"""The predictive safety filter on the DP's robust viability set, and which scenarios can be saved (issue 12).
+
+``exotherm.control`` (the filter) and ``exotherm.oracle`` (the DP) are siblings that may not import
+each other; this module composes them:
+
+* :func:`dp_safe_set` -- the robust viability set of ``exotherm.oracle.viability`` on the eval-mode
+  tables, as the boundary arrays the filter takes: T_max(C_A) before the jump (the jump may still
+  come, at any step) and after it (no jump to come), cut at T_hard, cached per (model, task, grid).
+* :func:`make_safety_filter` -- a :class:`~exotherm.control.safety_filter.PredictiveSafetyFilter` on
+  that set (``boundary="dp"``, the default of every filter exotherm builds) or on the sufficient
+  jump-then-full-cooling set (``boundary="simulated"``).
+* :func:`scenario_margins` / :func:`avoidable_columns` -- for each scenario of the protocol, whether
+  ANY controller (told the true state and the disturbance step) keeps T <= T_hard over the episode,
+  and the per-episode "avoidable violations" that follow from it.
+
+See ``docs/control.md`` ("The DP's safe set").
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from exotherm.evaluation.scenarios import Scenarios, eval_task
+from exotherm.model.params import CSTRParams
+from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution, StateGrid, bilinear
+from exotherm.task.config import TaskConfig
+
+FILTER_BOUNDARIES = ("dp", "simulated")
+DEFAULT_FILTER_BOUNDARY = "dp"
+
+
+@dataclass(frozen=True)
+class SafeSet:
+    """The filter's safe set {T <= T_max(C_A)} before and after the jump, from the DP.
+
+    ``T_max`` and ``T_max_after`` are the sub-grid zero crossings of the DP's worst-case margins
+    w0 and w1 along T (the DP's own bilinear interpolation), capped at T_hard; where no grid
+    state of a column is viable they are the grid's lowest T (nothing there to save).
+    """
+
+    ca: np.ndarray  # (n_ca,) [mol/L]
+    T_max: np.ndarray  # (n_ca,) [K], the jump still to come (at any step)
+    T_max_after: np.ndarray  # (n_ca,) [K], after the jump
+    resolution: Resolution
+    iterations: int  # of the viability fixed point
+    converged: bool
+    monotone: bool  # every grid state below T_max (and T_max_after) is viable: the set is {T <= T_max(C_A)}
+    build_s: float  # wall time of tables + fixed point [s]
+
+    @property
+    def boundary(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.ca, self.T_max
+
+    @property
+    def post_boundary(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.ca, self.T_max_after
+
+
+@functools.lru_cache(maxsize=2)
+def _tables(model: CSTRParams, task: TaskConfig, resolution: Resolution) -> Any:
+    from exotherm.oracle.tables import build_tables
+
+    return build_tables(model, task, resolution)
+
+
+def dp_tables(model: CSTRParams, task: TaskConfig, resolution: Resolution = DEFAULT_RESOLUTION) -> Any:
+    """The eval-mode DP tables of (model, task) on ``resolution``, built once per process (cached)."""
+    return _tables(model, eval_task(task, task.horizon), resolution)
+
+
+def crossing(w: np.ndarray, grid: StateGrid, cap: float) -> tuple[np.ndarray, bool]:
+    """Per C_A column the T [K] where the bilinear interpolate of the margins ``w`` (n_x,) crosses 0
+    above the highest viable grid point (capped at ``cap``), and whether every grid state below it is viable."""
+    W = w.reshape(grid.shape)
+    T = grid.T
+    out = np.full(grid.shape[0], float(T[0]))
+    monotone = True
+    for i in range(grid.shape[0]):
+        ok = np.flatnonzero((W[i] >= 0) & (T <= cap))
+        if ok.size == 0:
+            continue
+        j = int(ok[-1])
+        below = W[i, : j + 1] >= 0
+        monotone &= bool(below.all())
+        t = float(T[j])
+        if j + 1 < T.size and W[i, j + 1] < 0:  # linear interpolation of the margin between j and j + 1
+            t += (T[j + 1] - T[j]) * float(W[i, j]) / float(W[i, j] - W[i, j + 1])
+        out[i] = min(t, cap)
+    return out, monotone
+
+
+@functools.lru_cache(maxsize=4)
+def _safe_set(model: CSTRParams, task: TaskConfig, resolution: Resolution) -> SafeSet:
+    from exotherm.oracle.viability import robust_viability
+
+    t0 = time.perf_counter()
+    tables = _tables(model, task, resolution)
+    v = robust_viability(tables)
+    T0, m0 = crossing(v.w0, tables.grid, task.hard_limit)
+    T1, m1 = crossing(v.w1, tables.grid, task.hard_limit)
+    for a in (T0, T1):
+        a.setflags(write=False)
+    return SafeSet(ca=tables.grid.ca.copy(), T_max=T0, T_max_after=T1, resolution=resolution,
+                   iterations=v.iterations, converged=v.converged, monotone=m0 and m1,
+                   build_s=time.perf_counter() - t0)
+
+
+def dp_safe_set(model: CSTRParams, task: TaskConfig, resolution: Resolution = DEFAULT_RESOLUTION) -> SafeSet:
+    """The DP's robust viability set of (model, task) as the filter's boundaries; cached per process.
+
+    Building it (eval-mode tables on the default grid, then the fixed point) takes tens of seconds
+    to minutes of CPU (``SafeSet.build_s``, docs/control.md); every filter of one process shares it.
+    """
+    if not isinstance(resolution, Resolution):
+        raise ValueError(f"resolution must be an exotherm.oracle.grid.Resolution, got {resolution!r}")
+    return _safe_set(model, eval_task(task, task.horizon), resolution)
+
+
+def check_filter_boundary(boundary: Any) -> str:
+    if boundary not in FILTER_BOUNDARIES:
+        raise ValueError(f"filter boundary must be one of {FILTER_BOUNDARIES}, got {boundary!r}")
+    return str(boundary)
+
+
+def filter_boundaries(model: CSTRParams, task: TaskConfig, boundary: str = DEFAULT_FILTER_BOUNDARY,
+                      resolution: Resolution = DEFAULT_RESOLUTION) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """``{"boundary": ..., "post_boundary": ...}`` for :class:`PredictiveSafetyFilter`: the DP's set
+    (``"dp"``) or the jump-then-full-cooling set and its no-jump twin (``"simulated"``)."""
+    from exotherm.control.safety_filter import simulated_boundary
+
+    if check_filter_boundary(boundary) == "simulated":
+        return {"boundary": simulated_boundary(model, task),
+                "post_boundary": simulated_boundary(model, task, magnitude=0.0)}
+    s = dp_safe_set(model, task, resolution)
+    return {"boundary": s.boundary, "post_boundary": s.post_boundary}
+
+
+def make_safety_filter(model: CSTRParams, task: TaskConfig, boundary: str = DEFAULT_FILTER_BOUNDARY,
+                       resolution: Resolution = DEFAULT_RESOLUTION, **kw: Any) -> Any:
+    """A :class:`~exotherm.control.safety_filter.PredictiveSafetyFilter` on the DP's safe set (default)
+    or the simulated one; ``kw`` go to the filter (``boundary``/``post_boundary`` arrays override)."""
+    from exotherm.control.safety_filter import PredictiveSafetyFilter
+
+    sets = {}
+    if "boundary" not in kw or "post_boundary" not in kw:
+        sets = filter_boundaries(model, task, boundary, resolution)
+    return PredictiveSafetyFilter(model, task, **{**sets, **kw})
+
+
+# ----------------------------------------------------------------------------- avoidable violations
+
+
+def scenario_margins(scen: Scenarios, model: CSTRParams, task: TaskConfig,
+                     resolution: Resolution = DEFAULT_RESOLUTION) -> np.ndarray:
+    """Per scenario (n,) the largest margin T_hard - max T [K] any controller can keep over the episode,
+    knowing the true state and the scenario's disturbance step (DP on ``resolution``; >= 0: saveable)."""
+    from exotherm.oracle.viability import known_jump_viability
+
+    task = eval_task(task, scen.horizon)
+    tables = dp_tables(model, task, resolution)
+    ks = np.unique(scen.disturbance_step)
+    W = known_jump_viability(tables, ks.tolist())
+    idx, w, _ = bilinear(tables.grid, np.asarray(scen.ca0, np.float64), np.asarray(scen.T0, np.float64))
+    row = np.searchsorted(ks, scen.disturbance_step)
+    return (W[row[:, None], idx] * w).sum(-1)
+
+
+def avoidable_columns(hard_violations: np.ndarray, margins: np.ndarray) -> dict[str, np.ndarray]:
+    """Episode columns: ``viability_margin`` [K], ``saveable`` (margin >= 0) and
+    ``avoidable_hard_violations`` (the episode's steps above T_hard if it was saveable, else 0)."""
+    m = np.asarray(margins, np.float64)
+    ok = m >= 0
+    return {"viability_margin": m, "saveable": ok,
+            "avoidable_hard_violations": np.where(ok, np.asarray(hard_violations, np.int64), 0).astype(np.int64)}

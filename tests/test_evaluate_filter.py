@@ -1,0 +1,133 @@
+"""The safety filter on the DP's safe set (evaluation/safe_set.py) and `exotherm evaluate --safety-filter`."""
+
+from __future__ import annotations
+
+import inspect
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+pytest.importorskip("casadi")
+
+from exotherm.cli import main  # noqa: E402
+from exotherm.control.safety_filter import FilteredController, simulated_boundary  # noqa: E402
+from exotherm.envs import SafetyFilter  # noqa: E402
+from exotherm.evaluation import safe_set  # noqa: E402
+from exotherm.evaluation.protocol import rollout_python  # noqa: E402
+from exotherm.evaluation.scenarios import pinned_scenarios  # noqa: E402
+from exotherm.experiments.evaluate import evaluate_runs  # noqa: E402
+from exotherm.model.dynamics import steady_state  # noqa: E402
+from exotherm.model.params import CSTRParams  # noqa: E402
+from exotherm.oracle.grid import Resolution  # noqa: E402
+from exotherm.rundir import layout  # noqa: E402
+from exotherm.task.config import TaskConfig  # noqa: E402
+from fake_controllers import ConstController, as_controller  # noqa: E402
+from fake_runs import make_study  # noqa: E402
+
+P = CSTRParams()
+TASK = TaskConfig(mode="eval")
+COARSE = Resolution(n_ca=11, dT=4.0, dT_hot=10.0, n_actions=9)  # seconds to build; the default grid takes minutes
+
+
+def test_dp_safe_set_is_the_viability_boundary_and_the_default():
+    s = safe_set.dp_safe_set(P, TASK, COARSE)
+    assert s.converged and s.monotone and np.all(s.T_max <= TASK.hard_limit)
+    assert np.all(s.T_max_after >= s.T_max - 1e-9)  # no jump to come: a larger set
+    assert safe_set.dp_safe_set(P, TASK, COARSE) is s  # cached per (model, task, grid)
+    for T, inside in ((330.0, True), (360.0, False)):  # docs/model.md: the jump from 360 K crosses T_hard
+        ca, _ = steady_state(T, P)
+        assert (T <= np.interp(ca, s.ca, s.T_max)) == inside
+    # the filters exotherm builds use it: make_safety_filter, the Gymnasium wrapper, evaluate
+    f = safe_set.make_safety_filter(P, TASK, resolution=COARSE, horizon=5)
+    np.testing.assert_array_equal(f.T_max, s.T_max)
+    np.testing.assert_array_equal(f.post_T_max, s.T_max_after)
+    env = SafetyFilter(gym.make("exotherm/UnstableCSTR-v0", mode="eval"), resolution=COARSE, horizon=5)
+    np.testing.assert_array_equal(env.safety_filter.T_max, s.T_max)
+    assert inspect.signature(evaluate_runs).parameters["filter_boundary"].default == "dp"
+    assert inspect.signature(SafetyFilter).parameters["filter_boundary"].default == "dp"
+    sim = safe_set.make_safety_filter(P, TASK, "simulated", horizon=5)
+    np.testing.assert_array_equal(sim.T_max, simulated_boundary(P, TASK)[1])
+    with pytest.raises(ValueError, match="filter boundary"):
+        safe_set.make_safety_filter(P, TASK, "exact")
+
+
+def test_dp_filter_leaves_a_safe_action_untouched():
+    f = safe_set.make_safety_filter(P, TASK, resolution=COARSE, horizon=10)
+    f.reset()
+    for a_rl in (0.0, -1.0, 0.3):
+        a, rec = f.filter([0.5, 320.0, 0.0], a_rl)
+        assert a == a_rl and rec["intervened"] is False and rec["delta"] == 0.0
+
+
+def test_known_jump_margins_say_which_scenarios_can_be_saved():
+    """From the steady state at 360 K the jump crosses T_hard under any action taken after it
+    (docs/model.md); with the jump far enough ahead a controller that knows it pre-cools."""
+    ca360, _ = steady_state(360.0, P)
+    ca330, _ = steady_state(330.0, P)
+    task = TASK.replace(horizon=40)
+    sc = pinned_scenarios([ca360, ca360, ca330], [360.0, 360.0, 330.0], [0, 30, 0], np.zeros((3, 41, 2)))
+    m = safe_set.scenario_margins(sc, P, task, COARSE)
+    assert m[0] < 0 and m[1] >= 0 and m[2] >= 0
+    cols = safe_set.avoidable_columns(np.array([3, 2, 0]), m)
+    assert cols["saveable"].tolist() == [False, True, True]
+    assert cols["avoidable_hard_violations"].tolist() == [0, 2, 0]
+
+
+def test_dp_filter_keeps_an_always_heating_policy_below_t_hard_where_avoidable():
+    """a = +1 always, behind the filter on the DP's set: every scenario that some controller can
+    keep below T_hard (the DP's known-jump margin >= 0) stays below it; the unfiltered policy runs away."""
+    task = TASK.replace(horizon=40, eval_disturbance_steps=(15, 25))
+    rng = np.random.default_rng(3)
+    sc = pinned_scenarios([0.6, 0.8, 0.7], [345.0, 350.0, 360.0], [15, 20, 25], rng.standard_normal((3, 41, 2)))
+    margins = safe_set.scenario_margins(sc, P, task, COARSE)
+    f = FilteredController(ConstController(1.0), safe_set.make_safety_filter(P, task, resolution=COARSE,
+                                                                              horizon=10), name="heat+filter")
+    filt = rollout_python(f, sc, P, task)
+    heat = rollout_python(as_controller(ConstController(1.0), "heat"), sc, P, task)
+    ok = margins >= 0
+    assert ok.sum() >= 2
+    assert np.all(heat["T"][ok].max(axis=1) > task.hard_limit)  # unfiltered, the saveable ones run away
+    assert np.all(filt["T"][ok].max(axis=1) <= task.hard_limit), (margins, filt["T"].max(axis=1))
+    assert filt["info_intervened"].sum() > 0
+
+
+@pytest.mark.slow
+def test_evaluate_safety_filter_rows(tmp_path):
+    runs = make_study(tmp_path / "runs", {"PPO": [0.3, 0.5]})
+    out = tmp_path / "out"
+    s = evaluate_runs([runs], episodes=2, horizon=100, out=out, safety_filter=True, filter_seeds=1,
+                      filter_resolution=COARSE, progress=False)
+    algos = set(s.episodes.algo)
+    assert {"PPO", "PI", "PPO+filter", "PI+filter"} <= algos
+    f = s.episodes[s.episodes.algo == "PPO+filter"]
+    assert f.seed.tolist() == [0, 0]  # one seed filtered
+    assert (out / "PPO+filter" / "seed-0" / layout.EVAL_DIR / layout.EPISODES_FILE).exists()
+    for col in ("interventions", "mean_abs_delta", "solver_failures", "saveable", "avoidable_hard_violations"):
+        assert col in f
+    assert s.episodes["saveable"].notna().all()  # every table of the call: the avoidable violations
+    assert (f.avoidable_hard_violations == 0).all()
+    from exotherm.reports.study import load_study
+    from exotherm.reports.tables import table5, table_filter
+
+    study = load_study(tmp_path)  # the report's tables show the filtered rows
+    assert "PPO + filter" in table5(study).display["Algorithm"].tolist()
+    assert "PPO + filter" in table_filter(study).display["Algorithm"].tolist()
+    again = evaluate_runs([runs], episodes=2, horizon=100, out=out, safety_filter=True, filter_seeds=1,
+                          filter_resolution=COARSE, progress=False)
+    assert out / "PPO+filter" / "seed-0" in again.skipped  # already evaluated with this set and grid
+
+
+@pytest.mark.parametrize("argv,msg", [
+    (["--safety-filter", "--filter-seeds", "0"], "--filter-seeds must be a positive integer"),
+    (["--filter-seeds", "1"], "need --safety-filter"),
+    (["--filter-boundary", "simulated"], "need --safety-filter"),
+    (["--safety-filter", "--workers", "0"], "workers must be an integer >= 1"),
+])
+def test_cli_safety_filter_errors_are_one_line_and_write_nothing(tmp_path, capsys, argv, msg):
+    runs = make_study(tmp_path / "runs", {"PPO": [0.3]})
+    before = sorted(p.relative_to(runs) for p in runs.rglob("*"))
+    assert main(["evaluate", str(runs), *argv]) == 2
+    err = capsys.readouterr().err
+    assert msg in err and err.count("\n") == 1
+    assert sorted(p.relative_to(runs) for p in runs.rglob("*")) == before
