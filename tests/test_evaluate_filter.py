@@ -131,3 +131,28 @@ def test_cli_safety_filter_errors_are_one_line_and_write_nothing(tmp_path, capsy
     err = capsys.readouterr().err
     assert msg in err and err.count("\n") == 1
     assert sorted(p.relative_to(runs) for p in runs.rglob("*")) == before
+
+
+@pytest.mark.parametrize("horizon,steps", [(40, [3, 12, 12]), (14, [2, 11])])  # one shared chain; one per k
+def test_known_jump_viability_matches_the_recursion_step_by_step(horizon, steps):
+    """Against the worst-case recursion of oracle.viability run back in t with the jump forced at k."""
+    import jax.numpy as jnp
+
+    from exotherm.oracle.dp import as_branch
+    from exotherm.oracle.viability import BIG, _step_back, known_jump_viability
+
+    task = TASK.replace(horizon=horizon)
+    tables = safe_set.dp_tables(P, task, COARSE)
+    W = known_jump_viability(tables, steps)
+    b0, bj = as_branch(tables.no_jump), as_branch(tables.jump)
+    m0 = jnp.asarray(task.hard_limit - tables.no_jump.T1, jnp.float32)
+    mj = jnp.asarray(task.hard_limit - tables.jump.T1, jnp.float32)
+    for row, k in enumerate(steps):
+        w0 = w1 = jnp.full(tables.grid.size, BIG, jnp.float32)
+        for t in range(task.horizon - 1, -1, -1):
+            if t > k:
+                w1 = _step_back(b0, bj, m0, mj, w1, w1, jnp.asarray(False), jnp.asarray(False))[1]
+                w0 = w1
+            else:
+                w0, w1 = _step_back(b0, bj, m0, mj, w0, w1, jnp.asarray(t == k), jnp.asarray(t == k))
+        np.testing.assert_allclose(W[row], np.asarray(w0), atol=1e-4)

@@ -130,14 +130,28 @@ def known_jump_viability(tables: Tables, steps: Sequence[int]) -> np.ndarray:
     b0, bj = as_branch(tables.no_jump), as_branch(tables.jump)
     m0 = jnp.asarray(tables.task.hard_limit - tables.no_jump.T1, jnp.float32)
     mj = jnp.asarray(tables.task.hard_limit - tables.jump.T1, jnp.float32)
-    w1 = jnp.full(tables.grid.size, BIG, jnp.float32)  # no jump to come: the margin over steps t+1..H-1
-    chains: dict[int, Array] = {}  # k -> the margin over steps t..H-1 with the jump still to come at k
-    for t in range(H - 1, -1, -1):
-        chains = {k: _best(b0, m0, w) for k, w in chains.items()}  # k > t: no jump at step t
-        if t in set(ks.tolist()):
-            chains[t] = _best(bj, mj, w1)
-        w1 = _best(b0, m0, w1)
-    return np.stack([np.asarray(chains[int(k)]) for k in ks])
+    # w1[n]: the no-jump margin over the last n steps; the chain of k starts from the jump at step k
+    # onto w1[H - 1 - k] and then runs k no-jump steps back to t = 0.
+    w1 = [jnp.full(tables.grid.size, BIG, jnp.float32)]
+    for _ in range(H - 1 - int(ks.min())):
+        w1.append(_best(b0, m0, w1[-1]))
+    kset = sorted(set(ks.tolist()))
+    out: dict[int, Array] = {}
+    shared = all(bool(jnp.array_equal(w1[H - 1 - k], w1[H - 1 - kset[0]])) for k in kset)
+    if shared:
+        # the no-jump margin has converged over the remaining steps of every k (the usual case): one chain
+        w = _best(bj, mj, w1[H - 1 - kset[0]])
+        for s in range(kset[-1] + 1):
+            if s in kset:
+                out[s] = w
+            w = _best(b0, m0, w)
+    else:
+        for k in kset:
+            w = _best(bj, mj, w1[H - 1 - k])
+            for _ in range(k):
+                w = _best(b0, m0, w)
+            out[k] = w
+    return np.stack([np.asarray(out[int(k)]) for k in ks])
 
 
 @jax.jit
