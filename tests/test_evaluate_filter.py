@@ -156,3 +156,12 @@ def test_known_jump_viability_matches_the_recursion_step_by_step(horizon, steps)
             else:
                 w0, w1 = _step_back(b0, bj, m0, mj, w0, w1, jnp.asarray(t == k), jnp.asarray(t == k))
         np.testing.assert_allclose(W[row], np.asarray(w0), atol=1e-4)
+
+
+def test_filtered_rows_sort_after_their_controller_and_are_named():
+    from exotherm.reports.study import display_name, sort_algos
+
+    got = sort_algos(["PI+filter", "NMPC+filter", "PPOLag+filter", "PPO", "NMPC", "PI", "PPOLag", "PPO+filter"])
+    assert got == ["PPO", "PPO+filter", "PPOLag", "PPOLag+filter", "PI", "PI+filter", "NMPC", "NMPC+filter"]
+    assert display_name("PPOLag+filter") == "PPO-Lag + filter"
+    assert display_name("PPOLag+filter [cost_limit=40.0]") == "PPO-Lag + filter [cost_limit=40.0]"

@@ -17,8 +17,10 @@ and applies a_0.  The exact (L1) penalties keep the NLP feasible from every stat
 violation happen only where none can be avoided.  ``T_max(C_A)`` bounds the ROBUST safe set:
 the states from which T_hard stays avoidable whenever the +``disturbance_magnitude`` K jump comes.
 It is an input (``boundary=(ca_grid, T_max)``, made a CasADi B-spline interpolant): the exact one
-is the DP's robust viability set (``exotherm.oracle``); until then :func:`simulated_boundary`
-gives a sufficient one.  The first action must also survive the jump in its own sample (a
+is the DP's robust viability set, which :func:`exotherm.evaluation.safe_set.make_safety_filter`
+(the builder of every filter exotherm's commands use) passes in; built here without a boundary
+(control may not import the DP) the filter uses the sufficient :func:`simulated_boundary`.
+The first action must also survive the jump in its own sample (a
 disturbance branch: the jumped state integrated under a_0 must land below the no-jump boundary).
 Once the filter sees the jump (the measured T exceeds its one-step prediction, made with the
 env's accurate integrator, by more than half the jump) the episode's one disturbance is over:
@@ -94,8 +96,10 @@ def simulated_boundary(params: CSTRParams | None = None, task: TaskConfig | None
     A SUFFICIENT check of robust safety: full cooling right after the jump is one way to avoid
     T_hard, so every state below the boundary is robustly safe, but a state above it might be
     saved by a cleverer backup.  Below the boundary, safety is assumed monotone in T (checked in
-    tests/test_safety_filter.py).  The DP's robust viability boundary (``exotherm.oracle``)
-    replaces it.  Where even ``T_low`` fails the boundary is ``T_low`` (nothing to save).
+    tests/test_safety_filter.py).  The DP's robust viability boundary
+    (:func:`exotherm.evaluation.safe_set.dp_safe_set`) is the default of exotherm's filters; it
+    lies within 0.1 K of this one where the reactor operates (docs/control.md).
+    Where even ``T_low`` fails the boundary is ``T_low`` (nothing to save).
     """
     params = params if params is not None else CSTRParams()
     task = task if task is not None else TaskConfig()
@@ -141,7 +145,8 @@ class PredictiveSafetyFilter(_ShootingController):
 
     Parameters (validated, one-line ``ValueError``):
       params, task       model and task; defaults if None.
-      boundary           (ca_grid, T_max) of the robust safe set; default :func:`simulated_boundary`.
+      boundary           (ca_grid, T_max) of the robust safe set; default :func:`simulated_boundary`
+                         (``exotherm.evaluation.safe_set.make_safety_filter`` passes the DP's set).
       horizon            N of the backup plan (default 20 = 1 min).
       margin             K subtracted from T_max and T_hard (measurement noise, model error).
       soft_weight        L1 weight per K per step above T_soft (the objective's unit is a^2).
@@ -321,7 +326,7 @@ class PredictiveSafetyFilter(_ShootingController):
 
 
 class FilteredController:
-    """A policy behind a :class:`PredictiveSafetyFilter`, a Python controller of the evaluation protocol.
+    """A policy behind a :class:`PredictiveSafetyFilter`: a Python controller of the evaluation protocol.
 
     ``policy`` is an object with ``act(obs)`` (and optionally ``reset(*args)``, called with the
     protocol's ``(episode, scenarios)``) or a plain callable ``obs -> a``.  ``step_info()`` is the
