@@ -105,6 +105,13 @@ def _group_key(info: RunInfo, pol: JaxPolicy) -> Any:
     return (info.algo, info.model, eval_task(info.task), pol.stack_key if pol.stack_key is not None else id(pol))
 
 
+def _fresh(folder: str | Path, policy_id: str, episodes: int, eval_seed: int, horizon: int) -> bool:
+    """Whether ``<folder>/eval/`` holds an evaluation of ``policy_id`` with these settings."""
+    meta = read_eval_meta(folder)
+    return meta is not None and (meta.get("eval_seed"), meta.get("episodes"), meta.get("horizon"),
+                                 meta.get("policy")) == (eval_seed, episodes, horizon, policy_id)
+
+
 def evaluate_controller(folder: str | Path, controller: Any, model: CSTRParams, task: TaskConfig,
                         episodes: int = DEFAULT_EPISODES, eval_seed: int = DEFAULT_EVAL_SEED,
                         horizon: int = DEFAULT_HORIZON, meta_extra: dict | None = None, workers: int = 1,
@@ -170,12 +177,7 @@ def oracle_evaluated(oracle: str | Path, out: str | Path, episodes: int, eval_se
     """Whether every DP controller of ``oracle`` was evaluated into ``out`` with these settings."""
     from exotherm.evaluation.controllers import DP_ALGOS
 
-    for algo in DP_ALGOS:
-        meta = read_eval_meta(Path(out) / algo)
-        if meta is None or (meta.get("eval_seed"), meta.get("episodes"), meta.get("horizon"), meta.get("policy")) != (
-                eval_seed, episodes, horizon, _dp_meta(oracle, algo)):
-            return False
-    return True
+    return all(_fresh(Path(out) / algo, _dp_meta(oracle, algo), episodes, eval_seed, horizon) for algo in DP_ALGOS)
 
 
 def evaluate_oracle(oracle: str | Path, out: str | Path, episodes: int = DEFAULT_EPISODES,
@@ -217,6 +219,7 @@ def evaluate_nmpc(out: str | Path, model: CSTRParams, task: TaskConfig, episodes
 
 # ----------------------------------------------------------------------------- behind the safety filter
 
+
 def check_filter_seeds(n: Any) -> int | None:
     if n is None:
         return None
@@ -228,12 +231,6 @@ def check_filter_seeds(n: Any) -> int | None:
 def _filter_policy_id(policy: str, boundary: str, resolution: Any) -> str:
     """What a filtered evaluation is keyed on (re-run when the policy, the set or its grid changes)."""
     return f"{policy}|safety-filter:{boundary}" + (f":{resolution}" if boundary == "dp" else "")
-
-
-def _fresh(folder: Path, policy_id: str, episodes: int, eval_seed: int, horizon: int) -> bool:
-    meta = read_eval_meta(folder)
-    return meta is not None and (meta.get("eval_seed"), meta.get("episodes"), meta.get("horizon"),
-                                 meta.get("policy")) == (eval_seed, episodes, horizon, policy_id)
 
 
 def avoidable_fn(model: CSTRParams, task: TaskConfig, episodes: int, eval_seed: int, horizon: int,
@@ -343,10 +340,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
         check_writable_dir(out, "--out")
     fresh = []
     for run, pol in zip(runs, policies, strict=True):
-        meta = read_eval_meta(run)
-        fresh.append(not force and meta is not None and (
-            meta.get("eval_seed"), meta.get("episodes"), meta.get("horizon"), meta.get("policy")) == (
-            eval_seed, episodes, horizon, pol.fingerprint))
+        fresh.append(not force and _fresh(run, pol.fingerprint, episodes, eval_seed, horizon))
         if not fresh[-1]:
             check_writable_dir(run / layout.EVAL_DIR, "run folder")
     for run, info, pol in zip(runs, infos, policies, strict=True):
