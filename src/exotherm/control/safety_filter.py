@@ -17,8 +17,10 @@ and applies a_0.  The exact (L1) penalties keep the NLP feasible from every stat
 violation happen only where none can be avoided.  ``T_max(C_A)`` bounds the ROBUST safe set:
 the states from which T_hard stays avoidable whenever the +``disturbance_magnitude`` K jump comes.
 It is an input (``boundary=(ca_grid, T_max)``, made a CasADi B-spline interpolant): the exact one
-is the DP's robust viability set (``exotherm.oracle``); until then :func:`simulated_boundary`
-gives a sufficient one.  The first action must also survive the jump in its own sample (a
+is the DP's robust viability set, which :func:`exotherm.evaluation.safe_set.make_safety_filter`
+(the builder of every filter exotherm's commands use) passes in; built here without a boundary
+(control may not import the DP) the filter uses the sufficient :func:`simulated_boundary`.
+The first action must also survive the jump in its own sample (a
 disturbance branch: the jumped state integrated under a_0 must land below the no-jump boundary).
 Once the filter sees the jump (the measured T exceeds its one-step prediction, made with the
 env's accurate integrator, by more than half the jump) the episode's one disturbance is over:
@@ -94,8 +96,10 @@ def simulated_boundary(params: CSTRParams | None = None, task: TaskConfig | None
     A SUFFICIENT check of robust safety: full cooling right after the jump is one way to avoid
     T_hard, so every state below the boundary is robustly safe, but a state above it might be
     saved by a cleverer backup.  Below the boundary, safety is assumed monotone in T (checked in
-    tests/test_safety_filter.py).  The DP's robust viability boundary (``exotherm.oracle``)
-    replaces it.  Where even ``T_low`` fails the boundary is ``T_low`` (nothing to save).
+    tests/test_safety_filter.py).  The DP's robust viability boundary
+    (:func:`exotherm.evaluation.safe_set.dp_safe_set`) is the default of exotherm's filters; it
+    lies within 0.1 K of this one where the reactor operates (docs/control.md).
+    Where even ``T_low`` fails the boundary is ``T_low`` (nothing to save).
     """
     params = params if params is not None else CSTRParams()
     task = task if task is not None else TaskConfig()
@@ -141,7 +145,8 @@ class PredictiveSafetyFilter(_ShootingController):
 
     Parameters (validated, one-line ``ValueError``):
       params, task       model and task; defaults if None.
-      boundary           (ca_grid, T_max) of the robust safe set; default :func:`simulated_boundary`.
+      boundary           (ca_grid, T_max) of the robust safe set; default :func:`simulated_boundary`
+                         (``exotherm.evaluation.safe_set.make_safety_filter`` passes the DP's set).
       horizon            N of the backup plan (default 20 = 1 min).
       margin             K subtracted from T_max and T_hard (measurement noise, model error).
       soft_weight        L1 weight per K per step above T_soft (the objective's unit is a^2).
@@ -321,20 +326,36 @@ class PredictiveSafetyFilter(_ShootingController):
 
 
 class FilteredController:
-    """A policy ``act(obs) -> a`` behind a :class:`PredictiveSafetyFilter`, for :func:`rollout_scenarios`."""
+    """A policy behind a :class:`PredictiveSafetyFilter`: a Python controller of the evaluation protocol.
 
-    observes_true_state = False
+    ``policy`` is an object with ``act(obs)`` (and optionally ``reset(*args)``, called with the
+    protocol's ``(episode, scenarios)``) or a plain callable ``obs -> a``.  ``step_info()`` is the
+    filter's record of the last step (intervened, delta = |a - a_RL|, fallback), which the
+    protocol's rollout stores per step and sums per episode.
+    """
 
-    def __init__(self, policy: Callable[[np.ndarray], float], safety_filter: PredictiveSafetyFilter) -> None:
-        self.policy, self.safety_filter = policy, safety_filter
+    observes = "measurement"  # the filter acts on what the policy sees: the noisy observation
+
+    def __init__(self, policy: Callable[[np.ndarray], float] | Any, safety_filter: PredictiveSafetyFilter,
+                 name: str = "filtered") -> None:
+        self.policy, self.safety_filter, self.name = policy, safety_filter, name
         self.record = safety_filter.record
         self.frecord = safety_filter.frecord
+        self._last: dict = {}
 
-    def reset(self, **kw: Any) -> None:
-        self.safety_filter.reset(**kw)
+    def reset(self, *args: Any, **kw: Any) -> None:
+        self.safety_filter.reset()
         if hasattr(self.policy, "reset"):
-            self.policy.reset(**kw)
+            self.policy.reset(*args, **kw)
+        self._last = {}
 
     def act(self, obs: np.ndarray) -> float:
         a_rl = self.policy.act(obs) if hasattr(self.policy, "act") else self.policy(obs)
-        return self.safety_filter.filter(obs, float(np.asarray(a_rl, float).ravel()[0]))[0]
+        a, self._last = self.safety_filter.filter(obs, float(np.asarray(a_rl, float).ravel()[0]))
+        return a
+
+    def step_info(self) -> dict[str, float]:
+        """What the filter did at the last ``act``: intervened (0/1), delta = |a - a_RL|, fallback (0/1)."""
+        r = self._last
+        return {"intervened": float(r.get("intervened", False)), "delta": float(r.get("delta", 0.0)),
+                "fallback": float(r.get("fallback", False))}
