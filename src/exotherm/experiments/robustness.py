@@ -241,11 +241,13 @@ def _controllers(spec: RobustnessSpec, runs: list[Path], model: Any, task: Any) 
 
 
 def _filtered(name: str, run: Path, model: Any, task: Any) -> Any:
-    from exotherm.control.safety_filter import FilteredController, PredictiveSafetyFilter
+    from exotherm.control.safety_filter import FilteredController
     from exotherm.evaluation.controllers import ModelBasedController
+    from exotherm.evaluation.safe_set import make_safety_filter
     from exotherm.rundir.policy_file import load_policy
 
-    return ModelBasedController(name, FilteredController(load_policy(run), PredictiveSafetyFilter(model, task)))
+    # the filter of `exotherm evaluate --safety-filter`: the DP's robust viability set of the nominal model
+    return ModelBasedController(name, FilteredController(load_policy(run), make_safety_filter(model, task)))
 
 
 def _counts(ctrls: Any) -> dict:
