@@ -17,7 +17,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from exotherm.algos.config import cost_limit_in
 from exotherm.rundir.atomic import atomic_write_text
 
 if TYPE_CHECKING:
@@ -240,6 +239,8 @@ def env_of(cfg: dict, where: str) -> tuple[TaskConfig, CSTRParams]:
 
 def read_run(run: str | Path) -> RunInfo:
     """Algorithm, seed, task, model and cost limit of a run folder (``config.yaml``, else its path)."""
+    from exotherm.algos.config import cost_limit_in  # here: algos.config needs PyYAML, the light modules not
+
     run = Path(run)
     cfg = read_config(run)
     algo = cfg.get("algo")
