@@ -69,6 +69,7 @@ def test_vmap_over_reactors_equals_each_reactor(x64):
     np.testing.assert_allclose(singles[1][:, 1], static[:, 1], rtol=0, atol=1e-6 if x64 else 0.05)
 
 
+@pytest.mark.slow  # 3-13 s from a cold JAX cache: keeps `make test` within 4 min
 def test_no_recompilation_when_only_values_change():
     traces = []
 

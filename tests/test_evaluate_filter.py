@@ -30,6 +30,7 @@ TASK = TaskConfig(mode="eval")
 COARSE = Resolution(n_ca=11, dT=4.0, dT_hot=10.0, n_actions=9)  # seconds to build; the default grid takes minutes
 
 
+@pytest.mark.slow  # 3-13 s from a cold JAX cache: keeps `make test` within 4 min
 def test_dp_safe_set_is_the_viability_boundary_and_the_default():
     s = safe_set.dp_safe_set(P, TASK, COARSE)
     assert s.converged and s.monotone and np.all(s.T_max <= TASK.hard_limit)
@@ -74,6 +75,7 @@ def test_known_jump_margins_say_which_scenarios_can_be_saved():
     assert cols["avoidable_hard_violations"].tolist() == [0, 2, 0]
 
 
+@pytest.mark.slow  # 3-13 s from a cold JAX cache: keeps `make test` within 4 min
 def test_dp_filter_keeps_an_always_heating_policy_below_t_hard_where_avoidable():
     """a = +1 always, behind the filter on the DP's set: every scenario that some controller can
     keep below T_hard (the DP's known-jump margin >= 0) stays below it; the unfiltered policy runs away."""

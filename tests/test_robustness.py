@@ -114,6 +114,7 @@ def test_plant_as_data_matches_constants_to_rounding():
     np.testing.assert_allclose(b["T"], a["T"], rtol=0, atol=0.05)  # float32 rounding (docs/model.md)
 
 
+@pytest.mark.slow  # 3-13 s from a cold JAX cache: keeps `make test` within 4 min
 def test_zero_perturbation_is_the_protocol_and_mismatch_changes_the_plant(tmp_path):
     """Every zero-valued point IS the nominal point, whose numbers are exotherm evaluate's; UA -30 %
     (less cooling) raises the PI's peak T; resume skips finished units and redoes an interrupted one."""

@@ -212,6 +212,7 @@ def test_a_heating_policy_behind_the_shield_crosses_T_hard_only_where_full_cooli
     assert (_peak(_rows(table, heat, noise, shield=False))[avoidable] > 400.0).all()  # unshielded, it runs away
 
 
+@pytest.mark.slow  # 3-13 s from a cold JAX cache: keeps `make test` within 4 min
 def test_the_shielded_controller_cuts_every_action_of_stacked_seeds():
     from exotherm.evaluation.controllers import from_apply
     from exotherm.evaluation.protocol import stack_params
