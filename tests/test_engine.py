@@ -189,10 +189,11 @@ def test_fused_update_equals_generic_update():
     from exotherm.algos import common, fused_update, ppo_lag
     from exotherm.experiments.train import resolve_config
 
-    cfg = resolve_config("PPOLag", [0], None, {"algo_cfgs.steps_per_epoch": 700})
+    # 3 update iterations (the default's 40 unroll into a program that takes ~10 s to compile twice)
+    cfg = resolve_config("PPOLag", [0], None, {"algo_cfgs.steps_per_epoch": 300, "algo_cfgs.update_iters": 3})
     st = ppo_lag.init(jax.random.PRNGKey(0), cfg, 3, 1)
     ks = jax.random.split(jax.random.PRNGKey(1), 9)
-    n = 700  # 5 full minibatches + one of 60 rows
+    n = 300  # 2 full minibatches + one of 44 rows
     batch = common.Batch(jax.random.normal(ks[0], (n, 3)), jax.random.normal(ks[1], (n, 1)),
                          jax.random.normal(ks[2], (n,)) - 1.4, *(jax.random.normal(ks[3 + i], (n,)) for i in range(5)),
                          jnp.float32(150.0), jnp.float32(150.0), jnp.float32(150.0), jnp.int32(3))

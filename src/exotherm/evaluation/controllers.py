@@ -249,7 +249,9 @@ def dp_controller(name: str, pol: Any, observes: str) -> JaxController:
     return JaxController(name=name, step=_STEP_CACHE[key], params=pol.tabs, carry0=carry0, observes=observes)
 
 
+#: Row-name suffixes of a controller behind the JAX shield / the predictive safety filter.
 SHIELD_SUFFIX = "+shield"
+FILTER_SUFFIX = "+filter"
 
 
 def _shielded_step(inner: Callable, shield: Any, params: Any, carry: Any, obs: Array):

@@ -33,7 +33,14 @@ from typing import Any
 
 import pandas as pd
 
-from exotherm.evaluation.controllers import BASELINE_ALGO, SHIELD_SUFFIX, from_apply, pi_baseline, shielded
+from exotherm.evaluation.controllers import (
+    BASELINE_ALGO,
+    FILTER_SUFFIX,
+    SHIELD_SUFFIX,
+    from_apply,
+    pi_baseline,
+    shielded,
+)
 from exotherm.evaluation.protocol import check_workers, rollout, stack_params
 from exotherm.evaluation.scenarios import (
     DEFAULT_EPISODES,
@@ -265,7 +272,6 @@ def evaluate_filtered(out: Path, runs: list[Path], infos: list[RunInfo], policie
     from exotherm.control.safety_filter import FilteredController
     from exotherm.evaluation.controllers import ModelBasedController, from_numpy_policy, pi_baseline_numpy
     from exotherm.evaluation.safe_set import make_safety_filter
-    from exotherm.reports.study import FILTER_SUFFIX
     from exotherm.rundir.policy_file import load_policy
 
     jobs: list[tuple[Path, str, int, Any, CSTRParams, TaskConfig, dict]] = []  # folder, name, seed, make, ...

@@ -38,6 +38,7 @@ import pandas as pd
 
 from exotherm.evaluation import perturbations as pert
 from exotherm.evaluation import scenarios as sc
+from exotherm.evaluation.controllers import FILTER_SUFFIX
 from exotherm.evaluation.store import parquet_bytes, task_dict
 from exotherm.rundir import layout
 from exotherm.rundir.atomic import atomic_write_bytes, atomic_write_json, check_writable_dir
@@ -45,7 +46,6 @@ from exotherm.rundir.atomic import atomic_write_bytes, atomic_write_json, check_
 SPEC_KEYS = ("episodes", "eval_seed", "horizon", "controllers", "perturbations")
 CONTROLLER_KEYS = ("runs", "pi", "nmpc", "filter", "filter_seeds", "python_episodes")
 DEFAULT_EPISODES = 30  # per point and controller: 30 paired episodes resolve a violation rate of ~10 %
-FILTER_SUFFIX = "+filter"
 
 
 Axis = tuple[str, tuple[Any, ...]]  # (kind, values)

@@ -108,15 +108,50 @@ def distances(pts: Sequence[frontier.FrontierPoint], cost: float, reward: float)
             "frontier_cost": least, "cost_above": cost - least}
 
 
+#: The DP controller whose episodes are the same-scenario reference of the evaluation rows.
+DP_REFERENCE = "DP-reward"
+
+
+def dp_reference(episodes: pd.DataFrame, rows: pd.DataFrame) -> float:
+    """Mean return of the :data:`DP_REFERENCE` controller on the scenarios of ``rows`` (matched by
+    eval seed and episode; NaN unless the DP ran every one of them)."""
+    if episodes.empty or rows.empty or not {"eval_seed", "episode"} <= set(episodes.columns):
+        return float("nan")
+    dp = episodes[episodes.algo == DP_REFERENCE].drop_duplicates(["eval_seed", "episode"])
+    if dp.empty:
+        return float("nan")
+    ret = dp.set_index(["eval_seed", "episode"])["return"]
+    keys = pd.MultiIndex.from_frame(rows[["eval_seed", "episode"]])
+    matched = ret.reindex(keys)
+    return float(matched.mean()) if matched.notna().all() else float("nan")
+
+
+def eval_extras(study: Study, algo: str) -> dict[str, float]:
+    """Evaluation rows only: the reward lost against the DP on the same scenarios (in % of |DP reward|)
+    and the avoidable steps above T_hard per episode (NaN where the episodes lack the DP's columns)."""
+    eps = study.episodes
+    rows = eps[eps.algo == algo]
+    ref = dp_reference(eps, rows)
+    reward = float(rows["return"].mean()) if not rows.empty else float("nan")
+    avoid = (float(rows["avoidable_hard_violations"].astype(np.float64).mean())
+             if "avoidable_hard_violations" in rows and rows["avoidable_hard_violations"].notna().all() and len(rows)
+             else float("nan"))
+    gap = 100.0 * (ref - reward) / abs(ref) if np.isfinite(ref) and ref != 0 else float("nan")
+    return {"dp_same_scenarios": ref, "gap_dp_same_pct": gap, "avoidable_per_episode": avoid}
+
+
 def table_frontier(study: Study, summaries: Mapping[str, Mapping]) -> Table | None:
-    """Each algorithm's mean (cost, reward) against the frontier of each mode."""
+    """Each controller's mean (cost, reward) against the frontier of each mode; in eval mode also against
+    the DP's own row on the same scenarios, with the avoidable violations (filtered and shielded rows too)."""
     rows = []
+    nan = {"dp_same_scenarios": np.nan, "gap_dp_same_pct": np.nan, "avoidable_per_episode": np.nan}
     for mode, s in summaries.items():
         pts = points_of(s)
         for algo, seeds in algo_points(study, mode).items():
             c, r = float(np.mean([x[0] for x in seeds])), float(np.mean([x[1] for x in seeds]))
+            extra = eval_extras(study, algo) if mode == "eval" else nan
             rows.append({"mode": mode, "algo": algo, "seeds": len(seeds), "cost": c, "reward": r,
-                         **distances(pts, c, r)})
+                         **distances(pts, c, r), **extra})
     if not rows:
         return None
     num = pd.DataFrame(rows)
@@ -125,15 +160,21 @@ def table_frontier(study: Study, summaries: Mapping[str, Mapping]) -> Table | No
         "E[C]": [fmt(x, 2) for x in num.cost], "E[R]": [fmt(x, 1) for x in num.reward],
         "Frontier E[R] at its E[C]": [fmt(x, 1) for x in num.frontier_reward],
         "Reward lost": [fmt(x, 1) for x in num.reward_lost], "Gap [%]": [fmt(x, 1) for x in num.gap_pct],
-        "Cost above the frontier at its E[R]": [fmt(x, 2) for x in num.cost_above]})
+        "Cost above the frontier at its E[R]": [fmt(x, 2) for x in num.cost_above],
+        "Gap to the DP, same scenarios [%]": [fmt(x, 1) for x in num.gap_dp_same_pct],
+        "Avoidable steps T > T_hard / episode": [fmt(x, 2) for x in num.avoidable_per_episode]})
     bound = max(float(s.get("smoothness_error_bound", 0.0)) for s in summaries.values())
     return Table(name="table_frontier", caption="Distance to the DP frontier (reward lost at the same cost)",
                  numeric=num, display=disp,
                  notes="Train: final EpCost/EpRet per run; eval: mean episode cost/reward per seed on the protocol's "
                        "scenarios; mean over seeds. Frontier: the concave hull of the DP's Lagrangian policies (true "
-                       "state, t and jump flag: a bound for every policy up to the grid error). Gap = reward lost / "
-                       f"|frontier reward|. The DP leaves out eq. 15 (at most {bound:g} per episode). A negative "
-                       "reward lost is within that bound or the grid error.")
+                       "state, t and jump flag: a bound for every policy up to the grid error), an expectation over "
+                       "the initial-state distribution. Gap = reward lost / |frontier reward|. Gap to the DP, same "
+                       f"scenarios: against the mean return of {display_name(DP_REFERENCE)} on the row's own "
+                       "scenarios (the sample's difference from the expectation removed). Avoidable: steps above "
+                       "T_hard in scenarios that some controller can keep below it (DP). The DP leaves out eq. 15 "
+                       f"(at most {bound:g} per episode). A negative reward lost is within that bound or the grid "
+                       "error.")
 
 
 def write_frontier(study: Study, summaries: Mapping[str, Mapping], out_dir: str | Path) -> list[Path]:

@@ -17,7 +17,7 @@ from typing import Any
 import pandas as pd
 
 from exotherm.algos import registry
-from exotherm.evaluation.controllers import BASELINE_ALGO
+from exotherm.evaluation.controllers import BASELINE_ALGO, FILTER_SUFFIX, SHIELD_SUFFIX
 from exotherm.rundir import layout
 
 #: The paper's algorithms first (Table 4 order), then the extra ones, then the baseline.
@@ -36,19 +36,23 @@ def base_algo(label: str) -> str:
     return label.split(" [", 1)[0]
 
 
-#: The suffix of a controller evaluated behind the predictive safety filter (``exotherm evaluate --safety-filter``).
-FILTER_SUFFIX = "+filter"
+#: Row-name suffixes of a controller behind a safety layer (``exotherm evaluate --safety-filter`` / ``--shield``)
+#: and how a report writes them.
+SUFFIXES = {FILTER_SUFFIX: " + filter", SHIELD_SUFFIX: " + shield"}
 
 
 def unfiltered(algo: str) -> str:
-    """``"PPO+filter"`` -> ``"PPO"`` (the controller behind the filter; others unchanged)."""
-    return algo.removesuffix(FILTER_SUFFIX)
+    """``"PPO+filter"`` / ``"PPO+shield"`` -> ``"PPO"`` (the controller behind the safety layer; others unchanged)."""
+    for suffix in SUFFIXES:
+        if algo.endswith(suffix):
+            return algo.removesuffix(suffix)
+    return algo
 
 
 def display_name(algo: str) -> str:
     base = base_algo(algo)
     core = unfiltered(base)
-    return DISPLAY.get(core, core) + (" + filter" if core != base else "") + algo[len(base):]
+    return DISPLAY.get(core, core) + SUFFIXES.get(base[len(core):], "") + algo[len(base):]
 
 
 def sort_algos(algos) -> list[str]:
@@ -165,6 +169,15 @@ def _file_id(path: Path) -> tuple[int, int]:
     return st.st_dev, st.st_ino
 
 
+def _eval_config(e: EvalRun, resolved: dict[Path, dict]) -> dict:
+    """The configuration an evaluation is told apart by: its training run's (the folder itself, or its
+    parent for ``<run>/shield/eval``), else the task and model its meta records (baselines, oracles)."""
+    for path in (e.path, e.path.parent):
+        if path in resolved:
+            return resolved[path]
+    return {"env_cfgs": {"task": e.meta.get("task"), "model": e.meta.get("model")}}
+
+
 def load_study(root: str | Path) -> Study:
     """Every training run and evaluation below ``root``; a ValueError if there is neither."""
     root = Path(root)
@@ -203,9 +216,7 @@ def load_study(root: str | Path) -> Study:
     # runs of one algorithm with different configurations (seeds aside) are told apart by a label
     for algo in {r.algo for r in study.train} | {e.algo for e in study.evals}:
         cfgs = {r.path: resolved[r.path] for r in study.train if r.algo == algo}
-        cfgs.update({e.path: resolved.get(e.path, {"env_cfgs": {"task": e.meta.get("task"),
-                                                                  "model": e.meta.get("model")}})
-                     for e in study.evals if e.algo == algo})
+        cfgs.update({e.path: _eval_config(e, resolved) for e in study.evals if e.algo == algo})
         labels = variant_labels(cfgs)
         for r in study.train:
             if r.algo == algo and labels[r.path]:

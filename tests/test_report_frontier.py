@@ -1,0 +1,101 @@
+"""The report's distance-to-the-optimum table: hand-worked rows, filtered/shielded controllers included."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from exotherm.reports.frontier import dp_reference, table_frontier
+from exotherm.reports.study import Study, display_name, unfiltered
+
+
+def _episodes(algo: str, seed: int, returns: list[float], costs: list[float], avoidable: list[int] | None = None,
+              episodes: list[int] | None = None) -> pd.DataFrame:
+    n = len(returns)
+    df = pd.DataFrame({"algo": algo, "seed": seed, "eval_seed": 1234, "episode": episodes or list(range(n)),
+                       "return": returns, "cost": costs})
+    if avoidable is not None:
+        df["avoidable_hard_violations"] = avoidable
+        df["saveable"] = True
+    return df
+
+
+SUMMARY = {"eval": {"frontier": [{"lam": 0.0, "expected_reward": -100.0, "expected_cost": 20.0},
+                                 {"lam": None, "expected_reward": -300.0, "expected_cost": 10.0}],
+                    "smoothness_error_bound": 59.8}}
+
+
+def _study(frames: list[pd.DataFrame]) -> Study:
+    return Study(root=Path("."), episodes=pd.concat(frames, ignore_index=True))
+
+
+def test_eval_rows_against_the_frontier_and_the_dp_on_the_same_scenarios():
+    study = _study([
+        _episodes("DP-reward", 0, [-100.0, -200.0], [20.0, 20.0], [0, 0]),
+        _episodes("PPO", 0, [-300.0, -500.0], [15.0, 15.0], [1, 3]),      # seed means: (15, -400)
+        _episodes("PPO", 1, [-200.0, -400.0], [15.0, 15.0], [0, 0]),      # (15, -300)
+        _episodes("PPO+filter", 0, [-450.0, -150.0], [10.0, 10.0], [0, 0]),
+        _episodes("PPO+shield", 0, [-600.0], [30.0], None),               # no DP columns, one scenario
+    ])
+    t = table_frontier(study, SUMMARY)
+    num = t.numeric.set_index("algo")
+    # PPO: mean over seeds (15, -350); the hull between (10, -300) and (20, -100) gives -200 at cost 15
+    assert num.loc["PPO", "cost"] == 15.0 and num.loc["PPO", "reward"] == -350.0
+    assert num.loc["PPO", "frontier_reward"] == pytest.approx(-200.0)
+    assert num.loc["PPO", "gap_pct"] == pytest.approx(75.0)
+    # the DP's mean return on the same two scenarios is -150: (-150 - (-350)) / 150
+    assert num.loc["PPO", "dp_same_scenarios"] == pytest.approx(-150.0)
+    assert num.loc["PPO", "gap_dp_same_pct"] == pytest.approx(100.0 * 200.0 / 150.0)
+    assert num.loc["PPO", "avoidable_per_episode"] == pytest.approx(1.0)  # (1 + 3 + 0 + 0) / 4
+    assert num.loc["PPO+filter", "gap_dp_same_pct"] == pytest.approx(100.0 * 150.0 / 150.0)
+    assert num.loc["PPO+filter", "avoidable_per_episode"] == 0.0
+    assert num.loc["DP-reward", "gap_dp_same_pct"] == 0.0
+    # scenario 0 only: the DP's -100 there; the avoidable column is unknown without the DP's columns
+    assert num.loc["PPO+shield", "dp_same_scenarios"] == pytest.approx(-100.0)
+    assert np.isnan(num.loc["PPO+shield", "avoidable_per_episode"])
+    names = list(t.display["Algorithm"])
+    assert "PPO + filter" in names and "PPO + shield" in names
+    assert t.display.set_index("Algorithm").loc["PPO + shield", "Avoidable steps T > T_hard / episode"] == "–"
+
+
+def test_dp_reference_needs_every_scenario():
+    eps = _episodes("DP-reward", 0, [-1.0, -2.0], [0.0, 0.0], episodes=[0, 1])
+    rows = _episodes("PPO", 0, [-5.0, -5.0, -5.0], [0.0] * 3, episodes=[0, 1, 2])
+    assert np.isnan(dp_reference(pd.concat([eps, rows]), rows))
+    assert dp_reference(pd.concat([eps, rows]), rows.iloc[:2]) == pytest.approx(-1.5)
+    assert np.isnan(dp_reference(rows, rows))  # no DP row at all
+
+
+def test_safety_layer_suffixes_display_and_strip():
+    assert unfiltered("PPOLag+shield") == "PPOLag" and unfiltered("PPOLag+filter") == "PPOLag"
+    assert display_name("PPOLag+shield") == "PPO-Lag + shield"
+    assert display_name("PPOLag+filter [cost_limit=40.0]") == "PPO-Lag + filter [cost_limit=40.0]"
+    assert display_name("NMPC+filter") == "NMPC (noisy obs.) + filter"
+
+
+def test_shield_evaluations_take_their_training_runs_label(tmp_path):
+    """``<run>/shield/eval`` of a shield-trained and of an unshielded PPO run: two rows, not one of 2 seeds."""
+    import json
+
+    import yaml
+
+    from exotherm.reports.study import load_study
+    from exotherm.rundir import layout
+    from fake_runs import make_run
+
+    for sub, enabled in (("plain", False), ("shielded", True)):
+        run = make_run(tmp_path / sub, "PPO", 0, 0.3, cost_limit=None)
+        cfg = yaml.safe_load((run / layout.CONFIG_FILE).read_text())
+        cfg["shield_cfgs"] = {"enabled": enabled}
+        (run / layout.CONFIG_FILE).write_text(yaml.safe_dump(cfg))
+        ev = run / "shield" / layout.EVAL_DIR
+        ev.mkdir(parents=True)
+        _episodes("PPO+shield", 0, [-1.0], [0.0]).to_parquet(ev / layout.EPISODES_FILE)
+        (ev / layout.EVAL_META_FILE).write_text(json.dumps({"algo": "PPO+shield", "seed": 0}))
+    study = load_study(tmp_path)
+    algos = sorted(study.episodes.algo.unique())
+    assert algos == ["PPO+shield [enabled=False]", "PPO+shield [enabled=True]"], algos
+    assert display_name(algos[1]) == "PPO + shield [enabled=True]"
