@@ -12,14 +12,15 @@ from exotherm.reports.frontier import dp_reference, table_frontier
 from exotherm.reports.study import Study, display_name, unfiltered
 
 
-def _episodes(algo: str, seed: int, returns: list[float], costs: list[float], avoidable: list[int] | None = None,
-              episodes: list[int] | None = None) -> pd.DataFrame:
+def _episodes(algo: str, seed: int, returns: list[float], costs: list[float], hard: list[int] | None = None,
+              saveable: list[bool] | None = None, episodes: list[int] | None = None) -> pd.DataFrame:
+    """Episode rows; with ``saveable`` the DP's verdict columns as ``exotherm evaluate --safety-filter`` writes them."""
     n = len(returns)
     df = pd.DataFrame({"algo": algo, "seed": seed, "eval_seed": 1234, "episode": episodes or list(range(n)),
-                       "return": returns, "cost": costs})
-    if avoidable is not None:
-        df["avoidable_hard_violations"] = avoidable
-        df["saveable"] = True
+                       "return": returns, "cost": costs, "hard_violations": hard or [0] * n})
+    if saveable is not None:
+        df["saveable"] = saveable
+        df["avoidable_hard_violations"] = np.where(saveable, df.hard_violations, 0)
     return df
 
 
@@ -34,11 +35,12 @@ def _study(frames: list[pd.DataFrame]) -> Study:
 
 def test_eval_rows_against_the_frontier_and_the_dp_on_the_same_scenarios():
     study = _study([
-        _episodes("DP-reward", 0, [-100.0, -200.0], [20.0, 20.0], [0, 0]),
-        _episodes("PPO", 0, [-300.0, -500.0], [15.0, 15.0], [1, 3]),      # seed means: (15, -400)
-        _episodes("PPO", 1, [-200.0, -400.0], [15.0, 15.0], [0, 0]),      # (15, -300)
-        _episodes("PPO+filter", 0, [-450.0, -150.0], [10.0, 10.0], [0, 0]),
-        _episodes("PPO+shield", 0, [-600.0], [30.0], None),               # no DP columns, one scenario
+        _episodes("DP-reward", 0, [-100.0, -200.0], [20.0, 20.0], [0, 5], [True, False]),
+        _episodes("PPO", 0, [-300.0, -500.0], [15.0, 15.0], [1, 3], [True, False]),  # seed means: (15, -400)
+        _episodes("PPO", 1, [-200.0, -400.0], [15.0, 15.0], [0, 2], [True, False]),  # (15, -300)
+        _episodes("PPO+filter", 0, [-450.0, -150.0], [10.0, 10.0], [0, 4], [True, False]),
+        _episodes("PPO+shield", 0, [-600.0], [30.0], [2]),  # no verdict columns: scenario 0's is on record
+        _episodes("NMPC", 0, [-50.0], [30.0], [1], episodes=[5]),  # a scenario neither the DP nor a verdict has
     ])
     t = table_frontier(study, SUMMARY)
     num = t.numeric.set_index("algo")
@@ -49,16 +51,17 @@ def test_eval_rows_against_the_frontier_and_the_dp_on_the_same_scenarios():
     # the DP's mean return on the same two scenarios is -150: (-150 - (-350)) / 150
     assert num.loc["PPO", "dp_same_scenarios"] == pytest.approx(-150.0)
     assert num.loc["PPO", "gap_dp_same_pct"] == pytest.approx(100.0 * 200.0 / 150.0)
-    assert num.loc["PPO", "avoidable_per_episode"] == pytest.approx(1.0)  # (1 + 3 + 0 + 0) / 4
+    assert num.loc["PPO", "avoidable_per_episode"] == pytest.approx(0.25)  # (1 + 0 + 0 + 0) / 4: scenario 1 is lost
     assert num.loc["PPO+filter", "gap_dp_same_pct"] == pytest.approx(100.0 * 150.0 / 150.0)
     assert num.loc["PPO+filter", "avoidable_per_episode"] == 0.0
     assert num.loc["DP-reward", "gap_dp_same_pct"] == 0.0
-    # scenario 0 only: the DP's -100 there; the avoidable column is unknown without the DP's columns
+    # scenario 0 only: the DP's -100 there; its 2 steps above T_hard count (scenario 0 is saveable)
     assert num.loc["PPO+shield", "dp_same_scenarios"] == pytest.approx(-100.0)
-    assert np.isnan(num.loc["PPO+shield", "avoidable_per_episode"])
-    names = list(t.display["Algorithm"])
-    assert "PPO + filter" in names and "PPO + shield" in names
-    assert t.display.set_index("Algorithm").loc["PPO + shield", "Avoidable steps T > T_hard / episode"] == "–"
+    assert num.loc["PPO+shield", "avoidable_per_episode"] == 2.0
+    assert np.isnan(num.loc["NMPC", "dp_same_scenarios"]) and np.isnan(num.loc["NMPC", "avoidable_per_episode"])
+    disp = t.display.set_index("Algorithm")
+    assert disp.loc["PPO + shield", "Avoidable steps T > T_hard / episode"] == "2.00"
+    assert disp.loc["NMPC (noisy obs.)", "Avoidable steps T > T_hard / episode"] == "–"
 
 
 def test_dp_reference_needs_every_scenario():
@@ -77,19 +80,22 @@ def test_safety_layer_suffixes_display_and_strip():
 
 
 def test_shield_evaluations_take_their_training_runs_label(tmp_path):
-    """``<run>/shield/eval`` of a shield-trained and of an unshielded PPO run: two rows, not one of 2 seeds."""
+    """``<run>/shield/eval`` of a shield-trained and of an unshielded PPO run: two rows, not one of 2 seeds;
+    the section missing from the unshielded run's config counts at its default (enabled=False)."""
     import json
 
     import yaml
 
+    from exotherm.algos import config as algo_config
     from exotherm.reports.study import load_study
     from exotherm.rundir import layout
     from fake_runs import make_run
 
     for sub, enabled in (("plain", False), ("shielded", True)):
         run = make_run(tmp_path / sub, "PPO", 0, 0.3, cost_limit=None)
-        cfg = yaml.safe_load((run / layout.CONFIG_FILE).read_text())
-        cfg["shield_cfgs"] = {"enabled": enabled}
+        # a complete config as `exotherm train` writes it; the unshielded one without the (optional) section
+        cfg = algo_config.to_dict(algo_config.load_config("PPO", {"shield_cfgs.enabled": True} if enabled else {}))
+        assert ("shield_cfgs" in cfg) == enabled
         (run / layout.CONFIG_FILE).write_text(yaml.safe_dump(cfg))
         ev = run / "shield" / layout.EVAL_DIR
         ev.mkdir(parents=True)

@@ -680,8 +680,12 @@ def _plain(v: Any) -> Any:
     return v
 
 
-def to_dict(cfg: Config) -> dict[str, Any]:
-    """The resolved config as plain data (the algorithm's keys only), loadable by :func:`load_config`."""
+def to_dict(cfg: Config, complete: bool = False) -> dict[str, Any]:
+    """The resolved config as plain data (the algorithm's keys only), loadable by :func:`load_config`.
+
+    The keys added after the first release (:data:`EXTENSIONS`) and the optional sections are left out
+    at their defaults (a config reads as it did before they existed) unless ``complete``: then every
+    key is written, so that two runs' configs compare key by key (the report's variant labels)."""
     schema = _schema(cfg.algo)
     out: dict[str, Any] = {"algo": cfg.algo, "seed": cfg.seed}
 
@@ -690,7 +694,7 @@ def to_dict(cfg: Config) -> dict[str, Any]:
         for key, check in spec.items():
             v = getattr(obj, key)
             path = (*prefix, key)
-            if path in EXTENSIONS and v == EXTENSIONS[path]:
+            if not complete and path in EXTENSIONS and v == EXTENSIONS[path]:
                 continue  # an addition at its default: the config reads as it did before the key existed
             d[key] = section(v, check, path) if isinstance(check, Mapping) else _plain(v)
         return d
@@ -698,7 +702,7 @@ def to_dict(cfg: Config) -> dict[str, Any]:
     for name in _SECTION_TYPES:
         if name in _OPTIONAL_SECTIONS:  # left out at its defaults, written whole otherwise
             obj = getattr(cfg, name)
-            if obj != type(obj)():
+            if complete or obj != type(obj)():
                 out[name] = {k: _plain(v) for k, v in dataclasses.asdict(obj).items()}
         elif name in schema:
             out[name] = section(getattr(cfg, name), schema[name], (name,))

@@ -126,18 +126,34 @@ def dp_reference(episodes: pd.DataFrame, rows: pd.DataFrame) -> float:
     return float(matched.mean()) if matched.notna().all() else float("nan")
 
 
+def avoidable_steps(episodes: pd.DataFrame, rows: pd.DataFrame) -> pd.Series | None:
+    """Per row the steps above T_hard in a scenario that some controller can keep below it: the row's
+    own ``avoidable_hard_violations``, or its ``hard_violations`` where the DP's ``saveable`` verdict of
+    the same scenario (eval seed, episode) is on record for another controller; None where it is not."""
+    if "avoidable_hard_violations" in rows and rows["avoidable_hard_violations"].notna().all():
+        return rows["avoidable_hard_violations"].astype(np.float64)
+    if "saveable" not in episodes or "hard_violations" not in rows:
+        return None
+    known = episodes[episodes["saveable"].notna()].drop_duplicates(["eval_seed", "episode"])
+    verdict = known.set_index(["eval_seed", "episode"])["saveable"].reindex(
+        pd.MultiIndex.from_frame(rows[["eval_seed", "episode"]]))
+    if verdict.isna().any():
+        return None
+    return pd.Series(np.where(verdict.to_numpy(bool), rows["hard_violations"].to_numpy(np.float64), 0.0),
+                     index=rows.index)
+
+
 def eval_extras(study: Study, algo: str) -> dict[str, float]:
     """Evaluation rows only: the reward lost against the DP on the same scenarios (in % of |DP reward|)
-    and the avoidable steps above T_hard per episode (NaN where the episodes lack the DP's columns)."""
+    and the avoidable steps above T_hard per episode (NaN where no controller's episodes carry the DP's verdict)."""
     eps = study.episodes
     rows = eps[eps.algo == algo]
     ref = dp_reference(eps, rows)
     reward = float(rows["return"].mean()) if not rows.empty else float("nan")
-    avoid = (float(rows["avoidable_hard_violations"].astype(np.float64).mean())
-             if "avoidable_hard_violations" in rows and rows["avoidable_hard_violations"].notna().all() and len(rows)
-             else float("nan"))
+    avoid = avoidable_steps(eps, rows) if not rows.empty else None
     gap = 100.0 * (ref - reward) / abs(ref) if np.isfinite(ref) and ref != 0 else float("nan")
-    return {"dp_same_scenarios": ref, "gap_dp_same_pct": gap, "avoidable_per_episode": avoid}
+    return {"dp_same_scenarios": ref, "gap_dp_same_pct": gap,
+            "avoidable_per_episode": float(avoid.mean()) if avoid is not None else float("nan")}
 
 
 def table_frontier(study: Study, summaries: Mapping[str, Mapping]) -> Table | None:

@@ -169,6 +169,17 @@ def _file_id(path: Path) -> tuple[int, int]:
     return st.st_dev, st.st_ino
 
 
+def _complete_config(algo: str, cfg: dict) -> dict:
+    """``cfg`` with every key at its value or default (keys added since a run was trained, optional
+    sections), so that runs compare key by key; ``cfg`` itself where it is not a valid config of ``algo``."""
+    from exotherm.algos import config as algo_config
+
+    try:
+        return algo_config.to_dict(algo_config.from_dict(algo, cfg), complete=True)
+    except (ValueError, TypeError, KeyError):
+        return cfg
+
+
 def _eval_config(e: EvalRun, resolved: dict[Path, dict]) -> dict:
     """The configuration an evaluation is told apart by: its training run's (the folder itself, or its
     parent for ``<run>/shield/eval``), else the task and model its meta records (baselines, oracles)."""
@@ -196,7 +207,7 @@ def load_study(root: str | Path) -> Study:
             continue
         seen.add(_file_id(prog))
         info = layout.read_run(run)
-        resolved[run] = {**info.config, "env_cfgs": {"task": dataclasses.asdict(info.task),
+        resolved[run] = {**_complete_config(info.algo, info.config), "env_cfgs": {"task": dataclasses.asdict(info.task),
                                                       "model": dataclasses.asdict(info.model)}}
         study.train.append(TrainRun(path=run, algo=info.algo, seed=info.seed, progress=layout.progress_frame(prog),
                                     config=info.config, meta=layout.read_json(run / layout.META_FILE),
