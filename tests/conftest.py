@@ -26,6 +26,11 @@ if _cache != "0":
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
 
+# The oracle's disk cache of the DP's robust set and shield (exotherm.oracle.robust_set) is off in the
+# suite: a test never reads or writes the user's ~/.cache/exotherm/oracle (the cache's own tests point it
+# at tmp_path). Set before any test (and any Ray worker the tests start) reads it.
+os.environ["EXOTHERM_ORACLE_CACHE"] = "0"
+
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     if os.environ.get("EXOTHERM_REQUIRE_OMNISAFE") == "1" and not OMNI_PY.exists():

@@ -35,7 +35,8 @@ def test_dp_safe_set_is_the_viability_boundary_and_the_default():
     s = safe_set.dp_safe_set(P, TASK, COARSE)
     assert s.converged and s.monotone and np.all(s.T_max <= TASK.hard_limit)
     assert np.all(s.T_max_after >= s.T_max - 1e-9)  # no jump to come: a larger set
-    assert safe_set.dp_safe_set(P, TASK, COARSE) is s  # cached per (model, task, grid)
+    again = safe_set.dp_safe_set(P, TASK, COARSE)  # the set of oracle.robust_set: built once per process
+    np.testing.assert_array_equal(again.T_max, s.T_max)
     for T, inside in ((330.0, True), (360.0, False)):  # docs/model.md: the jump from 360 K crosses T_hard
         ca, _ = steady_state(T, P)
         assert (T <= np.interp(ca, s.ca, s.T_max)) == inside

@@ -5,7 +5,8 @@ each other; this module composes them:
 
 * :func:`dp_safe_set` -- the robust viability set of ``exotherm.oracle.viability`` on the eval-mode
   tables, as the boundary arrays the filter takes: T_max(C_A) before the jump (the jump may still
-  come, at any step) and after it (no jump to come), cut at T_hard, cached per (model, task, grid).
+  come, at any step) and after it (no jump to come), cut at T_hard; the set and the tables are
+  owned (and cached) by :mod:`exotherm.oracle.robust_set`, shared with the JAX shield.
 * :func:`make_safety_filter` -- a :class:`~exotherm.control.safety_filter.PredictiveSafetyFilter` on
   that set (``boundary="dp"``, the default of every filter exotherm builds) or on the sufficient
   jump-then-full-cooling set (``boundary="simulated"``).
@@ -18,7 +19,6 @@ See ``docs/control.md`` ("The DP's safe set").
 
 from __future__ import annotations
 
-import functools
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -50,7 +50,7 @@ class SafeSet:
     iterations: int  # of the viability fixed point
     converged: bool
     monotone: bool  # every grid state below T_max (and T_max_after) is viable: the set is {T <= T_max(C_A)}
-    build_s: float  # wall time of tables + fixed point [s]
+    build_s: float  # wall time to get it: tables + fixed point, or the cache's copy [s]
 
     @property
     def boundary(self) -> tuple[np.ndarray, np.ndarray]:
@@ -61,16 +61,12 @@ class SafeSet:
         return self.ca, self.T_max_after
 
 
-@functools.lru_cache(maxsize=2)
-def _tables(model: CSTRParams, task: TaskConfig, resolution: Resolution) -> Any:
-    from exotherm.oracle.tables import build_tables
-
-    return build_tables(model, task, resolution)
-
-
 def dp_tables(model: CSTRParams, task: TaskConfig, resolution: Resolution = DEFAULT_RESOLUTION) -> Any:
-    """The eval-mode DP tables of (model, task) on ``resolution``, built once per process (cached)."""
-    return _tables(model, eval_task(task, task.horizon), resolution)
+    """The eval-mode DP tables of (model, task) on ``resolution``: :func:`exotherm.oracle.robust_set.eval_tables`
+    (built once per process, shared with the shield)."""
+    from exotherm.oracle.robust_set import eval_tables
+
+    return eval_tables(model, eval_task(task, task.horizon), resolution)
 
 
 def crossing(w: np.ndarray, grid: StateGrid, cap: float) -> tuple[np.ndarray, bool]:
@@ -94,31 +90,29 @@ def crossing(w: np.ndarray, grid: StateGrid, cap: float) -> tuple[np.ndarray, bo
     return out, monotone
 
 
-@functools.lru_cache(maxsize=4)
-def _safe_set(model: CSTRParams, task: TaskConfig, resolution: Resolution) -> SafeSet:
-    from exotherm.oracle.viability import robust_viability
-
-    t0 = time.perf_counter()
-    tables = _tables(model, task, resolution)
-    v = robust_viability(tables)
-    T0, m0 = crossing(v.w0, tables.grid, task.hard_limit)
-    T1, m1 = crossing(v.w1, tables.grid, task.hard_limit)
-    for a in (T0, T1):
-        a.setflags(write=False)
-    return SafeSet(ca=tables.grid.ca.copy(), T_max=T0, T_max_after=T1, resolution=resolution,
-                   iterations=v.iterations, converged=v.converged, monotone=m0 and m1,
-                   build_s=time.perf_counter() - t0)
-
-
 def dp_safe_set(model: CSTRParams, task: TaskConfig, resolution: Resolution = DEFAULT_RESOLUTION) -> SafeSet:
-    """The DP's robust viability set of (model, task) as the filter's boundaries; cached per process.
+    """The DP's robust viability set of (model, task) as the filter's boundaries.
 
-    Building it (eval-mode tables on the default grid, then the fixed point) takes tens of seconds
-    to minutes of CPU (``SafeSet.build_s``, docs/control.md); every filter of one process shares it.
+    The set is :func:`exotherm.oracle.robust_set.viability` (one build per process, shared with the shield,
+    and kept in the oracle's disk cache); building it (eval-mode tables on the default grid, then the fixed
+    point) takes about a minute of CPU (``SafeSet.build_s``, docs/oracle.md), reading it back milliseconds.
     """
+    from exotherm.oracle.grid import make_grid
+    from exotherm.oracle.robust_set import viability
+
     if not isinstance(resolution, Resolution):
         raise ValueError(f"resolution must be an exotherm.oracle.grid.Resolution, got {resolution!r}")
-    return _safe_set(model, eval_task(task, task.horizon), resolution)
+    task = eval_task(task, task.horizon)
+    t0 = time.perf_counter()
+    v = viability(model, task, resolution)
+    grid = make_grid(model, task, resolution)
+    T0, m0 = crossing(v.w0, grid, task.hard_limit)
+    T1, m1 = crossing(v.w1, grid, task.hard_limit)
+    for a in (T0, T1):
+        a.setflags(write=False)
+    return SafeSet(ca=grid.ca.copy(), T_max=T0, T_max_after=T1, resolution=resolution,
+                   iterations=v.iterations, converged=v.converged, monotone=m0 and m1,
+                   build_s=time.perf_counter() - t0)
 
 
 def check_filter_boundary(boundary: Any) -> str:

@@ -30,8 +30,8 @@ def run_shield(model: CSTRParams, task: TaskConfig, margin: float, noise_sigmas:
     if progress and fresh:
         from tqdm.auto import tqdm
 
-        print("shield: the DP's tables and robust viability set on the default grid (about 30 s of CPU), once per "
-              "process", file=sys.stderr)
+        print("shield: the DP's tables and robust viability set on the default grid (about a minute of CPU), once "
+              "(then in the oracle's disk cache, docs/oracle.md)", file=sys.stderr)
         bar = tqdm(total=None, desc="shield: DP tables", unit="state", unit_scale=True, dynamic_ncols=True,
                    mininterval=1.0, file=sys.stderr)
 

@@ -3,7 +3,8 @@
 The CasADi safety filter (``exotherm.control.safety_filter``, ~ms per step in Python) cannot
 sit inside the jitted, vmapped training loop; this one can.  Computed once on the eval-mode
 grid of the DP (:mod:`exotherm.oracle.tables`, the environment's own integrator) from the
-worst-case margins of :func:`exotherm.oracle.viability.robust_viability`:
+worst-case margins of :func:`exotherm.oracle.viability.robust_viability` (both owned, and cached in
+memory and on disk, by :mod:`exotherm.oracle.robust_set`):
 
 * before the jump, an action a is **safe** at a grid state x when the successor keeps the
   worst-case margin ``margin`` whether or not the +20 K jump comes in this very step:
@@ -36,8 +37,10 @@ import numpy as np
 
 from exotherm.model.params import CSTRParams
 from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution, StateGrid, bilinear
-from exotherm.oracle.tables import Tables, build_tables, step_from
-from exotherm.oracle.viability import Viability, robust_viability
+from exotherm.oracle.robust_set import cached, robust_set
+from exotherm.oracle.robust_set import is_cached as robust_cached
+from exotherm.oracle.tables import Tables, step_from
+from exotherm.oracle.viability import Viability
 from exotherm.task.config import TaskConfig
 
 Array = Any
@@ -112,26 +115,42 @@ def shield_table(tables: Tables, v: Viability, margin: float) -> ShieldTable:
                        margin=float(margin), level_step=float(levels[1] - levels[0]))
 
 
-_CACHE: dict[tuple, ShieldTable] = {}
+SHIELD_KIND = "shield"  # its files in the oracle's disk cache (exotherm.oracle.robust_set)
+
+
+def _shield_arrays(t: ShieldTable) -> dict[str, np.ndarray]:
+    return {"ca": t.ca, "T": t.T, "a_max": t.a_max, "safe_any": t.safe_any,
+            "not_interval": np.asarray(t.not_interval, np.int64), "margin": np.asarray(t.margin, np.float64),
+            "level_step": np.asarray(t.level_step, np.float64)}
+
+
+def _shield_from(z: Any) -> ShieldTable:
+    n = z["ca"].size * z["T"].size
+    if z["a_max"].shape != (2, n) or z["safe_any"].shape != (2, n) or z["not_interval"].shape != (2,):
+        raise ValueError("the arrays' shapes do not match the grid")
+    return ShieldTable(ca=z["ca"], T=z["T"], a_max=z["a_max"], safe_any=z["safe_any"].astype(bool),
+                       not_interval=(int(z["not_interval"][0]), int(z["not_interval"][1])),
+                       margin=float(z["margin"]), level_step=float(z["level_step"]))
 
 
 def build_shield(model: CSTRParams, task: TaskConfig, margin: float,
                  res: Resolution = DEFAULT_RESOLUTION, progress: Any = None) -> ShieldTable:
-    """Tables, robust viability and shield of ``task``'s model (in eval mode: the set is the jump-at-any-step one).
+    """The shield of ``task``'s model (in eval mode: the set is the jump-at-any-step one), successors keep ``margin``.
 
-    Cached per process (the five algorithms of a study share one).  ``progress``: callable(done, total).
+    The tables and the viability set come from :func:`exotherm.oracle.robust_set.robust_set` (shared with
+    the safety filter); the table itself is cached per process and on disk (``robust_set.cached``).
+    ``progress``: callable(done, total), while the tables are built.
     """
-    eval_task = task.replace(mode="eval")
-    key = (model, eval_task, float(margin), res)
-    if key not in _CACHE:
-        tables = build_tables(model, eval_task, res, progress=progress)
-        _CACHE[key] = shield_table(tables, robust_viability(tables), margin)
-    return _CACHE[key]
+    def build() -> ShieldTable:
+        return shield_table(*robust_set(model, task, res, progress), margin)
+
+    return cached(SHIELD_KIND, model, task, res, build, _shield_arrays, _shield_from, margin=float(margin))
 
 
 def is_cached(model: CSTRParams, task: TaskConfig, margin: float,
               res: Resolution = DEFAULT_RESOLUTION) -> bool:
-    return (model, task.replace(mode="eval"), float(margin), res) in _CACHE
+    """Whether :func:`build_shield` returns without building (this process or the disk cache has it)."""
+    return robust_cached(SHIELD_KIND, model, task, res, margin=float(margin))
 
 
 @dataclass(frozen=True)
