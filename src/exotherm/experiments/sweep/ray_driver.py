@@ -1,10 +1,15 @@
-"""Running the units on Ray: the task body (shared or gathered storage), the progress board, the driver."""
+"""Running jobs on Ray: the job interface, the task body (shared or gathered storage), the progress board, the driver.
+
+:func:`run_jobs` runs any :class:`Job` -- a sweep's train-then-evaluate :class:`UnitSpec`, its PI
+:class:`BaselineSpec`, a robustness suite's (point, controller)
+(:class:`exotherm.experiments.robustness.PointJob`) -- with the same retries, resume, gathering and
+progress; :func:`run_grid` is the sweep on top of it.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
-import json
 import os
 import socket
 import tempfile
@@ -13,32 +18,44 @@ import uuid
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from exotherm.experiments.sweep.plan import baseline_jobs, plan_units, write_manifest
-from exotherm.experiments.sweep.spec import STORAGE, TOKEN_FILE, UNITS_DIR, BaselineSpec, SweepSpec, UnitSpec, load_spec
-from exotherm.experiments.sweep.unit import job_finished, run_baseline, run_unit
+from exotherm.experiments.sweep.spec import STORAGE, TOKEN_FILE, SweepSpec, UnitSpec, load_spec
 from exotherm.experiments.sweep.views import VIEWS_DIR, write_views
 from exotherm.rundir import atomic
 
 SCRATCH_ENV = "EXOTHERM_SWEEP_SCRATCH"
 
 
+class Job(Protocol):
+    """One Ray task of :func:`run_jobs`: picklable (it travels to a worker), idempotent (a retry redoes it).
+
+    ``num_gpus`` is a number or ``"auto"`` (1 where the cluster has GPUs); ``dataclasses.replace`` must
+    accept it.  ``run`` writes the job's files under ``work`` (the output root, or a node-local scratch
+    folder whose ``files`` the driver writes under the output root) and may send progress events
+    (``{"kind": "start", "host": .., "attempt": n}``, ``{"kind": "epoch", "epoch": n}``) to ``report``.
+    """
+
+    uid: str
+    num_cpus: float
+    num_gpus: float | str
+    compile_cache: bool
+
+    def label(self) -> str: ...
+
+    def finished(self, root: str | os.PathLike) -> bool: ...
+
+    def run(self, work: Path, report: Callable[[dict], None] | None = None) -> None: ...
+
+    def files(self, work: Path) -> dict[str, bytes]: ...
+
+    def done_text(self, root: str | os.PathLike) -> str: ...
+
+
 def _unit_files(spec: UnitSpec, work_root: Path) -> dict[str, bytes]:
     """The unit's files under ``work_root`` (its run folders and records) as ``{relative path: bytes}``."""
-    out: dict[str, bytes] = {}
-    unit_root = work_root / spec.dirname
-    bases = [*spec.run_dirs(work_root)]
-    for base in bases:
-        for p in sorted(base.rglob("*")):
-            if p.is_file() and not p.name.endswith(".tmp"):
-                out[p.relative_to(work_root).as_posix()] = p.read_bytes()
-    units = unit_root / UNITS_DIR
-    if units.is_dir():
-        for p in sorted(units.glob(f"{spec.chunk}*")):
-            if p.is_file():
-                out[p.relative_to(work_root).as_posix()] = p.read_bytes()
-    return out
+    return spec.files(work_root)
 
 
 def write_unit_files(files: Mapping[str, bytes], out_root: str | os.PathLike) -> int:
@@ -80,9 +97,9 @@ def _use_compile_cache() -> None:
         jax.config.update("jax_compilation_cache_dir", path)
 
 
-def _unit_task(spec: UnitSpec, out_root: str, storage: str, token: str, driver_host: str,
-               board: Any = None) -> dict[str, Any]:
-    """The body of a unit's Ray task: decide the storage, run the unit, gather its files if needed."""
+def _job_task(job: Job, out_root: str, storage: str, token: str, driver_host: str,
+              board: Any = None) -> dict[str, Any]:
+    """The body of a job's Ray task: decide the storage, run the job, gather its files if needed."""
     shared = storage == "shared"
     if storage == "auto":
         try:
@@ -90,23 +107,19 @@ def _unit_task(spec: UnitSpec, out_root: str, storage: str, token: str, driver_h
         except OSError:
             shared = False
     work = Path(out_root) if shared else scratch_root(out_root, driver_host)
-    if spec.compile_cache:
+    if job.compile_cache:
         _use_compile_cache()
 
     def report(ev: dict) -> None:
         if board is not None:
-            board.put.remote({"unit": spec.uid, **ev})
+            board.put.remote({"unit": job.uid, **ev})
 
-    if isinstance(spec, BaselineSpec):
-        if report is not None:
-            report({"kind": "start", "host": socket.gethostname(), "attempt": 1})
-        folder = run_baseline(spec, work)
-        files = None if shared else {p.relative_to(work).as_posix(): p.read_bytes()
-                                     for p in sorted(folder.rglob("*")) if p.is_file()}
-        return {"unit": spec.uid, "host": socket.gethostname(), "shared": shared, "files": files}
-    run_unit(spec, work, report=report)
-    files = None if shared else _unit_files(spec, work)
-    return {"unit": spec.uid, "host": socket.gethostname(), "shared": shared, "files": files}
+    job.run(work, report)
+    files = None if shared else job.files(work)
+    return {"unit": job.uid, "host": socket.gethostname(), "shared": shared, "files": files}
+
+
+_unit_task = _job_task  # its name before robustness jobs ran on it too
 
 
 class _Board:
@@ -124,13 +137,13 @@ class _Board:
 
 
 @dataclass
-class SweepResult:
-    units: list[UnitSpec]
+class JobsResult:
+    """What :func:`run_jobs` did: the jobs skipped (finished before), completed and failed (uid -> error)."""
+
     out_root: Path
     skipped: list[str] = dataclasses.field(default_factory=list)  # finished before this call
     completed: list[str] = dataclasses.field(default_factory=list)  # run to the end in this call
-    failed: dict[str, str] = dataclasses.field(default_factory=dict)  # unit -> error
-    baselines: list[str] = dataclasses.field(default_factory=list)  # the PI-baseline jobs
+    failed: dict[str, str] = dataclasses.field(default_factory=dict)  # job -> error
     attempts: dict[str, int] = dataclasses.field(default_factory=dict)
     wall_s: float = 0.0
     workers: float = 0.0  # CPUs of the Ray cluster
@@ -138,6 +151,12 @@ class SweepResult:
     @property
     def submitted(self) -> int:
         return len(self.completed) + len(self.failed)
+
+
+@dataclass
+class SweepResult(JobsResult):
+    units: list[UnitSpec] = dataclasses.field(default_factory=list)
+    baselines: list[str] = dataclasses.field(default_factory=list)  # the PI-baseline jobs
 
     def summary(self) -> str:
         lines = [f"sweep: {len(self.units)} unit(s) + {len(self.baselines)} PI baseline(s) under {self.out_root}: "
@@ -149,18 +168,18 @@ class SweepResult:
         return "\n".join(lines)
 
 
-def task_options(job: UnitSpec | BaselineSpec, cluster_gpus: float, max_retries: int,
+def task_options(job: Job, cluster_gpus: float, max_retries: int,
                  niceness: int | None = None) -> dict[str, Any]:
     """The Ray options of a job: CPUs, GPUs (only where the cluster has GPUs), retries, its env.
 
     ``num_gpus: auto`` becomes 1 GPU on a cluster that reports GPUs and 0 elsewhere; the
-    PI baseline never takes one.  Env vars go through the task's ``runtime_env`` (Ray merges
+    PI baseline (``num_gpus = 0``) never takes one.  Env vars go through the task's ``runtime_env`` (Ray merges
     them with the job's and keeps a separate worker process per env), so a CPU-only job on a
     GPU cluster gets ``JAX_PLATFORMS=cpu`` and a GPU unit ``XLA_PYTHON_CLIENT_PREALLOCATE=false``
     (units with a fractional ``num_gpus`` share a device).
     """
     gpus = 0.0
-    if cluster_gpus > 0 and isinstance(job, UnitSpec):
+    if cluster_gpus > 0:
         gpus = 1.0 if job.num_gpus == "auto" else float(job.num_gpus)
     env_vars = {}
     if niceness is not None:
@@ -209,7 +228,7 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
              num_cpus: int | None = None, storage: str = "auto", max_retries: int = 3, progress: bool = True,
              spec: SweepSpec | None = None, echo: Callable[[str], None] | None = None,
              baseline: bool = True, niceness: int | None = None) -> SweepResult:
-    """Run ``units`` as Ray tasks; results under ``out_root``.  Finished units are skipped.
+    """Run ``units`` as Ray tasks (:func:`run_jobs`); results under ``out_root``.  Finished units are skipped.
 
     Connects to the Ray instance already initialised in this process, else to ``address``
     (``"auto"``, ``"ray://head:10001"``, ...), else starts a local one with ``num_cpus``
@@ -233,25 +252,57 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
     ids = [u.uid for u in units]
     if len(set(ids)) != len(ids):
         raise ValueError("run_grid: two units have the same config hash and seeds")
-    result = SweepResult(units=units, out_root=out_root)
     write_manifest(units, out_root, spec)
     baselines = baseline_jobs(units) if baseline else []
-    result.baselines = [b.uid for b in baselines]
-    jobs: list[UnitSpec | BaselineSpec] = [*units, *baselines]
+    ran = run_jobs([*units, *baselines], out_root, address=address, num_cpus=num_cpus, storage=storage,
+                   max_retries=max_retries, progress=progress, echo=echo, niceness=niceness, desc="sweep")
+    result = SweepResult(**{f.name: getattr(ran, f.name) for f in dataclasses.fields(JobsResult)},
+                         units=units, baselines=[b.uid for b in baselines])
+    from tqdm.auto import tqdm
+
+    say = echo or (tqdm.write if progress else (lambda s: None))
+    views = write_views(units, baselines, out_root)
+    if views and ran.submitted:
+        say(f"sweep: one folder per grid point for exotherm report: {out_root / VIEWS_DIR}/"
+            f"{{{','.join(v.name for v in views)}}}")
+    result.wall_s = time.time() - t_start
+    return result
+
+
+def run_jobs(jobs: Sequence[Job], out_root: str | os.PathLike, address: str | None = None,
+             num_cpus: int | None = None, storage: str = "auto", max_retries: int = 3, progress: bool = True,
+             echo: Callable[[str], None] | None = None, niceness: int | None = None,
+             desc: str = "sweep") -> JobsResult:
+    """Run ``jobs`` as Ray tasks, results under ``out_root``; a job already ``finished`` there is skipped.
+
+    Ray: as :func:`run_grid` says (``address``, ``num_cpus``, ``niceness``).  A job whose worker dies is
+    retried ``max_retries`` times; a job that raises fails (its one-line error is in ``failed`` and
+    printed) and the others go on.  ``storage``: ``shared``, ``gather`` or ``auto`` (docs/scaling.md).
+    ``desc`` names the progress bar and the status lines.
+    """
+    if storage not in STORAGE:
+        raise ValueError(f"storage must be one of {', '.join(STORAGE)}, got {storage!r}")
+    t_start = time.time()
+    out_root = Path(out_root).expanduser().resolve()
+    out_root.mkdir(parents=True, exist_ok=True)
+    jobs = list(jobs)
+    ids = [j.uid for j in jobs]
+    if len(set(ids)) != len(ids):
+        raise ValueError(f"run_jobs: two jobs have the same uid {next(u for u in ids if ids.count(u) > 1)!r}")
+    result = JobsResult(out_root=out_root)
 
     from tqdm.auto import tqdm
 
     say = echo or (tqdm.write if progress else (lambda s: None))
     todo = []
     for u in jobs:
-        if job_finished(u, out_root):
+        if u.finished(out_root):
             result.skipped.append(u.uid)
         else:
             todo.append(u)
     if result.skipped:
-        say(f"sweep: {len(result.skipped)} of {len(jobs)} job(s) finished before: skipped")
+        say(f"{desc}: {len(result.skipped)} of {len(jobs)} job(s) finished before: skipped")
     if not todo:
-        write_views(units, baselines, out_root)
         result.wall_s = time.time() - t_start
         return result
 
@@ -266,13 +317,13 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
         atomic.atomic_write_text(out_root / TOKEN_FILE, token + "\n")
         driver_host = socket.gethostname()
         board = _new_board(ray)
-        task = ray.remote(_unit_task)
-        say(f"sweep: {len(todo)} unit(s) to run on Ray ({result.workers:g} CPUs, {cluster_gpus:g} GPUs), "
+        task = ray.remote(_job_task)
+        say(f"{desc}: {len(todo)} job(s) to run on Ray ({result.workers:g} CPUs, {cluster_gpus:g} GPUs), "
             f"storage {storage}, out {out_root}")
-        pending: dict[Any, UnitSpec | BaselineSpec] = {}
+        pending: dict[Any, Job] = {}
         for u in todo:
             if u.num_cpus > result.workers:
-                raise ValueError(f"a unit requests {u.num_cpus:g} CPUs; the Ray cluster has {result.workers:g}")
+                raise ValueError(f"a job requests {u.num_cpus:g} CPUs; the Ray cluster has {result.workers:g}")
             opts = task_options(u, cluster_gpus, max_retries, niceness)
             u_run = dataclasses.replace(u, num_gpus=opts["num_gpus"])
             ref = task.options(**opts).remote(u_run, str(out_root), storage, token, driver_host, board)
@@ -281,7 +332,7 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
         epochs: dict[str, int] = {}
         starts: dict[str, float] = {}
         shown = [""]
-        bar = tqdm(total=len(jobs), initial=len(result.skipped), unit="unit", desc="sweep", dynamic_ncols=True,
+        bar = tqdm(total=len(jobs), initial=len(result.skipped), unit="job", desc=desc, dynamic_ncols=True,
                    disable=not progress)
 
         board_lost = [False]
@@ -293,16 +344,16 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
                 events = ray.get(board.take.remote(), timeout=30)
             except ray.exceptions.RayError as e:  # its node died and it could not come back: progress only
                 board_lost[0] = True
-                say(f"  (progress events lost: {type(e).__name__}; the units go on, their results still come back)")
+                say(f"  (progress events lost: {type(e).__name__}; the jobs go on, their results still come back)")
                 return
             for ev in events:
                 uid = ev.get("unit")
                 if ev.get("kind") == "start":
                     attempt = int(ev.get("attempt", 1))
-                    if uid in starts:  # a second start in this sweep: Ray retried the task
+                    if uid in starts:  # a second start in this run: Ray retried the task
                         again = f" (attempt {attempt}: retried after its worker died, resuming from its checkpoint)"
                     elif attempt > 1:
-                        again = f" (attempt {attempt}: resuming an earlier sweep's unit)"
+                        again = f" (attempt {attempt}: resuming an earlier run's job)"
                     else:
                         again = ""
                     starts[uid] = time.time()
@@ -310,8 +361,9 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
                     say(f"  started  {by_id[uid].label()} on {ev.get('host')}{again}")
                 elif ev.get("kind") == "epoch":
                     epochs[uid] = int(ev.get("epoch", 0))
-            running = [f"{by_id[k].name}:{v}/{by_id[k].epochs}" for k, v in epochs.items() if k in by_id
-                       and k not in result.completed and k not in result.failed]
+            running = [f"{getattr(by_id[k], 'name', k)}:{v}/{getattr(by_id[k], 'epochs', '?')}"
+                       for k, v in epochs.items() if k in by_id and k not in result.completed
+                       and k not in result.failed]
             text = " ".join(running[:4]) + (" ..." if len(running) > 4 else "")
             if text != shown[0]:
                 shown[0] = text
@@ -338,17 +390,13 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
                         result.completed.append(u.uid)
                         dt = time.time() - starts.get(u.uid, t_start)
                         say(f"  finished {u.label()} in {dt:.1f} s on {out.get('host')}"
-                            f"{'' if out.get('shared') else ' (gathered)'}{_final_text(u, out_root)}")
+                            f"{'' if out.get('shared') else ' (gathered)'}{u.done_text(out_root)}")
                     bar.update(1)
             show_events()
-            views = write_views(units, baselines, out_root)
-            if views:
-                say(f"sweep: one folder per grid point for exotherm report: {out_root / VIEWS_DIR}/"
-                    f"{{{','.join(v.name for v in views)}}}")
         except KeyboardInterrupt:
             for ref in pending:
                 ray.cancel(ref, force=True)
-            say("sweep interrupted: run the same command again to resume (finished units are skipped)")
+            say(f"{desc} interrupted: run the same command again to resume (finished jobs are skipped)")
             raise
         finally:
             bar.close()
@@ -372,22 +420,8 @@ def _new_board(ray: Any) -> Any:
     return ray.remote(**opts)(_Board).remote()
 
 
-def _final_text(u: UnitSpec | BaselineSpec, root: Path) -> str:
-    if isinstance(u, BaselineSpec):
-        return ""
-    try:
-        rec = json.loads(u.record_path(root).read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError):
-        return ""
-    vals = [v for v in rec.get("final", {}).values() if v]
-    if not vals:
-        return ""
-
-    def mean(k: str) -> float:
-        xs = [v[k] for v in vals if isinstance(v.get(k), (int, float))]
-        return sum(xs) / len(xs) if xs else float("nan")
-
-    return f": EpRet {mean('Metrics/EpRet'):.1f}, EpCost {mean('Metrics/EpCost'):.1f}"
+def _final_text(u: Job, root: Path) -> str:
+    return u.done_text(root)
 
 
 def sweep(spec_source: str | os.PathLike | Mapping[str, Any], out: str | os.PathLike = "runs/sweep",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import socket
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -64,6 +65,10 @@ class _Job:
     def uid(self) -> str:
         return self.name
 
+    def done_text(self, root: str | os.PathLike) -> str:
+        """What the driver's "finished" line adds (the unit's final returns): empty by default."""
+        return ""
+
 
 @dataclass(frozen=True)
 class UnitSpec(_Job):
@@ -109,6 +114,49 @@ class UnitSpec(_Job):
 
     def record_path(self, root: str | os.PathLike) -> Path:
         return Path(root) / self.dirname / UNITS_DIR / f"{self.chunk}.json"
+
+    # the job interface of the Ray runner (exotherm.experiments.sweep.ray_driver.run_jobs)
+
+    def finished(self, root: str | os.PathLike) -> bool:
+        from exotherm.experiments.sweep.unit import unit_finished
+
+        return unit_finished(self, root)
+
+    def run(self, work: Path, report: Any = None) -> None:
+        """Train and evaluate under ``work`` (:func:`~exotherm.experiments.sweep.unit.run_unit`)."""
+        from exotherm.experiments.sweep.unit import run_unit
+
+        run_unit(self, work, report=report)
+
+    def files(self, work: Path) -> dict[str, bytes]:
+        """The unit's files under ``work`` (its run folders and records) as ``{relative path: bytes}``."""
+        out: dict[str, bytes] = {}
+        for base in self.run_dirs(work):
+            for p in sorted(base.rglob("*")):
+                if p.is_file() and not p.name.endswith(".tmp"):
+                    out[p.relative_to(work).as_posix()] = p.read_bytes()
+        units = work / self.dirname / UNITS_DIR
+        if units.is_dir():
+            for p in sorted(units.glob(f"{self.chunk}*")):
+                if p.is_file():
+                    out[p.relative_to(work).as_posix()] = p.read_bytes()
+        return out
+
+    def done_text(self, root: str | os.PathLike) -> str:
+        """``: EpRet .., EpCost ..`` of the unit's record (the mean over its seeds), or empty."""
+        try:
+            rec = json.loads(self.record_path(root).read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError):
+            return ""
+        vals = [v for v in rec.get("final", {}).values() if v]
+        if not vals:
+            return ""
+
+        def mean(k: str) -> float:
+            xs = [v[k] for v in vals if isinstance(v.get(k), (int, float))]
+            return sum(xs) / len(xs) if xs else float("nan")
+
+        return f": EpRet {mean('Metrics/EpRet'):.1f}, EpCost {mean('Metrics/EpCost'):.1f}"
 
 
 def _err(msg: str) -> ValueError:
@@ -368,3 +416,19 @@ class BaselineSpec(_Job):
 
     def label(self) -> str:
         return f"{self.name} (PI baseline on {', '.join(self.variants) or 'the default env'})"
+
+    def finished(self, root: str | os.PathLike) -> bool:
+        from exotherm.experiments.sweep.unit import job_finished
+
+        return job_finished(self, root)
+
+    def run(self, work: Path, report: Any = None) -> None:
+        from exotherm.experiments.sweep.unit import run_baseline
+
+        if report is not None:
+            report({"kind": "start", "host": socket.gethostname(), "attempt": 1})
+        run_baseline(self, work)
+
+    def files(self, work: Path) -> dict[str, bytes]:
+        folder = work / self.dirname
+        return {p.relative_to(work).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
