@@ -194,3 +194,73 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert "--episodes" in capsys.readouterr().err
     assert main(["robustness", str(good), "--runs", str(tmp_path), "--only", ","]) == 2
     assert "--only" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- --ray (the sweep's runner)
+
+
+@pytest.fixture(scope="module")
+def ray_local(tmp_path_factory):
+    ray = pytest.importorskip("ray")
+    from exotherm.experiments.sweep.ray_driver import SCRATCH_ENV
+
+    scratch = tmp_path_factory.mktemp("ray-scratch")
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {SCRATCH_ENV: str(scratch)}})
+    yield scratch
+    ray.shutdown()
+
+
+def _tiny(tmp_path):
+    study = make_study(tmp_path / "study", {"PPOLag": [0.5]})
+    spec = {"horizon": H, "episodes": 2, "perturbations": [{"kind": "UA", "values": [-30]}]}
+    return study, spec
+
+
+@pytest.mark.slow  # a Ray instance and its workers' JAX compilation: ~1 min
+def test_ray_writes_the_local_runs_files_and_resumes(ray_local, tmp_path, capsys):
+    study, spec = _tiny(tmp_path)
+    local = run_robustness(spec, [study], out=tmp_path / "local", progress=False)
+    on_ray = run_robustness(spec, [study], out=tmp_path / "ray", progress=True, ray=True)
+    assert (local.done, on_ray.done, on_ray.skipped, on_ray.failed) == (4, 4, 0, {})  # 2 points x (PPOLag, PI)
+    shown = "".join(capsys.readouterr())  # the bar (stderr) and the status lines (stdout)
+    assert "robustness: 4 job(s) to run on Ray" in shown and "finished UA=-30 PI" in shown
+    pts = tmp_path / "local" / layout.ROBUSTNESS_POINTS
+    files = sorted(p.relative_to(pts).as_posix() for p in pts.rglob("*.parquet"))
+    assert files == ["UA=-30/PI.parquet", "UA=-30/PPOLag.parquet", "nominal/PI.parquet", "nominal/PPOLag.parquet"]
+    for f in files:  # byte-identical episodes
+        assert (tmp_path / "ray" / layout.ROBUSTNESS_POINTS / f).read_bytes() == (pts / f).read_bytes(), f
+        assert (tmp_path / "ray" / layout.ROBUSTNESS_POINTS / f).with_suffix(".json").exists()
+    for name in (f"{layout.ROBUSTNESS_SUMMARY}.md", "figures/robustness_UA.png"):  # the driver's summary
+        assert (tmp_path / "ray" / name).exists(), name
+    again = run_robustness(spec, [study], out=tmp_path / "ray", progress=False, ray=True)
+    assert (again.done, again.skipped) == (0, 4)
+    (tmp_path / "ray" / layout.ROBUSTNESS_POINTS / "nominal" / "PI.json").unlink()  # interrupted
+    third = run_robustness(spec, [study], out=tmp_path / "ray", progress=False, ray=True, storage="gather")
+    assert (third.done, third.skipped) == (1, 3)  # redone in the worker's scratch folder, written by the driver
+    assert (tmp_path / "ray" / layout.ROBUSTNESS_POINTS / "nominal" / "PI.parquet").read_bytes() == (
+        pts / "nominal" / "PI.parquet").read_bytes()
+
+
+@pytest.mark.slow
+def test_a_failed_ray_job_is_reported_and_the_others_finish(ray_local, tmp_path, monkeypatch, capsys):
+    from exotherm.experiments import robustness as rob
+
+    study, spec = _tiny(tmp_path)
+    plan = rob._controllers
+
+    def with_a_broken_one(*a, **kw):  # a controller whose run folder no worker can read
+        return [*plan(*a, **kw), rob.ControllerSpec("Broken", "policy", "x", algo="PPOLag", runs=("/nonexistent",))]
+
+    monkeypatch.setattr(rob, "_controllers", with_a_broken_one)
+    res = run_robustness(spec, [study], out=tmp_path / "o", progress=False, ray=True)
+    assert res.done == 4 and set(res.failed) == {"nominal/Broken", "UA=-30/Broken"}
+    assert "/nonexistent is not a folder" in res.failed["nominal/Broken"]
+    assert "FAILED nominal/Broken" in res.summary() and not res.files  # no summary of a partial suite
+    assert not (tmp_path / "o" / f"{layout.ROBUSTNESS_SUMMARY}.md").exists()
+
+
+def test_ray_options_need_ray(tmp_path):
+    with pytest.raises(ValueError, match="--ray"):
+        run_robustness({**PI_ONLY, "perturbations": [{"kind": "UA", "values": [-30]}]}, out=tmp_path / "o",
+                       progress=False, num_cpus=2)

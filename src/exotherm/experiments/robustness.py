@@ -22,12 +22,19 @@ Output (``--out``, default ``<runs>/robustness``; see ``docs/evaluation.md``)::
 
 Resumable: a (point, controller) whose ``.json`` records the same settings is skipped; one that
 was interrupted (no ``.json``) is redone.
+
+Each (point, controller) is a :class:`PointJob`; ``--ray`` runs them as Ray tasks through the sweep's
+runner (:func:`exotherm.experiments.sweep.ray_driver.run_jobs`: retries of a dead worker, gathered
+output where the workers do not share the output folder, progress lines), writing the same files;
+the trained runs must be readable by every worker (one machine or a shared filesystem).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
+import socket
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -180,64 +187,86 @@ def spec_dict(spec: RobustnessSpec) -> dict:
 # ----------------------------------------------------------------------------- controllers
 
 
-@dataclass
-class _Controller:
+ROLES = ("policy", "pi", "nmpc", "filter")
+_KIND = {"policy": "policy", "pi": "jax", "nmpc": "python", "filter": "python"}
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """One controller of the table, as data (picklable: it travels to a Ray worker, which builds it).
+
+    ``role``: ``policy`` (the trained runs' JAX policies, seeds stacked), ``pi`` (the PI baseline),
+    ``nmpc`` or ``filter`` (the runs' policies behind the predictive safety filter).
+    """
+
     name: str
-    kind: str  # "policy" (JAX, seeds stacked), "jax" (PI) or "python" (NMPC, filtered policies)
+    role: str
     fingerprint: str
-    build: Any  # () -> the list of JaxPolicy ("policy") or of controllers, one per seed
     algo: str = ""
     seeds: tuple[int, ...] = (0,)
     runs: tuple[str, ...] = ("",)
-    built: Any = None
 
-    def get(self) -> Any:
-        if self.built is None:
-            self.built = self.build()
-        return self.built
+    @property
+    def kind(self) -> str:
+        """``policy`` (JAX, seeds stacked), ``jax`` (PI) or ``python`` (NMPC, filtered policies)."""
+        return _KIND[self.role]
 
 
-def _controllers(spec: RobustnessSpec, runs: list[Path], model: Any, task: Any) -> list[_Controller]:
-    from exotherm.evaluation.controllers import BASELINE_ALGO, pi_baseline
+def _controllers(spec: RobustnessSpec, runs: list[Path]) -> list[ControllerSpec]:
+    from exotherm.evaluation.controllers import BASELINE_ALGO
     from exotherm.rundir.layout import read_run
     from exotherm.rundir.policy_file import load_jax_policy
 
-    out: list[_Controller] = []
-    by_config: dict[tuple[str, Path], list[tuple[Path, Any, Any]]] = {}
+    out: list[ControllerSpec] = []
+    by_config: dict[tuple[str, Path], list[tuple[Path, Any, str]]] = {}
     for r in runs:  # one controller per algorithm and config folder (<config>/<ALGO>/seed-N)
         info = read_run(r)
-        by_config.setdefault((info.algo, r.parent), []).append((r, info, load_jax_policy(r)))
+        by_config.setdefault((info.algo, r.parent), []).append((r, info, load_jax_policy(r).fingerprint))
     n_configs: dict[str, int] = {}
     for algo, _ in by_config:
         n_configs[algo] = n_configs.get(algo, 0) + 1
     groups = {algo if n_configs[algo] == 1 else f"{algo}@{folder.parent.name}": m
               for (algo, folder), m in by_config.items()}
     for name, members in groups.items():
-        algo = members[0][1].algo
         members.sort(key=lambda m: m[1].seed)
-        pols = [m[2] for m in members]
-        out.append(_Controller(name, "policy", ",".join(p.fingerprint for p in pols), lambda pols=pols: pols,
-                               algo=algo, seeds=tuple(m[1].seed for m in members),
-                               runs=tuple(str(m[0]) for m in members)))
+        out.append(ControllerSpec(name, "policy", ",".join(m[2] for m in members), algo=members[0][1].algo,
+                                  seeds=tuple(m[1].seed for m in members), runs=tuple(str(m[0]) for m in members)))
     if spec.pi:
-        out.append(_Controller(BASELINE_ALGO, "jax", "PIController.tuned", lambda: [pi_baseline(model, task)]))
+        out.append(ControllerSpec(BASELINE_ALGO, "pi", "PIController.tuned"))
     if spec.nmpc:
-        from exotherm.evaluation.controllers import nmpc_controller
-
-        out.append(_Controller("NMPC", "python", "exotherm.control.mpc:NMPC",
-                               lambda: [nmpc_controller("NMPC", model, task)]))
+        out.append(ControllerSpec("NMPC", "nmpc", "exotherm.control.mpc:NMPC"))
     for i, algo in enumerate(spec.filter):  # an algorithm of one config, or ALGO@CONFIG as in the table
         if algo not in groups:
             raise _err(f"controllers.filter[{i}]", f"no trained runs of {algo!r} below --runs "
                        f"(found: {', '.join(groups) or 'none'})")
         members = groups[algo][:spec.filter_seeds]
-        out.append(_Controller(f"{algo}{FILTER_SUFFIX}", "python",
-                               "filter:" + ",".join(m[2].fingerprint for m in members),
-                               lambda algo=algo, members=members: [
-                                   _filtered(f"{algo}{FILTER_SUFFIX}", m[0], model, task) for m in members],
-                               algo=members[0][1].algo,
-                               seeds=tuple(m[1].seed for m in members), runs=tuple(str(m[0]) for m in members)))
+        out.append(ControllerSpec(f"{algo}{FILTER_SUFFIX}", "filter", "filter:" + ",".join(m[2] for m in members),
+                                  algo=members[0][1].algo, seeds=tuple(m[1].seed for m in members),
+                                  runs=tuple(str(m[0]) for m in members)))
     return out
+
+
+@functools.lru_cache(maxsize=16)
+def build_controllers(c: ControllerSpec, model: Any, task: Any) -> list[Any]:
+    """The JaxPolicy ("policy") or controllers of ``c``, one per seed, for the nominal (model, task).
+
+    Built once per process (a Ray worker keeps them for its next jobs; the Python controllers'
+    solver and filter counts are read as differences).
+    """
+    from exotherm.evaluation.controllers import nmpc_controller, pi_baseline
+    from exotherm.rundir.policy_file import load_jax_policy
+
+    missing = [r for r in c.runs if r and not Path(r).is_dir()]
+    if missing:
+        raise ValueError(f"--runs: {missing[0]} is not a folder on {socket.gethostname()} (on Ray, the trained "
+                         "runs must lie on a filesystem every worker sees)")
+    if c.role == "policy":
+        return [load_jax_policy(Path(r)) for r in c.runs]
+    if c.role == "pi":
+        return [pi_baseline(model, task)]
+    if c.role == "nmpc":
+        return [nmpc_controller(c.name, model, task)]
+    return [_filtered(c.name, Path(r), model, task) for r in c.runs]
 
 
 def _filtered(name: str, run: Path, model: Any, task: Any) -> Any:
@@ -277,14 +306,20 @@ class RobustnessResult:
     skipped: int
     wall_s: float
     files: list[Path]
+    failed: dict[str, str] = dataclasses.field(default_factory=dict)  # "<point>/<controller>" -> one-line error
 
     def summary(self) -> str:
-        return (f"robustness: {self.done} (point, controller) evaluated, {self.skipped} already done, "
-                f"{self.wall_s:.1f} s\n  output: {self.out}\n  summary: "
-                + ", ".join(str(p) for p in self.files if p.suffix in (".md", ".png"))[:2000])
+        lines = [f"robustness: {self.done} (point, controller) evaluated, {self.skipped} already done, "
+                 f"{len(self.failed)} failed, {self.wall_s:.1f} s\n  output: {self.out}"]
+        lines += [f"  FAILED {uid}: {err}" for uid, err in self.failed.items()]
+        if self.failed:
+            lines.append("  no summary written: run the same command again to redo the failed ones")
+        else:
+            lines.append("  summary: " + ", ".join(str(p) for p in self.files if p.suffix in (".md", ".png"))[:2000])
+        return "\n".join(lines)
 
 
-def _unit_meta(spec: RobustnessSpec, name: str, plant: pert.Plant, c: _Controller) -> dict:
+def _unit_meta(spec: RobustnessSpec, name: str, plant: pert.Plant, c: ControllerSpec) -> dict:
     return {"point": name, "controller": c.name, "fingerprint": c.fingerprint,
             "episodes": spec.episodes_of(c.kind), "eval_seed": spec.eval_seed, "horizon": spec.horizon,
             "model": dataclasses.asdict(plant.model),
@@ -300,19 +335,104 @@ def _is_done(meta_path: Path, key: dict) -> bool:
     return {k: meta.get(k) for k in key} == key
 
 
+@functools.lru_cache(maxsize=8)
+def _scenarios(eval_seed: int, n: int, task: Any) -> Any:
+    return sc.make_scenarios(eval_seed, n, task)  # episode i depends only on (eval seed, i): the first n of the set
+
+
+@dataclass(frozen=True)
+class PointJob:
+    """One (point, controller) of the suite: its episodes' Parquet and its meta (written last).
+
+    The job interface of the Ray runner (:class:`exotherm.experiments.sweep.ray_driver.Job`); the local
+    run calls the same :meth:`run`.  ``model``/``task``: the NOMINAL plant the controllers are built for.
+    """
+
+    spec: RobustnessSpec
+    point: str
+    plant: pert.Plant
+    controller: ControllerSpec
+    model: Any
+    task: Any
+    num_cpus: float = 1.0
+    num_gpus: float | str = 0.0
+    compile_cache: bool = True
+
+    @property
+    def uid(self) -> str:
+        return f"{self.point}/{self.controller.name}"
+
+    def label(self) -> str:
+        return f"{self.point} {self.controller.name}"
+
+    def paths(self, root: str | Path) -> tuple[Path, Path]:
+        """(``points/<point>/<controller>.parquet``, ``.json``) under ``root``."""
+        folder = Path(root) / layout.ROBUSTNESS_POINTS / self.point
+        return folder / f"{self.controller.name}.parquet", folder / f"{self.controller.name}.json"
+
+    def key(self) -> dict:
+        """What a finished job's ``.json`` records and a rerun compares (the settings, not the times)."""
+        return _unit_meta(self.spec, self.point, self.plant, self.controller)
+
+    def finished(self, root: str | Path) -> bool:
+        return _is_done(self.paths(root)[1], self.key())
+
+    def run(self, work: Path, report: Any = None) -> None:
+        """Roll out the controller on the point's scenarios; write the Parquet, then the meta, under ``work``."""
+        from exotherm.evaluation.protocol import episodes_frame, rollout
+        from exotherm.experiments.evaluate import rollout_policies
+
+        if report is not None:
+            report({"kind": "start", "host": socket.gethostname(), "attempt": 1})
+        spec, plant, c = self.spec, self.plant, self.controller
+        nominal = self.point == "nominal"
+        scen = _scenarios(spec.eval_seed, spec.episodes_of(c.kind), plant.task)
+        t0 = time.perf_counter()
+        ptask = sc.eval_task(plant.task, spec.horizon)
+        built = build_controllers(c, self.model, self.task)
+        before = _counts(built) if c.kind == "python" else {}
+        if c.kind == "policy":
+            per_seed = rollout_policies(c.algo, built, scen, plant.model, ptask, actuator=plant.actuator,
+                                        plant_as_data=not nominal)
+        else:
+            per_seed = [rollout(x, scen, plant.model, ptask, actuator=plant.actuator, plant_as_data=not nominal)
+                        for x in built]
+        frames = [episodes_frame(rows, scen, ptask, c.name, seed, Path(run).name if run else "")
+                  for rows, seed, run in zip(per_seed, c.seeds, c.runs, strict=True)]
+        df = pd.concat(frames, ignore_index=True)
+        df.insert(0, "point", self.point)
+        df.insert(1, "controller", c.name)
+        parquet, meta = self.paths(work)
+        atomic_write_bytes(parquet, parquet_bytes(df))
+        counts = {k: v - before.get(k, 0) for k, v in _counts(built).items()} if c.kind == "python" else {}
+        atomic_write_json(meta, {**self.key(), "wall_s": time.perf_counter() - t0, "seeds": list(c.seeds),
+                                 "runs": list(c.runs), "plant_as_data": not nominal, **counts})
+
+    def files(self, work: Path) -> dict[str, bytes]:
+        return {p.relative_to(work).as_posix(): p.read_bytes() for p in self.paths(work)}
+
+    def done_text(self, root: str | Path) -> str:
+        return ""
+
+
 def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[str | Path] = (),
                    out: str | Path | None = None, episodes: int | None = None, progress: bool = True,
-                   write_summary: bool = True, only: Sequence[str] | None = None) -> RobustnessResult:
+                   write_summary: bool = True, only: Sequence[str] | None = None, ray: bool = False,
+                   address: str | None = None, num_cpus: int | None = None, storage: str = "auto",
+                   max_retries: int = 3, niceness: int | None = None) -> RobustnessResult:
     """Evaluate every controller at every point of ``spec`` (resumable); write the summary and figures.
 
     ``only``: evaluate just these controllers (names as in the table, e.g. ``NMPC``, ``PPOLag+filter``),
     so that several processes can share the (point, controller) units of one output folder; such a
     run writes no summary (a last run without ``only`` does, everything else skipped).
+
+    ``ray``: run the (point, controller) jobs as Ray tasks through the sweep's runner
+    (:func:`exotherm.experiments.sweep.ray_driver.run_jobs`: ``address``, ``num_cpus``, ``storage``,
+    ``max_retries``, ``niceness`` as ``exotherm sweep``); the same files as the local run.  A job that
+    fails is reported in ``failed`` (the others go on) and no summary is written.
     """
     from tqdm.auto import tqdm
 
-    from exotherm.evaluation.protocol import episodes_frame, rollout
-    from exotherm.experiments.evaluate import rollout_policies
     from exotherm.model.params import CSTRParams
     from exotherm.task.config import TaskConfig
 
@@ -320,6 +440,8 @@ def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[s
     spec = spec if isinstance(spec, RobustnessSpec) else load_spec(spec)
     if episodes is not None:
         spec = dataclasses.replace(spec, episodes=sc.check_episodes(episodes))
+    if not ray and (address is not None or num_cpus is not None):
+        raise ValueError("--address and --num-cpus are Ray options: give --ray as well")
     run_dirs: list[Path] = []
     if spec.runs or spec.filter:
         if not runs:
@@ -341,7 +463,7 @@ def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[s
         first = Path(runs[0])
         out = (first.parent if layout.is_run_dir(first) else first) / layout.ROBUSTNESS_DIR
     out = check_writable_dir(out, "--out")
-    ctrls = _controllers(spec, run_dirs if spec.runs or spec.filter else [], model, task)
+    ctrls = _controllers(spec, run_dirs if spec.runs or spec.filter else [])
     if not spec.runs:
         ctrls = [c for c in ctrls if c.kind != "policy"]
     if not ctrls:
@@ -367,46 +489,30 @@ def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[s
         "controllers": all_names, "runs": [str(r) for r in run_dirs]})
     if only:
         ctrls = [c for c in ctrls if c.name in only]
+    jobs = [PointJob(spec, name, plant, c, model, task) for name, plant in units.items() for c in ctrls]
     done = skipped = 0
-    bar = tqdm(total=len(units) * len(ctrls), desc="robustness", unit="unit", disable=not progress)
-    for name, plant in units.items():
-        nominal = name == "nominal"
-        folder = out / layout.ROBUSTNESS_POINTS / name
-        scens: dict[int, Any] = {}
-        for c in ctrls:
-            bar.set_postfix_str(f"{name} {c.name}")
-            key = _unit_meta(spec, name, plant, c)
-            meta_path = folder / f"{c.name}.json"
-            if _is_done(meta_path, key):
+    failed: dict[str, str] = {}
+    if ray:
+        from exotherm.experiments.sweep.ray_driver import run_jobs
+
+        ran = run_jobs(jobs, out, address=address, num_cpus=num_cpus, storage=storage, max_retries=max_retries,
+                       progress=progress, niceness=niceness, desc="robustness")
+        done, skipped, failed = len(ran.completed), len(ran.skipped), dict(ran.failed)
+    else:
+        bar = tqdm(total=len(jobs), desc="robustness", unit="unit", disable=not progress)
+        for job in jobs:
+            bar.set_postfix_str(job.label())
+            if job.finished(out):
                 skipped += 1
-                bar.update(1)
-                continue
-            n = spec.episodes_of(c.kind)  # episode i depends only on (eval seed, i): the first n of the set
-            scen = scens[n] = scens[n] if n in scens else sc.make_scenarios(spec.eval_seed, n, plant.task)
-            t0 = time.perf_counter()
-            ptask = sc.eval_task(plant.task, spec.horizon)
-            before = _counts(c.built) if c.kind == "python" else {}
-            if c.kind == "policy":
-                per_seed = rollout_policies(c.algo, c.get(), scen, plant.model, ptask, actuator=plant.actuator,
-                                            plant_as_data=not nominal)
             else:
-                per_seed = [rollout(x, scen, plant.model, ptask, actuator=plant.actuator, plant_as_data=not nominal)
-                            for x in c.get()]
-            frames = [episodes_frame(rows, scen, ptask, c.name, seed, Path(run).name if run else "")
-                      for rows, seed, run in zip(per_seed, c.seeds, c.runs, strict=True)]
-            df = pd.concat(frames, ignore_index=True)
-            df.insert(0, "point", name)
-            df.insert(1, "controller", c.name)
-            atomic_write_bytes(folder / f"{c.name}.parquet", parquet_bytes(df))
-            counts = {k: v - before.get(k, 0) for k, v in _counts(c.built).items()} if c.kind == "python" else {}
-            atomic_write_json(meta_path, {**key, "wall_s": time.perf_counter() - t0, "seeds": list(c.seeds),
-                                          "runs": list(c.runs), "plant_as_data": not nominal, **counts})
-            done += 1
+                job.run(out)
+                done += 1
             bar.update(1)
-    bar.close()
+        bar.close()
     files: list[Path] = []
-    if write_summary and not only:  # processes sharing a folder: the summary is the final pass's (no --only)
+    if write_summary and not only and not failed:  # processes sharing a folder: the final pass's (no --only)
         from exotherm.reports.robustness import write_robustness
 
         files = write_robustness(out, out)
-    return RobustnessResult(out=out, done=done, skipped=skipped, wall_s=time.perf_counter() - t_start, files=files)
+    return RobustnessResult(out=out, done=done, skipped=skipped, wall_s=time.perf_counter() - t_start, files=files,
+                            failed=failed)
