@@ -260,7 +260,14 @@ def test_a_failed_ray_job_is_reported_and_the_others_finish(ray_local, tmp_path,
     assert not (tmp_path / "o" / f"{layout.ROBUSTNESS_SUMMARY}.md").exists()
 
 
-def test_ray_options_need_ray(tmp_path):
+def test_ray_options_need_ray(tmp_path, capsys):
     with pytest.raises(ValueError, match="--ray"):
         run_robustness({**PI_ONLY, "perturbations": [{"kind": "UA", "values": [-30]}]}, out=tmp_path / "o",
                        progress=False, num_cpus=2)
+    good = tmp_path / "good.yaml"
+    good.write_text("controllers: {runs: false}\nperturbations:\n  - {kind: UA, values: [10]}\n")
+    for args, needle in ((["--num-cpus", "2"], "give --ray as well"), (["--ray", "--num-cpus", "0"], "--num-cpus"),
+                         (["--ray", "--num-cpus", "2", "--address", "auto"], "--address")):
+        assert main(["robustness", str(good), "--out", str(tmp_path / "o"), *args]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and needle in err, err
