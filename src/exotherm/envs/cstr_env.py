@@ -7,7 +7,8 @@ Any field of :class:`~exotherm.model.params.CSTRParams` or
 and the task logic are the shared functions of :mod:`exotherm.task.core`.
 
 * Observation: float32 ``[C_A + noise, T + noise, a_{t-1}]`` (mol/L, K, -);
-  ``observe_previous_action=False`` gives the paper's literal ``[C_A, T]``.
+  ``observe_previous_action=False`` gives the paper's literal ``[C_A, T]``;
+  ``observe_time=True`` (beyond the paper) appends the clock ``t / horizon`` as the last entry.
 * Action: ``[a]`` (shape (1,), real numbers) with a in [-1, 1]; values outside are
   clipped; NaN or infinite values, strings, bools and other shapes raise ``ValueError``.
 * Episodes end at ``horizon`` steps (``truncated=True``): the registration has no
@@ -47,11 +48,16 @@ def scalar_integrator(params: CSTRParams, task: TaskConfig):
 
 
 def observation_space(params: CSTRParams, task: TaskConfig, shape: tuple[int, ...] = ()) -> spaces.Box:
-    """Measured C_A and T within the non-divergent region padded by 10 sigma of noise; a_{t-1} in [-1, 1]."""
+    """Measured C_A and T within the non-divergent region padded by 10 sigma of noise; a_{t-1} in [-1, 1];
+    the clock t / horizon in [0, 1]."""
     s_ca, s_T = task.obs_noise_std
-    low = np.array([-params.C_Af - 10 * s_ca, -10 * s_T, -1.0][: task.obs_dim], dtype=np.float32)
-    high = np.array([2 * params.C_Af + 10 * s_ca, task.divergence_temperature + 10 * s_T, 1.0][: task.obs_dim],
-                    dtype=np.float32)
+    low = [-params.C_Af - 10 * s_ca, -10 * s_T]
+    high = [2 * params.C_Af + 10 * s_ca, task.divergence_temperature + 10 * s_T]
+    if task.observe_previous_action:
+        low, high = low + [-1.0], high + [1.0]
+    if task.observe_time:
+        low, high = low + [0.0], high + [1.0]
+    low, high = np.array(low, dtype=np.float32), np.array(high, dtype=np.float32)
     return spaces.Box(np.broadcast_to(low, shape + low.shape), np.broadcast_to(high, shape + high.shape),
                       dtype=np.float32)
 

@@ -48,7 +48,7 @@ Array = Any
 #: control flow (mode, integrator and its step control, the termination-cost branch), or are
 #: sample-time constants of the integrator loop (dt, tolerances).
 STATIC_TASK_FIELDS = ("mode", "dt", "horizon", "integrator", "rk4_substeps", "rtol", "atol",
-                      "termination_cost_rate", "observe_previous_action")
+                      "termination_cost_rate", "observe_previous_action", "observe_time")
 #: Task fields that are pytree leaves (pairs count as two leaves).
 TRACED_TASK_FIELDS = tuple(f.name for f in dataclasses.fields(TaskConfig) if f.name not in STATIC_TASK_FIELDS)
 _MODEL_FIELDS = tuple(f.name for f in dataclasses.fields(CSTRParams))

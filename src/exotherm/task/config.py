@@ -66,6 +66,9 @@ class TaskConfig:
     eval_disturbance_steps: tuple[int, int] = (60, 80)  # step drawn from U{lo..hi}, mode="eval"
     divergence_temperature: float = 1000.0  # T above it counts as numerical divergence [K]
     observe_previous_action: bool = True  # obs [C_A, T, a_{t-1}]; False: the paper's [C_A, T]
+    # Beyond the paper: append the clock t / horizon (0 at reset, 1 at the last observation) as the
+    # last column, for time-aware policies (Pardo et al. 2018); see docs/environment.md.
+    observe_time: bool = False
 
     def __post_init__(self) -> None:
         # Normalise sequences to tuples and NumPy scalars to Python numbers, so that configs
@@ -82,8 +85,9 @@ class TaskConfig:
             raise err("mode", f"must be one of {MODES}")
         if self.integrator not in INTEGRATORS:
             raise err("integrator", f"must be one of {INTEGRATORS}")
-        if not isinstance(self.observe_previous_action, bool):
-            raise err("observe_previous_action", "must be a bool")
+        for name in ("observe_previous_action", "observe_time"):
+            if not isinstance(getattr(self, name), bool):
+                raise err(name, "must be a bool")
         for name in ("horizon", "rk4_substeps"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
@@ -144,7 +148,8 @@ class TaskConfig:
 
     @property
     def obs_dim(self) -> int:
-        return 3 if self.observe_previous_action else 2
+        """[C_A, T] (+ a_{t-1} when observe_previous_action) (+ t / horizon when observe_time)."""
+        return 2 + int(self.observe_previous_action) + int(self.observe_time)
 
     @property
     def integrator_spec(self) -> IntegratorSpec:

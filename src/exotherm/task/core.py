@@ -85,11 +85,20 @@ def initial_state(u_ca: Array, u_T: Array, u_step: Array, task: TaskConfig,
 
 
 def observe(state: CSTRState, noise: Array, task: TaskConfig, xp: ModuleType = np) -> Array:
-    """Noisy measurement [C_A, T] (+ a_{t-1}); ``noise`` is standard normal, shape (..., 2)."""
+    """Noisy measurement [C_A, T] (+ a_{t-1}) (+ the clock t / horizon); ``noise`` is standard
+    normal, shape (..., 2).
+
+    The clock (``task.observe_time``, beyond the paper) is the step count over the horizon: 0 at
+    reset, (horizon - 1) / horizon at the last decision, 1 at the final observation.  Dimensionless
+    and in [0, 1], so it is on the scale of the other inputs before any observation normaliser and
+    does not depend on ``dt``; it is exact (no noise), as the controller's own clock would be.
+    """
     s_ca, s_T = task.obs_noise_std
     cols = [state.ca + s_ca * noise[..., 0], state.T + s_T * noise[..., 1]]
     if task.observe_previous_action:
         cols.append(state.prev_action)
+    if task.observe_time:  # decided at trace time: the default observation's program is unchanged
+        cols.append(state.t / task.horizon)
     return xp.stack(cols, axis=-1)
 
 
