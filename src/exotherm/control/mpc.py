@@ -541,10 +541,12 @@ class NMPC(_ShootingController):
     def act(self, obs: Sequence[float]) -> float:
         """Action in [-1, 1] from the observation [C_A, T(, a_prev)] (or the true state for the oracle)."""
         o = np.asarray(obs, float).ravel()
-        if o.size not in (2, 3) or not np.all(np.isfinite(o)):
-            raise ValueError(f"obs must be [C_A, T] or [C_A, T, a_prev], finite; got {obs!r}")
+        if o.size not in (2, 3, 4) or not np.all(np.isfinite(o)):  # [C_A, T] (+ a_prev) (+ clock)
+            raise ValueError(f"obs must be [C_A, T] or [C_A, T, a_prev] (+ the clock), finite; got {obs!r}")
         x0 = o[:2]
-        a_prev = float(o[2]) if (o.size == 3 and not self.observes_true_state) else self.a_prev
+        # a_prev is column 2 only when the task observes it (a 3-entry obs may be [C_A, T, clock]).
+        observed = o.size >= 3 and self.task.observe_previous_action and not self.observes_true_state
+        a_prev = float(o[2]) if observed else self.a_prev
         jump = self._jump()
         p = np.concatenate([x0, jump, [a_prev, 1.0 if self.t == 0 else 0.0]])
         start_a = a_prev if self.t > 0 else self._a_ss

@@ -266,7 +266,7 @@ class PredictiveSafetyFilter(_ShootingController):
     def filter(self, obs: Sequence[float], a_rl: float) -> tuple[float, dict]:
         """(applied action, record) for the observation [C_A, T(, a_prev)] and the proposal a_RL."""
         o = np.asarray(obs, float).ravel()
-        if o.size not in (2, 3) or not np.all(np.isfinite(o)):
+        if o.size not in (2, 3, 4) or not np.all(np.isfinite(o)):  # [C_A, T] (+ a_prev) (+ clock)
             raise ValueError(f"obs must be [C_A, T] or [C_A, T, a_prev], finite; got {obs!r}")
         a_rl = float(np.asarray(a_rl, float).ravel()[0])
         if not math.isfinite(a_rl):

@@ -178,7 +178,7 @@ def dp_policies(oracle: str | Path, model: CSTRParams | None = None, task: TaskC
                              f"mode (exotherm oracle --mode eval)")
         if task is not None:
             diff = [f.name for f in dataclasses.fields(task) if getattr(task, f.name) != getattr(pol.task, f.name)
-                    and f.name not in ("obs_noise_std", "observe_previous_action")]
+                    and f.name not in ("obs_noise_std", "observe_previous_action", "observe_time")]
             if diff or pol.model != model:
                 raise ValueError(f"--oracle {oracle}: solved for another task or model than the runs' "
                                  f"(differs in {', '.join(diff) or 'the model'})")
@@ -366,7 +366,8 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     for run, info, pol in zip(runs, infos, policies, strict=True):
         if pol.obs_dim is not None and pol.obs_dim != info.task.obs_dim:
             raise ValueError(f"{run}: the policy takes {pol.obs_dim} observation entries but the run's task "
-                             f"gives {info.task.obs_dim} (observe_previous_action={info.task.observe_previous_action})")
+                             f"gives {info.task.obs_dim} (observe_previous_action={info.task.observe_previous_action}, "
+                             f"observe_time={info.task.observe_time})")
     groups: dict[Any, list[int]] = {}
     for i, (info, pol) in enumerate(zip(infos, policies, strict=True)):
         groups.setdefault(_group_key(info, pol), []).append(i)

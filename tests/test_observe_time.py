@@ -1,0 +1,194 @@
+"""``TaskConfig.observe_time`` (beyond the paper): the clock t / horizon as the observation's last
+column, the same in the NumPy, Gymnasium, JAX envs and the evaluation protocol; off by default."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from exotherm.cli import main
+from exotherm.envs import jax_env
+from exotherm.envs.cstr_env import UnstableCSTREnv
+from exotherm.envs.jax_env import CSTRJaxEnv, EnvParams
+from exotherm.envs.vector_env import CSTRVectorEnv
+from exotherm.evaluation import controllers, protocol, scenarios
+from exotherm.model.params import CSTRParams
+from exotherm.rundir import layout
+from exotherm.rundir.policy_file import save_policy_npz
+from exotherm.task import core
+from exotherm.task.config import TaskConfig
+from fake_runs import OBS_MEAN, OBS_STD, make_run, p_policy_layers
+
+CLOCK = TaskConfig(observe_time=True)
+H = 40  # a short horizon keeps the episodes fast
+X0, K = (0.8, 352.0), 20
+
+
+def _actions(n=H, seed=0):
+    return np.random.default_rng(seed).uniform(-0.6, 0.2, n)
+
+
+def test_config_default_obs_dim_and_validation():
+    assert TaskConfig().observe_time is False
+    assert TaskConfig().obs_dim == 3 and TaskConfig(observe_previous_action=False).obs_dim == 2
+    assert CLOCK.obs_dim == 4 and TaskConfig(observe_previous_action=False, observe_time=True).obs_dim == 3
+    assert TaskConfig(observe_time=np.bool_(True)).observe_time is True  # NumPy bools from YAML/arrays
+    with pytest.raises(ValueError, match="observe_time"):
+        TaskConfig(observe_time=1)
+    assert "observe_time" in jax_env.STATIC_TASK_FIELDS  # it changes the observation's shape
+
+
+@pytest.mark.parametrize("prev", [True, False])
+def test_core_observe_appends_the_clock_last(prev):
+    n = 7
+    t = np.arange(n, dtype=np.int32) * 50
+    s = core.CSTRState(ca=np.full(n, 0.35), T=np.full(n, 360.0), prev_action=np.full(n, 0.25), t=t,
+                       disturbance_step=np.zeros(n, np.int32))
+    noise = np.random.default_rng(0).standard_normal((n, 2))
+    base = TaskConfig(observe_previous_action=prev)
+    off, on = core.observe(s, noise, base), core.observe(s, noise, base.replace(observe_time=True))
+    assert on.shape == (n, off.shape[1] + 1)
+    assert np.array_equal(on[:, :-1], off)  # the other columns are untouched
+    np.testing.assert_array_equal(on[:, -1], t / 300)
+
+
+@pytest.mark.parametrize("prev", [True, False])
+def test_gym_env_clock_column_and_space(prev):
+    task = CLOCK.replace(observe_previous_action=prev, horizon=H, mode="eval")
+    env = UnstableCSTREnv(task=task)
+    check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=0, options={"initial_state": X0, "disturbance_step": K})
+    assert env.observation_space.shape == (task.obs_dim,) and obs[-1] == 0.0
+    ref = UnstableCSTREnv(task=task.replace(observe_time=False))  # same seed: the same noise and states
+    ref_obs, _ = ref.reset(seed=0, options={"initial_state": X0, "disturbance_step": K})
+    assert np.array_equal(obs[:-1], ref_obs)
+    for k, a in enumerate(_actions(), 1):
+        obs, _, term, trunc, _ = env.step(np.array([a]))
+        ref_obs, *_ = ref.step(np.array([a]))
+        assert obs.dtype == np.float32 and obs[-1] == np.float32(k / H) and np.array_equal(obs[:-1], ref_obs)
+        assert env.observation_space.contains(obs)
+        if term or trunc:
+            break
+    assert trunc and obs[-1] == 1.0
+
+
+def test_vector_env_clock_column_and_auto_reset():
+    env = CSTRVectorEnv(3, task=CLOCK.replace(horizon=5, mode="eval"))  # eval: no early termination
+    obs, _ = env.reset(seed=1)
+    assert obs.shape == (3, 4) and np.all(obs[:, -1] == 0.0)
+    for k in range(1, 6):
+        obs, _, term, trunc, _ = env.step(np.zeros((3, 1)))
+        assert np.all(obs[:, -1] == np.float32(k / 5)) and not term.any() and trunc.all() == (k == 5)
+        assert env.observation_space.contains(obs)
+    obs, *_ = env.step(np.zeros((3, 1)))  # next-step auto-reset: a fresh episode's clock
+    assert np.all(obs[:, -1] == 0.0)
+
+
+def _numpy_obs(task, actions):
+    env = UnstableCSTREnv(task=task.replace(obs_noise_std=(0.0, 0.0)))
+    obs, _ = env.reset(seed=0, options={"initial_state": X0, "disturbance_step": K})
+    out = [obs]
+    for a in actions:
+        obs, *_ = env.step(np.array([a]))
+        out.append(obs)
+    return np.array(out)
+
+
+def _jax_obs(task, actions):
+    env = CSTRJaxEnv()
+    params = EnvParams(task=task.replace(obs_noise_std=(0.0, 0.0)))
+    obs, state = env.reset_to(jax.random.PRNGKey(0), params, X0[0], X0[1], K)
+
+    def body(s, a):
+        o, s2, *_ = env.step_env(jax.random.PRNGKey(1), s, jnp.array([a]), params)
+        return s2, o
+
+    _, rows = jax.lax.scan(body, state, jnp.asarray(actions, dtype=state.T.dtype))
+    return np.concatenate([np.asarray(obs)[None], np.asarray(rows)])
+
+
+@pytest.mark.parametrize("prev", [True, False])
+def test_numpy_and_jax_envs_agree_on_the_clock(prev):
+    task = CLOCK.replace(observe_previous_action=prev, horizon=H, mode="eval")
+    a = _actions()
+    with jax.enable_x64(True):
+        got = _jax_obs(task, a)
+    ref = _numpy_obs(task, a)
+    assert got.shape == ref.shape == (H + 1, task.obs_dim)
+    np.testing.assert_allclose(got[:, -1], np.arange(H + 1) / H, rtol=2e-7, atol=0)  # float32, to an ulp
+    np.testing.assert_allclose(got[:, -1], ref[:, -1], rtol=2e-7, atol=0)
+    np.testing.assert_allclose(got[:, :2], ref[:, :2], rtol=1e-6)
+    with jax.enable_x64(False):
+        o, _ = CSTRJaxEnv().reset(jax.random.PRNGKey(0), EnvParams(task=task))
+    assert o.shape == (task.obs_dim,) and o.dtype == jnp.float32 and float(o[-1]) == 0.0
+
+
+def test_jax_auto_reset_restarts_the_clock():
+    env = CSTRJaxEnv()
+    params = EnvParams(task=CLOCK.replace(horizon=3, mode="eval"))
+    obs, state = env.reset(jax.random.PRNGKey(0), params)
+    for k in (1, 2):
+        obs, state, *_ = env.step(jax.random.PRNGKey(k), state, jnp.zeros(1), params)
+        assert float(obs[-1]) == pytest.approx(k / 3, rel=1e-6)
+    obs, state, _, _, _, trunc, info = env.step(jax.random.PRNGKey(3), state, jnp.zeros(1), params)
+    assert bool(trunc) and float(obs[-1]) == 0.0 and int(state.t) == 0
+
+
+class _ClockReader:
+    """A Python controller that acts a = 2 * clock - 1 and records what it saw."""
+
+    name = "clock"
+
+    def reset(self, episode, scen):
+        self.seen = []
+
+    def act(self, obs):
+        self.seen.append(np.asarray(obs).copy())
+        return 2.0 * float(obs[-1]) - 1.0
+
+
+def test_protocol_observation_carries_the_clock():
+    """The protocol's JAX and NumPy rollouts both give the controller the clock as the last entry."""
+    model, task = CSTRParams(), scenarios.eval_task(CLOCK, horizon=H)
+    scen = scenarios.make_scenarios(3, 2, task)
+    want = 2.0 * np.arange(H) / H - 1.0
+    jx = protocol.rollout(controllers.from_act("clock", lambda o: 2.0 * o[..., -1:] - 1.0), scen, model, task)
+    py = protocol.rollout(_ClockReader(), scen, model, task)
+    for rows in (jx, py):
+        np.testing.assert_allclose(rows["action"], np.broadcast_to(want, (2, H)), rtol=1e-6, atol=1e-6)
+    # without the clock the same controller reads T or a_prev instead (a different rollout)
+    off = protocol.rollout(controllers.from_act("clock", lambda o: 2.0 * o[..., -1:] - 1.0), scen, model,
+                           task.replace(observe_time=False))
+    assert not np.allclose(off["action"], jx["action"])
+
+
+def _clock_run(root, seed=0):
+    """A fake PPO run trained with the clock: a P controller on T that ignores the clock (weight 0)."""
+    run = make_run(root, "PPO", seed, 0.3, task={"observe_time": True})
+    layers = p_policy_layers(0.3)
+    layers[0]["w"] = np.vstack([layers[0]["w"], np.zeros((1, 1), np.float32)])
+    save_policy_npz(run / layout.POLICY_FILE, layers, obs_mean=np.r_[OBS_MEAN, 0.5].astype(np.float32),
+                    obs_std=np.r_[OBS_STD, 0.3].astype(np.float32), obs_count=1000)
+    return run
+
+
+def test_a_clock_policy_evaluates_through_the_cli(tmp_path, capsys):
+    run = _clock_run(tmp_path / "runs")
+    plain = make_run(tmp_path / "plain", "PPO", 0, 0.3)
+    assert main(["evaluate", str(run), "--episodes", "2"]) == 0
+    assert main(["evaluate", str(plain), "--episodes", "2"]) == 0
+    import pandas as pd
+
+    got = pd.read_parquet(run / layout.EVAL_DIR / layout.EPISODES_FILE)
+    ref = pd.read_parquet(plain / layout.EVAL_DIR / layout.EPISODES_FILE)
+    # the clock's weight is 0, so the episodes are those of the same policy without the clock
+    num = [c for c in ref.columns if pd.api.types.is_float_dtype(ref[c])]
+    np.testing.assert_allclose(got[num].to_numpy(), ref[num].to_numpy(), rtol=1e-5, atol=1e-5)
+
+
+def test_policy_without_the_clock_is_refused_for_a_clock_task(tmp_path, capsys):
+    run = make_run(tmp_path / "runs", "PPO", 0, 0.3, task={"observe_time": True})  # 3-input policy
+    assert main(["evaluate", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert "3 observation entries" in err and "gives 4" in err and "observe_time=True" in err
