@@ -192,3 +192,29 @@ def test_policy_without_the_clock_is_refused_for_a_clock_task(tmp_path, capsys):
     assert main(["evaluate", str(run)]) == 2
     err = capsys.readouterr().err
     assert "3 observation entries" in err and "gives 4" in err and "observe_time=True" in err
+
+
+def test_model_based_consumers_ignore_a_trailing_clock():
+    """The predictive filter reads [C_A, T] only; the NMPC reads a_prev from column 2 only when the task
+    observes it (a 3-entry [C_A, T, clock] is not [C_A, T, a_prev])."""
+    pytest.importorskip("casadi")
+    from exotherm.control.mpc import NMPC
+    from exotherm.control.safety_filter import PredictiveSafetyFilter
+    from exotherm.model.dynamics import steady_state
+
+    p, task = CSTRParams(), CLOCK.replace(mode="eval")
+    f = PredictiveSafetyFilter(p, task, horizon=10)
+    f.reset()
+    assert f.filter([0.5, 320.0, 0.0, 0.3], 0.3)[0] == f.filter([0.5, 320.0, 0.0], 0.3)[0] == 0.3
+    ca_ss, _ = steady_state(360.0, p)
+    lit = task.replace(observe_previous_action=False)
+
+    def two_steps(t, extra):  # the second step uses a_prev (the first one's smoothness term is zero)
+        m = NMPC(p, t, horizon=10)
+        m.reset()
+        a1 = m.act([ca_ss, 362.0, *extra(0.0, 0.0)])
+        return a1, m.act([ca_ss, 361.0, *extra(a1, 1 / 300)])
+
+    ref = two_steps(lit, lambda a, c: [])
+    assert two_steps(lit, lambda a, c: [c]) == ref  # [C_A, T, clock]: the clock is not read as a_prev
+    assert two_steps(task, lambda a, c: [a, c]) == ref  # [C_A, T, a_prev, clock]: the observed a_prev
