@@ -13,7 +13,15 @@ Reads folders of run folders (``<root>/<ALGO>/seed-<s>``), already evaluated (``
   observation normaliser's mean and std of the clock column (how much of the episode training saw).
 
     PYTHONPATH=src .venv/bin/python benchmarks/clock_study.py --study clock=/tmp/clock/runs \\
-        --study no-clock=/tmp/clock/ref-runs --out docs/results/clock
+        --study no-clock=/tmp/clock/ref-runs --reference DP-reward=/tmp/clock/dp/DP-reward \\
+        --compare clock,no-clock --out docs/results/clock
+
+``profile.csv`` / ``.md``: where each study's raw policies (pooled over seeds) and each reference hold T
+around the jump (at its step, before it; the mean T and action over the 20 steps before; the median peak after;
+the mean T of the last 100 steps): pre-cooling shows as T below the setpoint (360 K) before the jump.
+
+``compare.csv`` / ``.md`` (with ``--compare A,B``): per-seed mean returns of A against B, one-sided exact
+Mann-Whitney U (A better).
 """
 
 from __future__ import annotations
@@ -34,6 +42,8 @@ CLOCK_STEPS = (0, 20, 40, 50, 60, 70, 80, 100, 150, 200, 299)
 def _runs(root: Path) -> list[tuple[str, int, Path]]:
     out = []
     for run in layout.find_run_dirs([root]):
+        if not layout.is_finished(run):  # still training
+            continue
         info = layout.read_run(run)
         out.append((info.algo, info.seed, run))
     return sorted(out)
@@ -61,6 +71,51 @@ def evaluation_rows(study: str, root: Path) -> list[dict]:
         if frames:
             rows.append({"study": study, "row": name, "seed": "all", **_metrics(pd.concat(frames))})
     return rows
+
+
+def _profile(eval_dirs: list[Path]) -> dict:
+    """Where the controller holds T around the jump, pooled over the folders' episodes: the state at the
+    jump's step (before it), the mean T over the 20 steps before it, the peak after it, the last 100 steps."""
+    pre, pre20, peak, late, act_pre = [], [], [], [], []
+    for d in eval_dirs:
+        ep = pd.read_parquet(d / layout.EPISODES_FILE).set_index("episode")
+        tr = pd.read_parquet(d / layout.TRAJECTORIES_FILE)
+        for e, g in tr.groupby("episode"):
+            T, a, k = g["T"].to_numpy(), g["action"].to_numpy(), int(ep.loc[e, "disturbance_step"])
+            pre.append(T[k])
+            pre20.append(T[k - 20:k].mean())
+            act_pre.append(np.nanmean(a[k - 20:k + 1]))
+            peak.append(T[k:].max())
+            late.append(T[-100:].mean())
+    return {"T_at_jump_step": np.mean(pre), "T_mean_20_before": np.mean(pre20), "action_mean_20_before":
+            np.mean(act_pre), "peak_T_after_jump_median": np.median(peak), "T_mean_last_100": np.mean(late)}
+
+
+def profile_rows(study: str, root: Path) -> list[dict]:
+    dirs = [run / layout.EVAL_DIR for _, _, run in _runs(root) if (run / layout.EVAL_DIR).exists()]
+    return [{"study": study, **_profile(dirs)}] if dirs else []
+
+
+def reference_rows(name: str, folder: Path) -> list[dict]:
+    """A controller evaluated beside the runs (``<out>/DP-reward``, ``PI-baseline``): its 100 episodes."""
+    f = next(iter(sorted(Path(folder).glob(f"**/{layout.EPISODES_FILE}"))))
+    return [{"study": "reference", "row": name, "seed": "-", **_metrics(pd.read_parquet(f))}]
+
+
+def compare_rows(evaluation: pd.DataFrame, pairs: list[tuple[str, str]]) -> list[dict]:
+    """Per-seed mean returns of study A against study B (raw policy rows): one-sided exact Mann-Whitney U
+    (A better), the pooled means and the difference."""
+    from scipy.stats import mannwhitneyu
+
+    raw = evaluation[(evaluation["seed"] != "all") & ~evaluation["row"].str.endswith("+shield")]
+    out = []
+    for a, b in pairs:
+        ra = raw[raw["study"] == a]["return_mean"].to_numpy()
+        rb = raw[raw["study"] == b]["return_mean"].to_numpy()
+        p = mannwhitneyu(ra, rb, alternative="greater", method="exact").pvalue
+        out.append({"A": a, "B": b, "seeds_A": len(ra), "seeds_B": len(rb), "mean_return_A": ra.mean(),
+                    "mean_return_B": rb.mean(), "A_minus_B": ra.mean() - rb.mean(), "p_A_better": p})
+    return out
 
 
 def training_rows(study: str, root: Path) -> list[dict]:
@@ -108,17 +163,30 @@ def _write(df: pd.DataFrame, out: Path, stem: str, floatfmt: str = ".1f") -> Non
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--study", action="append", required=True, help="NAME=ROOT (repeatable)")
+    ap.add_argument("--reference", action="append", default=[],
+                    help="NAME=FOLDER: a controller's evaluation folder (with episodes.parquet), e.g. the DP's")
+    ap.add_argument("--compare", action="append", default=[], help="A,B: study A's seeds against study B's")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
     studies = [s.split("=", 1) for s in args.study]
     args.out.mkdir(parents=True, exist_ok=True)
-    _write(pd.DataFrame([r for name, root in studies for r in evaluation_rows(name, Path(root))]), args.out,
-           "evaluation")
+    ev = pd.DataFrame([r for name, root in studies for r in evaluation_rows(name, Path(root))]
+                      + [r for ref in args.reference for r in reference_rows(*ref.split("=", 1))])
+    _write(ev, args.out, "evaluation")
+    prof = [r for name, root in studies for r in profile_rows(name, Path(root))]
+    prof += [{"study": ref.split("=", 1)[0], **_profile([next(iter(sorted(Path(ref.split("=", 1)[1]).glob(
+        f"**/{layout.EPISODES_FILE}")))).parent])} for ref in args.reference]
+    _write(pd.DataFrame(prof), args.out, "profile", floatfmt=".2f")
+    if args.compare:
+        _write(pd.DataFrame(compare_rows(ev, [tuple(c.split(",", 1)) for c in args.compare])), args.out, "compare",
+               floatfmt=".3g")
     _write(pd.DataFrame([r for name, root in studies for r in training_rows(name, Path(root))]), args.out, "training")
     clock = [r for name, root in studies for r in clock_rows(name, Path(root))]
     if clock:
         _write(pd.DataFrame(clock), args.out, "clock_response", floatfmt=".3f")
     print((args.out / "evaluation.md").read_text())
+    if args.compare:
+        print((args.out / "compare.md").read_text())
     return 0
 
 
