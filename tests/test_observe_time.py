@@ -218,3 +218,14 @@ def test_model_based_consumers_ignore_a_trailing_clock():
     ref = two_steps(lit, lambda a, c: [])
     assert two_steps(lit, lambda a, c: [c]) == ref  # [C_A, T, clock]: the clock is not read as a_prev
     assert two_steps(task, lambda a, c: [a, c]) == ref  # [C_A, T, a_prev, clock]: the observed a_prev
+
+
+def test_set_on_the_command_line_and_the_engine_input_size():
+    from exotherm.algos.config import load_config, to_dict
+
+    cfg = load_config("PPO", ["env_cfgs.task.observe_time=true"])
+    assert cfg.env_cfgs.task.observe_time is True and cfg.env_cfgs.env_params().task.obs_dim == 4
+    assert to_dict(cfg)["env_cfgs"]["task"]["observe_time"] is True  # written to config.yaml
+    assert load_config("PPO").env_cfgs.task.observe_time is False
+    with pytest.raises(ValueError, match="observe_time"):
+        load_config("PPO", ["env_cfgs.task.observe_time=3"])
