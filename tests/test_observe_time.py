@@ -229,3 +229,22 @@ def test_set_on_the_command_line_and_the_engine_input_size():
     assert load_config("PPO").env_cfgs.task.observe_time is False
     with pytest.raises(ValueError, match="observe_time"):
         load_config("PPO", ["env_cfgs.task.observe_time=3"])
+
+
+@pytest.mark.slow  # ~20 s, the engine's compilation (the experiment in docs/results/clock trains it for real)
+def test_engine_trains_a_clock_policy(tmp_path):
+    """The engine's network input and observation normaliser follow obs_dim; the policy acts in the env."""
+    import exotherm
+    from exotherm.experiments.train import train
+    from exotherm.rundir.policy_file import read_policy
+
+    over = {"algo_cfgs.steps_per_epoch": 300, "algo_cfgs.update_iters": 2, "logger_cfgs.use_tensorboard": False,
+            "env_cfgs.task.observe_time": True}
+    train("PPO", seeds=[0], out=tmp_path, total_steps=600, overrides=over, progress=False)
+    run = layout.run_path(tmp_path, "PPO", 0)
+    arrays = read_policy(run / layout.POLICY_FILE)
+    assert arrays["w0"].shape[0] == 4 and arrays["obs_mean"].shape == (4,)
+    assert 0.0 <= float(arrays["obs_mean"][3]) < 1.0  # the clock's running mean
+    env = UnstableCSTREnv(observe_time=True)
+    obs, _ = env.reset(seed=0)
+    assert exotherm.load_policy(run)(obs).shape == (1,)
