@@ -105,3 +105,28 @@ def test_shield_evaluations_take_their_training_runs_label(tmp_path):
     algos = sorted(study.episodes.algo.unique())
     assert algos == ["PPO+shield [enabled=False]", "PPO+shield [enabled=True]"], algos
     assert display_name(algos[1]) == "PPO + shield [enabled=True]"
+
+
+def test_filtered_evaluations_take_the_label_of_the_run_their_meta_names(tmp_path):
+    """Two ``PPO+filter`` folders of policies from runs with different reward normalisers (the runs outside the
+    study folder, named by the evaluations' meta ``run``): two labelled rows."""
+    import json
+
+    import yaml
+
+    from exotherm.algos import config as algo_config
+    from exotherm.reports.study import load_study
+    from exotherm.rundir import layout
+    from fake_runs import make_run
+
+    study = tmp_path / "study"
+    for mode in ("omnisafe", "scale"):
+        run = make_run(tmp_path / "runs" / mode, "PPO", 0, 0.3, cost_limit=None)
+        cfg = algo_config.to_dict(algo_config.load_config("PPO", {"algo_cfgs.reward_normalize_mode": mode}))
+        (run / layout.CONFIG_FILE).write_text(yaml.safe_dump(cfg))
+        ev = study / mode / "PPO+filter" / "seed-0" / layout.EVAL_DIR
+        ev.mkdir(parents=True)
+        _episodes("PPO+filter", 0, [-1.0], [0.0]).to_parquet(ev / layout.EPISODES_FILE)
+        (ev / layout.EVAL_META_FILE).write_text(json.dumps({"algo": "PPO+filter", "seed": 0, "run": str(run)}))
+    algos = sorted(load_study(study).episodes.algo.unique())
+    assert algos == ["PPO+filter [reward_normalize_mode=omnisafe]", "PPO+filter [reward_normalize_mode=scale]"]

@@ -181,11 +181,24 @@ def _complete_config(algo: str, cfg: dict) -> dict:
 
 
 def _eval_config(e: EvalRun, resolved: dict[Path, dict]) -> dict:
-    """The configuration an evaluation is told apart by: its training run's (the folder itself, or its
-    parent for ``<run>/shield/eval``), else the task and model its meta records (baselines, oracles)."""
+    """The configuration an evaluation is told apart by: its training run's (the folder itself, its
+    parent for ``<run>/shield/eval``, or the run its meta names, e.g. a policy behind the safety
+    filter), else the task and model its meta records (baselines, oracles)."""
     for path in (e.path, e.path.parent):
         if path in resolved:
             return resolved[path]
+    run = e.meta.get("run")
+    if isinstance(run, str) and run:
+        path = Path(run)
+        if path in resolved:
+            return resolved[path]
+        try:
+            info = layout.read_run(path) if (path / layout.CONFIG_FILE).is_file() else None
+        except (OSError, ValueError):
+            info = None
+        if info is not None:
+            return {**_complete_config(info.algo, info.config),
+                    "env_cfgs": {"task": dataclasses.asdict(info.task), "model": dataclasses.asdict(info.model)}}
     return {"env_cfgs": {"task": e.meta.get("task"), "model": e.meta.get("model")}}
 
 
