@@ -53,6 +53,20 @@ def test_dp_safe_set_is_the_viability_boundary_and_the_default():
         safe_set.make_safety_filter(P, TASK, "exact")
 
 
+@pytest.mark.slow  # ~1 min: the DP on the default grid
+def test_frozen_dp_safe_set_of_the_fast_tests_is_the_dp_safe_set():
+    """tests/data/dp_safe_set_default.json (the filter's regression tests) is the default grid's set."""
+    import json
+    from pathlib import Path
+
+    from exotherm.evaluation.scenarios import eval_task
+
+    d = json.loads((Path(__file__).parent / "data" / "dp_safe_set_default.json").read_text())
+    s = safe_set.dp_safe_set(P, eval_task(TaskConfig(), 300))
+    for key, v in (("ca", s.ca), ("T_max", s.T_max), ("T_max_after", s.T_max_after)):
+        np.testing.assert_array_equal(np.asarray(d[key]), v)
+
+
 def test_dp_filter_leaves_a_safe_action_untouched():
     f = safe_set.make_safety_filter(P, TASK, resolution=COARSE, horizon=10)
     f.reset()

@@ -1,5 +1,8 @@
 """Predictive safety filter (exotherm.control.safety_filter) and its Gymnasium wrapper."""
 
+import json
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -14,6 +17,9 @@ from exotherm.control.safety_filter import (  # noqa: E402
     simulated_boundary,
 )
 from exotherm.envs import SafetyFilter  # noqa: E402
+from exotherm.evaluation.controllers import pi_baseline_numpy  # noqa: E402
+from exotherm.evaluation.protocol import rollout_python  # noqa: E402
+from exotherm.evaluation.scenarios import eval_task, make_scenarios, pinned_scenarios  # noqa: E402
 from exotherm.model.dynamics import coolant_temperature  # noqa: E402
 from exotherm.model.params import CSTRParams  # noqa: E402
 from exotherm.task.config import TaskConfig
@@ -96,6 +102,53 @@ def test_solver_failure_falls_back_to_cooling_and_is_counted():
     f.reset()
     a, rec = f.filter([0.5, 340.0, 0.0], 1.0)
     assert a == -1.0 and rec["fallback"] and rec["intervened"] and f.record.n_fallbacks == 1
+
+
+def _frozen_dp_set() -> dict:
+    """The DP's robust viability set on the default grid (tests/data, checked in test_evaluate_filter.py)."""
+    d = json.loads((Path(__file__).parent / "data" / "dp_safe_set_default.json").read_text())
+    return {"boundary": (d["ca"], d["T_max"]), "post_boundary": (d["ca"], d["T_max_after"])}
+
+
+@pytest.mark.parametrize("episode, start, jump, steps", [
+    (21, None, 68, 15),  # from the episode's start, 12 K above the robust set (inside the no-jump one)
+    (84, (0.7909575700759888, 332.16448974609375), 0, 30),  # its state at step 66, just before the jump
+])
+def test_pi_filter_keeps_the_saveable_protocol_episodes_below_t_hard(episode, start, jump, steps):
+    """Regression (PI+filter, eval seed 1234): the NLP converged to an ignited local optimum (its plan
+    ran to ~470 K) while the rescue from full cooling stopped at max_iter and was dropped; the filter
+    applied that plan's a_0 and the reactor ran away in a scenario the DP says is saveable by 39-55 K."""
+    task = eval_task(TaskConfig(), steps)
+    sc = make_scenarios(1234, episode + 1, eval_task(TaskConfig(), 300))
+    k0 = 0 if start is None else 66
+    ca0, T0 = (sc.ca0[episode], sc.T0[episode]) if start is None else start
+    one = pinned_scenarios([ca0], [T0], [jump], sc.noise[episode, k0:k0 + steps + 1])
+    f = FilteredController(pi_baseline_numpy(P, task), PredictiveSafetyFilter(P, task, **_frozen_dp_set()), "PI+filter")
+    rows = rollout_python(f, one, P, task)
+    assert rows["T"].max() <= task.hard_limit - 15.0, rows["T"].max()
+
+
+def test_a_plan_that_needs_slack_is_checked_against_the_backup():
+    """An NLP plan that needs slack (claims a violation is unavoidable) costs more on the env's
+    integrator than the backup where the backup keeps the set: the backup is applied."""
+    f = PredictiveSafetyFilter(P, TASK, horizon=10, backup_check=False, **_frozen_dp_set())
+    f.reset()
+    f.disturbance_seen = True
+    x0 = np.array([0.69, 358.8])  # inside the no-jump set, 1.4 K below its boundary (episode 40, step 79)
+    ignite = np.r_[-0.2, np.full(9, -0.8)]  # the ignited local optimum the NLP returned there
+    cost_ignite, X = f.plan_cost(x0, ignite, 0.0, robust=False)
+    cost_backup, Xb = f.plan_cost(x0, f.backup_plan(), 0.0, robust=False)
+    assert X[1:, 1].max() > TASK.hard_limit and Xb[1:, 1].max() < TASK.soft_limit - f.margin
+    assert cost_backup == pytest.approx(1.0) and cost_ignite > 1e3
+
+    def solve(*_):  # an NLP that converges to the ignited plan, with slack
+        f._plan_x, f._plan_u, f._plan_age = X, ignite, 0
+        return True, np.ones(f.tr.w.numel()), "Solve_Succeeded"
+
+    f._solve = solve
+    a, rec = f.filter(x0, 0.0)
+    assert a == -1.0 and rec["status"] == "backup_cooling" and rec["intervened"] and not rec["fallback"]
+    assert f._w is None and np.array_equal(f._plan_u, f.backup_plan())
 
 
 def test_gymnasium_wrapper_reports_and_applies_the_filtered_action():

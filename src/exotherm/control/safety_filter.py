@@ -28,6 +28,16 @@ the branch is dropped and the set becomes the no-jump viable set (``post_boundar
 proposal whose plan needs no slack is applied untouched (``intervened = False``, a == a_RL
 exactly).  A failed solve follows the last backup plan while the state agrees with it,
 otherwise full cooling; it is counted and never raises.
+
+A plan that needs slack claims that a violation cannot be avoided.  The NLP is non-convex: near the
+ignition separatrix it can converge to an ignited local optimum (its plan running to ~470 K) while
+the rescue solve from full cooling stops at ``max_iter``; and just inside the DP's set the plans, whose
+a_1.. keep the cooling reserve, may need slack where full cooling still keeps the set.  Such a claim
+is checked before it is acted on: the plan and the backup (full cooling) are simulated with the env's
+integrator and costed with the NLP's own objective (:meth:`PredictiveSafetyFilter.plan_cost`); where
+the backup costs less it is applied (status ``backup_cooling``).  Before this check, applying the
+ignited plan's a_0 caused every avoidable T_hard violation of the protocol's PI+filter and
+NMPC+filter rows (docs/control.md).
 """
 
 from __future__ import annotations
@@ -49,7 +59,24 @@ from exotherm.model.params import CSTRParams
 from exotherm.task.config import TaskConfig
 
 BACKUP_OK = "backup_ok"  # status of a step settled by the backup check, without an NLP solve
+BACKUP_COOLING = "backup_cooling"  # status of a step whose NLP plan needed slack and cost more than the backup
 CHECK_TOL = 0.05  # K inside every bound for the backup check (the NLP's integrator differs by < 0.01 K)
+
+
+def simulate_plan(x0: Sequence[float], U: Sequence[float], params: CSTRParams, task: TaskConfig,
+                  dt: float) -> np.ndarray:
+    """States (len(U) + 1, 2) [mol/L, K] from x0 under the actions U, the env's adaptive integrator
+    (samples of ``dt`` min, T_c held); rows after a non-finite state are NaN."""
+    X = np.full((len(U) + 1, 2), np.nan)
+    X[0] = x0[0], x0[1]
+    ca, T = float(x0[0]), float(x0[1])
+    for k, a in enumerate(U):
+        ca, T, _ = adaptive_sample_scalar(ca, T, float(coolant_temperature(float(a), params)), dt, params,
+                                          task.rtol, task.atol)
+        if not (math.isfinite(ca) and math.isfinite(T)):
+            break
+        X[k + 1] = ca, T
+    return X
 
 
 def jump_then_cool_peak(ca: np.ndarray, T: np.ndarray, params: CSTRParams, task: TaskConfig, steps: int,
@@ -156,6 +183,8 @@ class PredictiveSafetyFilter(_ShootingController):
                          default :func:`simulated_boundary` with ``magnitude=0``.
       cooling_reserve    the backup plan's actions a_1.. keep this much of the action range unused
                          (a >= -1 + reserve), so that it survives noise near the ignition separatrix.
+      (a plan that needs slack is checked against the backup on the env's integrator, status
+      ``backup_cooling`` where the backup is applied: see the module docstring.)
       backup_check       first simulate a_RL followed by the backup (a = -1 + cooling_reserve) with the
                          env's integrator; if that plan needs no slack, a_RL is the NLP's optimum and
                          is applied without solving (status ``backup_ok``).
@@ -250,6 +279,35 @@ class PredictiveSafetyFilter(_ShootingController):
                 return None, None
         return X, U
 
+    def backup_plan(self) -> np.ndarray:
+        """The backup's actions (N,): full cooling, a = -1 throughout.  The DP's sets assume the full
+        action range; near their boundary the NLP's plans, whose a_1.. keep the cooling reserve, may
+        find no slack-free plan where full cooling still keeps the set."""
+        return np.full(self.N, -1.0)
+
+    def plan_cost(self, x0: np.ndarray, U: np.ndarray, a_rl: float, robust: bool) -> tuple[float, np.ndarray]:
+        """(the NLP's objective of the plan U from x0, its states (N+1, 2)), the states simulated with the
+        env's integrator instead of the NLP's, the slacks the smallest that meet the constraints;
+        inf where the simulation leaves the finite range."""
+        p, task = self.params, self.task
+        X = simulate_plan(x0, U, p, task, self.dt)
+        if not np.all(np.isfinite(X)):
+            return math.inf, X
+        grid, fn = (self.ca_grid, self._bmap) if robust else (self.post_ca_grid, self._pmap)
+        bound = np.asarray(fn(np.clip(X[1:, 0], grid[0], grid[-1])[None, :]), float).ravel() - self.margin
+        s = np.maximum(0.0, X[1:, 1] - (task.soft_limit - self.margin)) / T_SCALE
+        r = np.maximum(0.0, X[1:, 1] - bound) / T_SCALE
+        q = 0.0
+        if robust:
+            xb = simulate_plan(np.array([x0[0], x0[1] + task.disturbance_magnitude]), U[:1], p, task, self.dt)[1]
+            if not np.all(np.isfinite(xb)):
+                return math.inf, X
+            post = float(self.post_boundary_fn(min(max(xb[0], self.post_ca_grid[0]), self.post_ca_grid[-1])))
+            q = max(0.0, xb[1] - (post - self.margin)) / T_SCALE
+        move = (U[0] - a_rl) ** 2 + 1e-3 * float(np.sum(np.diff(U[1:]) ** 2))
+        penalty = T_SCALE * (self.soft_weight * s.sum() + self.set_weight * (r.sum() + q))
+        return float(move + penalty + 1e-2 * (np.sum(s ** 2) + np.sum(r ** 2) + q ** 2)), X
+
     def _slacks(self, w: np.ndarray) -> np.ndarray:
         b, n = self.tr.block_w, self.tr.n_main_w
         return np.concatenate([w[b - 2:n:b], w[b - 1:n:b], w[-1:]])
@@ -302,11 +360,22 @@ class PredictiveSafetyFilter(_ShootingController):
             ok, w, status = True, None, BACKUP_OK
         else:
             ok, w, status = self._solve(p, cold, cooling, lambda w: bool(np.max(self._slacks(w)) > 1e-6))
+        clean = ok and (w is None or bool(np.max(self._slacks(w)) <= 1e-6))
+        if ok and not clean:
+            # The plan needs slack: the NLP claims a violation cannot be avoided.  It is non-convex and
+            # the rescue from full cooling may stop at max_iter, so check the claim on the env's
+            # integrator: where the backup costs less (e.g. the plan is an ignited local optimum)
+            # the backup is applied.
+            U_b = self.backup_plan()
+            cost_b, X_b = self.plan_cost(x0, U_b, a_rl, robust)
+            if cost_b < self.plan_cost(x0, self._plan_u, a_rl, robust)[0]:
+                self._plan_x, self._plan_u, self._plan_age = X_b, U_b, 0
+                self._w = self._lam_x = self._lam_g = None  # the next NLP starts from its cold guess
+                w, status = None, BACKUP_COOLING
         if ok and w is None:
-            a = a_rl
+            a = a_rl if status == BACKUP_OK else float(self._plan_u[0])
         elif ok:
             a0 = float(np.clip(self._plan_u[0], -1.0, 1.0))
-            clean = bool(np.max(self._slacks(w)) <= 1e-6)
             a = a_rl if (clean and abs(a0 - a_rl) <= self.untouched_tol) else a0
         else:
             a = float(np.clip(self.fallback_action(float(x0[1])), -1.0, 1.0))
