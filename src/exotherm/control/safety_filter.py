@@ -342,8 +342,9 @@ class PredictiveSafetyFilter(_ShootingController):
         def cold() -> np.ndarray:
             return self.tr.guess(x0, np.r_[a_rl, np.full(self.N - 1, -1.0)], jump, self._slack_guess)
 
-        def cooling() -> np.ndarray:
-            return self.tr.guess(x0, np.full(self.N, -1.0), jump, self._slack_guess)
+        def cooling() -> np.ndarray:  # within the NLP's bounds: the guess's states follow its actions
+            return self.tr.guess(x0, np.r_[-1.0, np.full(self.N - 1, -1.0 + self.cooling_reserve)], jump,
+                                 self._slack_guess)
 
         robust = not self.disturbance_seen
         t0, c0 = time.perf_counter(), time.process_time()
