@@ -220,44 +220,31 @@ class Transcription:
     def guess(self, x0: Sequence[float], actions: Sequence[float], jump: np.ndarray,
               extra: Callable[[int, np.ndarray, float], list[float]]) -> np.ndarray:
         """A cold initial guess: the env's integrator simulated under ``actions``, stages on the chords."""
-        p, task = self.params, self.task
         out = []
         ca, T = float(x0[0]), float(x0[1])
-        per_interval = self.block_w
         for k in range(self.N):
             a = float(actions[k])
-            ca0, T0 = ca, T + float(jump[k])
-            ca1, T1, _ = adaptive_sample_scalar(ca0, T0, float(coolant_temperature(a, p)), self.dt, p,
-                                                task.rtol, task.atol)
-            if not (math.isfinite(ca1) and math.isfinite(T1)):
-                ca1, T1 = ca0, T0
-            z0 = np.array([ca0, (T0 - self.T_ref) / T_SCALE])
-            z1 = np.array([ca1, (T1 - self.T_ref) / T_SCALE])
-            block = [a]
-            n_int = per_interval - 1 - len(extra(k, np.array([ca1, T1]), a))
-            n_pts = n_int // 2
-            for i in range(n_pts):
-                s = (i + 1) / n_pts
-                block += list(z0 + s * (z1 - z0))
-            block += extra(k, np.array([ca1, T1]), a)
-            out += block
-            ca, T = ca1, T1
+            ca, T, z0, z1 = self._sample_chord(ca, T + float(jump[k]), a)
+            n_pts = (self.block_w - 1 - len(extra(k, np.array([ca, T]), a))) // 2
+            out += [a] + chord_points(z0, z1, n_pts) + extra(k, np.array([ca, T]), a)
         n_tail = self.w.numel() - self.n_main_w
-        if n_tail:
+        if n_tail:  # the disturbance branch: the jump at the start of step 0 under actions[0]
             a0 = float(actions[0])
-            ca0, T0 = float(x0[0]), float(x0[1]) + self.task.disturbance_magnitude
-            ca1, T1, _ = adaptive_sample_scalar(ca0, T0, float(coolant_temperature(a0, p)), self.dt, p,
-                                                task.rtol, task.atol)
-            if not (math.isfinite(ca1) and math.isfinite(T1)):
-                ca1, T1 = ca0, T0
-            z0 = np.array([ca0, (T0 - self.T_ref) / T_SCALE])
-            z1 = np.array([ca1, (T1 - self.T_ref) / T_SCALE])
+            ca1, T1, z0, z1 = self._sample_chord(float(x0[0]), float(x0[1]) + self.task.disturbance_magnitude, a0)
             n_pts = (self.block_w - 1 - len(extra(0, np.array([ca1, T1]), a0))) // 2
-            for i in range(n_pts):
-                out += list(z0 + (i + 1) / n_pts * (z1 - z0))
-            out += [0.0] * (n_tail - 2 * n_pts)
+            out += chord_points(z0, z1, n_pts) + [0.0] * (n_tail - 2 * n_pts)
         w0 = np.asarray(out, float)
         return np.clip(w0, self.lbw, self.ubw)
+
+    def _sample_chord(self, ca0: float, T0: float, a: float) -> tuple[float, float, np.ndarray, np.ndarray]:
+        """(C_A [mol/L], T [K]) one sample of the env's integrator after (ca0, T0) under ``a`` (the start
+        itself where that leaves the finite range) and the chord's ends z0, z1 in scaled units."""
+        p, task = self.params, self.task
+        ca1, T1, _ = adaptive_sample_scalar(ca0, T0, float(coolant_temperature(a, p)), self.dt, p,
+                                            task.rtol, task.atol)
+        if not (math.isfinite(ca1) and math.isfinite(T1)):
+            ca1, T1 = ca0, T0
+        return ca1, T1, np.array([ca0, (T0 - self.T_ref) / T_SCALE]), np.array([ca1, (T1 - self.T_ref) / T_SCALE])
 
     def shift(self, v: np.ndarray, block: int, n_main: int | None = None) -> np.ndarray:
         """Drop the first interval's block and repeat the last one (a branch tail is kept as it is)."""
@@ -268,6 +255,14 @@ class Transcription:
         """(node states (N+1, 2) physical, actions (N,)) of a solution vector."""
         X, U = self._plan(w, p)
         return np.asarray(X, float), np.asarray(U, float).ravel()
+
+
+def chord_points(z0: np.ndarray, z1: np.ndarray, n: int) -> list[float]:
+    """The ``n`` points z0 + (i + 1) / n * (z1 - z0), i = 0..n-1, flattened (the guess of a sample's stages)."""
+    out: list[float] = []
+    for i in range(n):
+        out += list(z0 + (i + 1) / n * (z1 - z0))
+    return out
 
 
 def solver_options(solver: str, max_iter: int, tol: float) -> dict:
