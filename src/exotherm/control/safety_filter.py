@@ -36,8 +36,8 @@ a_1.. keep the cooling reserve, may need slack where full cooling still keeps th
 is checked before it is acted on: the plan and the backup (full cooling) are simulated with the env's
 integrator and costed with the NLP's own objective (:meth:`PredictiveSafetyFilter.plan_cost`); where
 the backup costs less it is applied (status ``backup_cooling``).  Before this check, applying the
-ignited plan's a_0 caused every avoidable T_hard violation of the protocol's PI+filter and
-NMPC+filter rows (docs/control.md).
+a_0 of such a plan caused every avoidable T_hard violation measured on the protocol's 100
+scenarios (PI+filter: 3 episodes, NMPC+filter: 1; docs/control.md).
 """
 
 from __future__ import annotations
@@ -181,10 +181,9 @@ class PredictiveSafetyFilter(_ShootingController):
       detect_disturbance once the jump has been seen, drop the branch and use the no-jump set.
       post_boundary      (ca_grid, T_max) of the no-jump viable set (full cooling keeps T <= T_hard);
                          default :func:`simulated_boundary` with ``magnitude=0``.
-      cooling_reserve    the backup plan's actions a_1.. keep this much of the action range unused
-                         (a >= -1 + reserve), so that it survives noise near the ignition separatrix.
-      (a plan that needs slack is checked against the backup on the env's integrator, status
-      ``backup_cooling`` where the backup is applied: see the module docstring.)
+      cooling_reserve    the plan's actions a_1.. keep this much of the action range unused
+                         (a >= -1 + reserve), so that it survives noise near the ignition separatrix
+                         (a plan that still needs slack is checked against full cooling, a = -1).
       backup_check       first simulate a_RL followed by the backup (a = -1 + cooling_reserve) with the
                          env's integrator; if that plan needs no slack, a_RL is the NLP's optimum and
                          is applied without solving (status ``backup_ok``).
@@ -286,9 +285,9 @@ class PredictiveSafetyFilter(_ShootingController):
         return np.full(self.N, -1.0)
 
     def plan_cost(self, x0: np.ndarray, U: np.ndarray, a_rl: float, robust: bool) -> tuple[float, np.ndarray]:
-        """(the NLP's objective of the plan U from x0, its states (N+1, 2)), the states simulated with the
-        env's integrator instead of the NLP's, the slacks the smallest that meet the constraints;
-        inf where the simulation leaves the finite range."""
+        """The NLP's objective (units of a^2) of the actions U (N,) from x0 [mol/L, K] on the env's
+        integrator, the slacks the smallest that meet the constraints, and the states (N+1, 2);
+        the objective is inf where the simulation leaves the finite range."""
         p, task = self.params, self.task
         X = simulate_plan(x0, U, p, task, self.dt)
         if not np.all(np.isfinite(X)):
