@@ -19,9 +19,12 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
 	$(VENV)/bin/lint-imports --no-cache
 
-# The fast suite: everything but the tests marked slow (pyproject's addopts deselects them).
+# The fast suite: everything but the tests marked slow (pyproject's addopts deselects them), on
+# PYTEST_WORKERS processes (pytest-xdist; whole files per worker, so module fixtures are built once;
+# the JAX compile cache is shared). PYTEST_WORKERS=0 runs it in this process.
+PYTEST_WORKERS ?= 2
 pytest: $(STAMP)
-	$(VENV)/bin/python -m pytest
+	$(VENV)/bin/python -m pytest $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile)
 
 # The slow end-to-end tests only (sweeps on Ray with a killed worker, reproduce, learning).
 test-slow: $(STAMP)
