@@ -224,6 +224,21 @@ def _connect(address: str | None, num_cpus: int | None, quiet: bool) -> bool:
     return True
 
 
+def _prepare(storage: str, out_root: str | os.PathLike, uids: Sequence[str], duplicate: Callable[[str], str]) -> Path:
+    """Check ``storage`` and that the uids are distinct (``duplicate(uid)`` is the error); the resolved,
+    created ``out_root``."""
+    if storage not in STORAGE:
+        raise ValueError(f"storage must be one of {', '.join(STORAGE)}, got {storage!r}")
+    seen: set[str] = set()
+    for uid in uids:
+        if uid in seen:
+            raise ValueError(duplicate(uid))
+        seen.add(uid)
+    out = Path(out_root).expanduser().resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
 def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: str | None = None,
              num_cpus: int | None = None, storage: str = "auto", max_retries: int = 3, progress: bool = True,
              spec: SweepSpec | None = None, echo: Callable[[str], None] | None = None,
@@ -243,15 +258,10 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
     ``niceness`` sets the workers' nice level (Ray's default is 15: on a machine shared with
     other work, Ray's workers then only get the CPU time nobody else wants).
     """
-    if storage not in STORAGE:
-        raise ValueError(f"storage must be one of {', '.join(STORAGE)}, got {storage!r}")
     t_start = time.time()
-    out_root = Path(out_root).expanduser().resolve()
-    out_root.mkdir(parents=True, exist_ok=True)
     units = list(units)
-    ids = [u.uid for u in units]
-    if len(set(ids)) != len(ids):
-        raise ValueError("run_grid: two units have the same config hash and seeds")
+    out_root = _prepare(storage, out_root, [u.uid for u in units],
+                        lambda uid: "run_grid: two units have the same config hash and seeds")
     write_manifest(units, out_root, spec)
     baselines = baseline_jobs(units) if baseline else []
     ran = run_jobs([*units, *baselines], out_root, address=address, num_cpus=num_cpus, storage=storage,
@@ -280,15 +290,10 @@ def run_jobs(jobs: Sequence[Job], out_root: str | os.PathLike, address: str | No
     printed) and the others go on.  ``storage``: ``shared``, ``gather`` or ``auto`` (docs/scaling.md).
     ``desc`` names the progress bar and the status lines.
     """
-    if storage not in STORAGE:
-        raise ValueError(f"storage must be one of {', '.join(STORAGE)}, got {storage!r}")
     t_start = time.time()
-    out_root = Path(out_root).expanduser().resolve()
-    out_root.mkdir(parents=True, exist_ok=True)
     jobs = list(jobs)
-    ids = [j.uid for j in jobs]
-    if len(set(ids)) != len(ids):
-        raise ValueError(f"run_jobs: two jobs have the same uid {next(u for u in ids if ids.count(u) > 1)!r}")
+    out_root = _prepare(storage, out_root, [j.uid for j in jobs],
+                        lambda uid: f"run_jobs: two jobs have the same uid {uid!r}")
     result = JobsResult(out_root=out_root)
 
     from tqdm.auto import tqdm
