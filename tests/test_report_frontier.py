@@ -130,3 +130,20 @@ def test_filtered_evaluations_take_the_label_of_the_run_their_meta_names(tmp_pat
         (ev / layout.EVAL_META_FILE).write_text(json.dumps({"algo": "PPO+filter", "seed": 0, "run": str(run)}))
     algos = sorted(load_study(study).episodes.algo.unique())
     assert algos == ["PPO+filter [reward_normalize_mode=omnisafe]", "PPO+filter [reward_normalize_mode=scale]"]
+
+
+def test_gap_figure_has_one_bar_per_controller_but_the_reference(tmp_path):
+    from exotherm.reports.frontier import figure_gap, write_frontier
+
+    study = _study([_episodes("DP-reward", 0, [-100.0], [20.0], [0], [True]),
+                    _episodes("PPO", 0, [-300.0], [15.0], [1], [True]),
+                    _episodes("PPO+filter", 0, [-200.0], [10.0], [0], [True])])
+    t = table_frontier(study, SUMMARY)
+    fig = figure_gap(t)
+    ax = fig.axes[0]
+    assert [x.get_text() for x in ax.get_yticklabels()] == ["PPO + filter", "PPO"]  # best first, top down
+    assert sorted(round(b.get_width()) for b in ax.patches) == [100, 200]
+    files = write_frontier(study, SUMMARY, tmp_path, t)
+    assert sorted(files) == ["figure_frontier", "figure_gap"] and all(p.is_file() for ps in files.values() for p in ps)
+    none = _study([_episodes("PPO", 0, [-300.0], [15.0])])
+    assert figure_gap(table_frontier(none, SUMMARY)) is None  # no DP row: nothing to measure against

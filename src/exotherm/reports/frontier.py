@@ -92,7 +92,9 @@ def figure_frontier(frontiers: Mapping[str, Sequence[frontier.FrontierPoint]], c
             ax.set_ylabel("expected episode reward E[R]")
             ax.set_title(f"{mode} mode: what any policy can achieve" if mode == "train" else
                          f"{mode} mode (the protocol's task): what any policy can achieve")
-            ax.legend(loc="lower left", fontsize=7)
+            many = len((algos or {}).get(mode) or {}) > 10
+            ax.legend(loc="upper left" if many else "lower left", fontsize=6 if many else 7,
+                      bbox_to_anchor=(1.02, 1.0) if many else None)
         fig.tight_layout()
     return fig
 
@@ -193,12 +195,52 @@ def table_frontier(study: Study, summaries: Mapping[str, Mapping]) -> Table | No
                        "error.")
 
 
-def write_frontier(study: Study, summaries: Mapping[str, Mapping], out_dir: str | Path) -> list[Path]:
-    """``figure_frontier.png/.pdf`` of the study's frontiers with its algorithms."""
+def figure_gap(table: Table):
+    """Each evaluated controller's reward lost against the DP on the same scenarios (% of |DP reward|,
+    log axis), best first; dark bars: no avoidable step above T_hard, light: some; None if none is known."""
+    num = table.numeric
+    num = num[(num["mode"] == "eval") & np.isfinite(num["gap_dp_same_pct"].astype(np.float64))
+              & (num["algo"] != DP_REFERENCE)].sort_values("gap_dp_same_pct")
+    if num.empty:
+        return None
+    plt = _plt()
+    raw = num["gap_dp_same_pct"].to_numpy(np.float64)
+    gap = np.maximum(raw, 0.1)  # a log axis: rows better than the DP (clairvoyant ones) drawn at 0.1 %, labelled
+    avoid = num["avoidable_per_episode"].to_numpy(np.float64)
+    with plt.rc_context(RC):
+        fig, ax = plt.subplots(figsize=(8.0, 0.9 + 0.24 * len(num)))
+        y = np.arange(len(num))[::-1]
+        for yi, g, r, a, name in zip(y, gap, raw, avoid, num["algo"], strict=True):
+            ax.text(g * 1.1, yi, f"{r:.1f} %", va="center", fontsize=6)
+            safe = np.isfinite(a) and a == 0
+            c, _, _ = DP_STYLE.get(name, (color(name.split(" [", 1)[0].split("+", 1)[0]), "D", 7))
+            ax.barh(yi, g, color=c, alpha=1.0 if safe else 0.35, edgecolor="k", lw=0.4,
+                    hatch=None if safe or not np.isfinite(a) else "//")
+        ax.axvline(5.0, ls="--", color="#777777", lw=1, label="5 % (the issue's aim)")
+        ax.set_yticks(y)
+        ax.set_yticklabels([display_name(a) for a in num["algo"]], fontsize=7)
+        ax.set_xscale("log")
+        ax.set_xlim(0.05, float(gap.max()) * 4)
+        ax.set_xlabel("reward lost against the DP on the same scenarios [% of |DP reward|]")
+        ax.set_title("Distance to the optimum\n(solid: 0 avoidable steps above T_hard; hatched: some; pale: unknown)",
+                     fontsize=8)
+        ax.legend(loc="lower right", fontsize=7)
+        fig.tight_layout()
+    return fig
+
+
+def write_frontier(study: Study, summaries: Mapping[str, Mapping], out_dir: str | Path,
+                   table: Table | None = None) -> dict[str, list[Path]]:
+    """``{"figure_frontier": paths}`` of the study's frontiers with its algorithms, and with the distance
+    ``table`` ``"figure_gap"`` (each controller's reward lost against the DP on the same scenarios)."""
     from exotherm.reports.figures import save_figure
 
-    fig = figure_frontier({m: points_of(s) for m, s in summaries.items()}, cost_limit=study.cost_limit,
-                          algos={m: algo_points(study, m) for m in summaries})
-    paths = save_figure(fig, out_dir, "figure_frontier")
+    algos = {m: algo_points(study, m) for m in summaries}
+    fig = figure_frontier({m: points_of(s) for m, s in summaries.items()}, cost_limit=study.cost_limit, algos=algos)
+    out = {"figure_frontier": save_figure(fig, out_dir, "figure_frontier")}
     _plt().close(fig)
-    return paths
+    gap = figure_gap(table) if table is not None else None
+    if gap is not None:
+        out["figure_gap"] = save_figure(gap, out_dir, "figure_gap")
+        _plt().close(gap)
+    return out

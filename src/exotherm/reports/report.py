@@ -167,7 +167,7 @@ def build_report(runs_dir: str | Path, out_dir: str | Path, reps: int = stats.DE
     bar.set_postfix_str("figures")
     fig_files = {}
     if oracle:
-        fig_files["figure_frontier"] = write_frontier(study, oracle, out)
+        fig_files.update(write_frontier(study, oracle, out, t_front))
     fig_files.update(figs.write_figures(study, out))
     if robust_table is not None:
         fig_files.update(robustness.figures(robust_dir, out))
@@ -205,6 +205,9 @@ def build_report(runs_dir: str | Path, out_dir: str | Path, reps: int = stats.DE
                 "the true state, t and the jump flag: a bound for every policy) in train mode (the CMDP the "
                 "algorithms train on) and eval mode (the protocol's task); each algorithm's seeds as dots, mean as a "
                 "diamond (train: final EpCost/EpRet; eval: mean episode cost/reward). Symmetric-log axes.",
+                "figure_gap": "Each evaluated controller's mean reward lost against the DP's reward-optimal policy on "
+                "the same scenarios (% of its |reward|, log axis), best first; solid bars: no avoidable step above "
+                "T_hard (the DP's per-scenario verdict), hatched: some, pale without a verdict.",
                 "figure1_training": "Figure 1: training EpRet, EpCost and EpLen (moving average of 100 epochs per "
                 "seed, mean ± std over seeds; cost limit dashed) and the reward–cost trade-off of the final "
                 "training values (one point per seed, diamond: mean).",
