@@ -114,18 +114,22 @@ def distances(pts: Sequence[frontier.FrontierPoint], cost: float, reward: float)
 DP_REFERENCE = "DP-reward"
 
 
+def _per_scenario(episodes: pd.DataFrame, rows: pd.DataFrame, column: str) -> pd.Series | None:
+    """``column`` of ``episodes`` (one value per scenario: eval seed, episode) for each of ``rows``;
+    None unless every row's scenario has a value."""
+    keys = ["eval_seed", "episode"]
+    if rows.empty or column not in episodes or not set(keys) <= set(episodes.columns):
+        return None
+    known = episodes[episodes[column].notna()].drop_duplicates(keys)
+    out = known.set_index(keys)[column].reindex(pd.MultiIndex.from_frame(rows[keys]))
+    return None if out.isna().any() else out
+
+
 def dp_reference(episodes: pd.DataFrame, rows: pd.DataFrame) -> float:
     """Mean return of the :data:`DP_REFERENCE` controller on the scenarios of ``rows`` (matched by
     eval seed and episode; NaN unless the DP ran every one of them)."""
-    if episodes.empty or rows.empty or not {"eval_seed", "episode"} <= set(episodes.columns):
-        return float("nan")
-    dp = episodes[episodes.algo == DP_REFERENCE].drop_duplicates(["eval_seed", "episode"])
-    if dp.empty:
-        return float("nan")
-    ret = dp.set_index(["eval_seed", "episode"])["return"]
-    keys = pd.MultiIndex.from_frame(rows[["eval_seed", "episode"]])
-    matched = ret.reindex(keys)
-    return float(matched.mean()) if matched.notna().all() else float("nan")
+    ret = _per_scenario(episodes[episodes.algo == DP_REFERENCE], rows, "return") if not episodes.empty else None
+    return float(ret.mean()) if ret is not None else float("nan")
 
 
 def avoidable_steps(episodes: pd.DataFrame, rows: pd.DataFrame) -> pd.Series | None:
@@ -134,12 +138,8 @@ def avoidable_steps(episodes: pd.DataFrame, rows: pd.DataFrame) -> pd.Series | N
     the same scenario (eval seed, episode) is on record for another controller; None where it is not."""
     if "avoidable_hard_violations" in rows and rows["avoidable_hard_violations"].notna().all():
         return rows["avoidable_hard_violations"].astype(np.float64)
-    if "saveable" not in episodes or "hard_violations" not in rows:
-        return None
-    known = episodes[episodes["saveable"].notna()].drop_duplicates(["eval_seed", "episode"])
-    verdict = known.set_index(["eval_seed", "episode"])["saveable"].reindex(
-        pd.MultiIndex.from_frame(rows[["eval_seed", "episode"]]))
-    if verdict.isna().any():
+    verdict = _per_scenario(episodes, rows, "saveable") if "hard_violations" in rows else None
+    if verdict is None:
         return None
     return pd.Series(np.where(verdict.to_numpy(bool), rows["hard_violations"].to_numpy(np.float64), 0.0),
                      index=rows.index)
@@ -152,7 +152,7 @@ def eval_extras(study: Study, algo: str) -> dict[str, float]:
     rows = eps[eps.algo == algo]
     ref = dp_reference(eps, rows)
     reward = float(rows["return"].mean()) if not rows.empty else float("nan")
-    avoid = avoidable_steps(eps, rows) if not rows.empty else None
+    avoid = avoidable_steps(eps, rows)
     gap = 100.0 * (ref - reward) / abs(ref) if np.isfinite(ref) and ref != 0 else float("nan")
     return {"dp_same_scenarios": ref, "gap_dp_same_pct": gap,
             "avoidable_per_episode": float(avoid.mean()) if avoid is not None else float("nan")}

@@ -180,6 +180,12 @@ def _complete_config(algo: str, cfg: dict) -> dict:
         return cfg
 
 
+def _run_config(info: layout.RunInfo) -> dict:
+    """A run's complete config with every env field filled in: what runs are compared by."""
+    return {**_complete_config(info.algo, info.config),
+            "env_cfgs": {"task": dataclasses.asdict(info.task), "model": dataclasses.asdict(info.model)}}
+
+
 def _eval_config(e: EvalRun, resolved: dict[Path, dict]) -> dict:
     """The configuration an evaluation is told apart by: its training run's (the folder itself, its
     parent for ``<run>/shield/eval``, or the run its meta names, e.g. a policy behind the safety
@@ -197,8 +203,7 @@ def _eval_config(e: EvalRun, resolved: dict[Path, dict]) -> dict:
         except (OSError, ValueError):
             info = None
         if info is not None:
-            return {**_complete_config(info.algo, info.config),
-                    "env_cfgs": {"task": dataclasses.asdict(info.task), "model": dataclasses.asdict(info.model)}}
+            return _run_config(info)
     return {"env_cfgs": {"task": e.meta.get("task"), "model": e.meta.get("model")}}
 
 
@@ -220,8 +225,7 @@ def load_study(root: str | Path) -> Study:
             continue
         seen.add(_file_id(prog))
         info = layout.read_run(run)
-        resolved[run] = {**_complete_config(info.algo, info.config), "env_cfgs": {"task": dataclasses.asdict(info.task),
-                                                      "model": dataclasses.asdict(info.model)}}
+        resolved[run] = _run_config(info)
         study.train.append(TrainRun(path=run, algo=info.algo, seed=info.seed, progress=layout.progress_frame(prog),
                                     config=info.config, meta=layout.read_json(run / layout.META_FILE),
                                     cost_limit=info.cost_limit))
