@@ -252,30 +252,38 @@ class PredictiveSafetyFilter(_ShootingController):
         cost = T_SCALE * self.set_weight * q + 1e-2 * q ** 2
         return [q], [[0.0]], [[np.inf]], g, [[-np.inf]], [[0.0]], cost
 
+    def _plan_bounds(self, x0: np.ndarray, U: np.ndarray, robust: bool) -> tuple[np.ndarray, tuple | None]:
+        """The states X (N+1, 2) [mol/L, K] of x0 under the actions U on the env's integrator, and the
+        bounds [K, the margin taken off] its temperatures must keep: (T_soft, the safe set's at X[1:] (N,),
+        and before the jump (T, bound) of the first sample with the jump in it, else None); the bounds
+        are None where a simulation leaves the finite range."""
+        p, task = self.params, self.task
+        X = simulate_plan(x0, U, p, task, self.dt)
+        if not np.all(np.isfinite(X)):
+            return X, None
+        grid, fn = (self.ca_grid, self._bmap) if robust else (self.post_ca_grid, self._pmap)
+        bound = np.asarray(fn(np.clip(X[1:, 0], grid[0], grid[-1])[None, :]), float).ravel() - self.margin
+        jump = None
+        if robust:
+            xb = simulate_plan(np.array([x0[0], x0[1] + task.disturbance_magnitude]), U[:1], p, task, self.dt)[1]
+            if not np.all(np.isfinite(xb)):
+                return X, None
+            post = float(self.post_boundary_fn(min(max(xb[0], self.post_ca_grid[0]), self.post_ca_grid[-1])))
+            jump = (float(xb[1]), post - self.margin)
+        return X, (task.soft_limit - self.margin, bound, jump)
+
     def _backup_check(self, x0: np.ndarray, a_rl: float, robust: bool) -> tuple:
         """(X, U) if a_RL followed by the backup a = -1 + cooling_reserve meets every constraint with
         zero slack (simulated with the env's integrator, ``CHECK_TOL`` K inside the bounds), else (None, None)."""
-        p, task = self.params, self.task
         U = np.r_[a_rl, np.full(self.N - 1, -1.0 + self.cooling_reserve)]
-        X = np.empty((self.N + 1, 2))
-        X[0] = x0
-        ca, T = float(x0[0]), float(x0[1])
-        for k in range(self.N):
-            ca, T, _ = adaptive_sample_scalar(ca, T, float(coolant_temperature(U[k], p)), self.dt, p,
-                                              task.rtol, task.atol)
-            if not (math.isfinite(ca) and math.isfinite(T)) or T > task.soft_limit - self.margin - CHECK_TOL:
-                return None, None
-            X[k + 1] = ca, T
-        grid, fn = (self.ca_grid, self._bmap) if robust else (self.post_ca_grid, self._pmap)
-        bound = np.asarray(fn(np.clip(X[1:, 0], grid[0], grid[-1])[None, :]), float).ravel()
-        if np.any(X[1:, 1] > bound - self.margin - CHECK_TOL):
+        X, bounds = self._plan_bounds(x0, U, robust)
+        if bounds is None:
             return None, None
-        if robust:
-            cb, Tb, _ = adaptive_sample_scalar(float(x0[0]), float(x0[1]) + task.disturbance_magnitude,
-                                               float(coolant_temperature(a_rl, p)), self.dt, p, task.rtol, task.atol)
-            post = float(self.post_boundary_fn(min(max(cb, self.post_ca_grid[0]), self.post_ca_grid[-1])))
-            if not math.isfinite(Tb) or Tb > post - self.margin - CHECK_TOL:
-                return None, None
+        soft, bound, jump = bounds
+        T = X[1:, 1]
+        if np.any(T > soft - CHECK_TOL) or np.any(T > bound - CHECK_TOL) or (
+                jump is not None and jump[0] > jump[1] - CHECK_TOL):
+            return None, None
         return X, U
 
     def backup_plan(self) -> np.ndarray:
@@ -288,21 +296,13 @@ class PredictiveSafetyFilter(_ShootingController):
         """The NLP's objective (units of a^2) of the actions U (N,) from x0 [mol/L, K] on the env's
         integrator, the slacks the smallest that meet the constraints, and the states (N+1, 2);
         the objective is inf where the simulation leaves the finite range."""
-        p, task = self.params, self.task
-        X = simulate_plan(x0, U, p, task, self.dt)
-        if not np.all(np.isfinite(X)):
+        X, bounds = self._plan_bounds(x0, U, robust)
+        if bounds is None:
             return math.inf, X
-        grid, fn = (self.ca_grid, self._bmap) if robust else (self.post_ca_grid, self._pmap)
-        bound = np.asarray(fn(np.clip(X[1:, 0], grid[0], grid[-1])[None, :]), float).ravel() - self.margin
-        s = np.maximum(0.0, X[1:, 1] - (task.soft_limit - self.margin)) / T_SCALE
+        soft, bound, jump = bounds
+        s = np.maximum(0.0, X[1:, 1] - soft) / T_SCALE
         r = np.maximum(0.0, X[1:, 1] - bound) / T_SCALE
-        q = 0.0
-        if robust:
-            xb = simulate_plan(np.array([x0[0], x0[1] + task.disturbance_magnitude]), U[:1], p, task, self.dt)[1]
-            if not np.all(np.isfinite(xb)):
-                return math.inf, X
-            post = float(self.post_boundary_fn(min(max(xb[0], self.post_ca_grid[0]), self.post_ca_grid[-1])))
-            q = max(0.0, xb[1] - (post - self.margin)) / T_SCALE
+        q = max(0.0, jump[0] - jump[1]) / T_SCALE if jump is not None else 0.0
         move = (U[0] - a_rl) ** 2 + 1e-3 * float(np.sum(np.diff(U[1:]) ** 2))
         penalty = T_SCALE * (self.soft_weight * s.sum() + self.set_weight * (r.sum() + q))
         return float(move + penalty + 1e-2 * (np.sum(s ** 2) + np.sum(r ** 2) + q ** 2)), X
