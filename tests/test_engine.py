@@ -117,6 +117,38 @@ def test_resume_equals_uninterrupted(runs):
         assert _progress_wo_time(ra) == _progress_wo_time(rb)
 
 
+class _Killed(Exception):
+    pass
+
+
+def test_killed_right_after_a_checkpoint_resumes(runs, tmp_path, monkeypatch):
+    """A process that dies just after writing a checkpoint (the two-node Ray test's killed worker did,
+    once in three CI runs) must leave a run that resumes: progress.csv is written before the checkpoint,
+    so it is never behind it.  With csv_every_s huge the CSV is written only at checkpoint epochs."""
+    from exotherm.experiments import train as train_mod
+
+    save, calls = ckpt.save, []
+
+    def save_then_die(path, epoch, carry):
+        save(path, epoch, carry)
+        calls.append(epoch)
+        if epoch == 4:  # the second checkpoint of seed 0: its progress.csv must already hold 4 epochs
+            raise _Killed
+
+    monkeypatch.setattr(train_mod.ckpt, "save", save_then_die)
+    with pytest.raises(_Killed):
+        _train(tmp_path, csv_every_s=1e9)
+    run0 = tmp_path / "PPOLag" / "seed-0"
+    assert ckpt.latest(run0)[0] == 4 and len(read_progress(run0 / "progress.csv")[1]) == 4
+    monkeypatch.setattr(train_mod.ckpt, "save", save)
+    resumed = _train(tmp_path)  # raised "the training history cannot be rebuilt" with the old order
+    for ra, rb in zip(runs["a"], resumed, strict=True):
+        la, lb = _final_leaves(ra), _final_leaves(rb)
+        for k in la:
+            np.testing.assert_array_equal(la[k], lb[k], err_msg=k)
+        assert _progress_wo_time(ra) == _progress_wo_time(rb)
+
+
 def test_finished_run_is_not_retrained(runs):
     run = runs["a"][0]
     before = {p.name: p.stat().st_mtime_ns for p in run.rglob("*") if p.is_file()}

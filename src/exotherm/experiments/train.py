@@ -377,11 +377,8 @@ def _train_group(engine: Any, cfg: Any, group: list[_Run], carry: Any, start: in
                 r.rows.append(_row(metrics, i, prev, columns, times))
             done = epoch + 1 == epochs
             save = done or (epoch + 1) % freq == 0
-            if save:
-                host = jax.device_get(carry)
-                for i, r in enumerate(group):
-                    one = jax.tree_util.tree_map(lambda x, i=i: np.asarray(x[i]), host)
-                    _write_checkpoint(r, epoch + 1, one, cfg)
+            # progress.csv before the checkpoint: a process killed between the two leaves the history
+            # ahead of the checkpoint (resume truncates it), never behind (resume could not rebuild it)
             if save or time.time() - last_csv >= csv_every_s:
                 for i, r in enumerate(group):
                     layout.write_progress(r.path / layout.PROGRESS_FILE, columns, r.rows)
@@ -389,6 +386,11 @@ def _train_group(engine: Any, cfg: Any, group: list[_Run], carry: Any, start: in
                         writers[i].set_rows(r.rows)
                         writers[i].write()
                 last_csv = time.time()
+            if save:
+                host = jax.device_get(carry)
+                for i, r in enumerate(group):
+                    one = jax.tree_util.tree_map(lambda x, i=i: np.asarray(x[i]), host)
+                    _write_checkpoint(r, epoch + 1, one, cfg)
             if done:
                 for r in group:
                     _write_done(r, r.rows, epochs, spe)
