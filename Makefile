@@ -6,17 +6,17 @@ VENV ?= .venv
 LOCK := requirements/lock-py311.txt
 STAMP := $(VENV)/.installed
 
-.PHONY: chromium test test-slow lint pytest compat310 quick simulate bench clean omnisafe test-omnisafe
+.PHONY: chromium test test-slow lint pytest compat310 quick simulate bench clean omnisafe test-omnisafe docs
 
 $(STAMP): pyproject.toml $(LOCK)
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/python -m pip install --quiet --upgrade pip
-	$(VENV)/bin/python -m pip install --quiet -c $(LOCK) -e '.[dev]'
+	$(VENV)/bin/python -m pip install --quiet -c $(LOCK) -e '.[dev,docs]'
 	touch $(STAMP)
 
 # ruff, and the layer contracts of pyproject.toml ([tool.importlinter]) on the package's imports.
 lint: $(STAMP)
-	$(VENV)/bin/ruff check src tests benchmarks
+	$(VENV)/bin/ruff check src tests benchmarks docs/scripts docs/tutorials
 	$(VENV)/bin/lint-imports --no-cache
 
 # The fast suite: everything but the tests marked slow (pyproject's addopts deselects them), on
@@ -26,9 +26,22 @@ PYTEST_WORKERS ?= 2
 pytest: $(STAMP)
 	$(VENV)/bin/python -m pytest $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile)
 
-# The slow end-to-end tests only (sweeps on Ray with a killed worker, reproduce, learning).
-test-slow: $(STAMP)
+# The slow end-to-end tests only (sweeps on Ray with a killed worker, reproduce, learning, the
+# tutorials, the documentation site in headless Chromium: so the site is built first).
+test-slow: $(STAMP) docs
 	$(VENV)/bin/python -m pytest -m slow
+
+# The documentation site (mkdocs.yml) into site/, offline, warnings as errors.  The tutorials
+# (docs/tutorials/t*.py, jupytext) are executed first, one at a time, into docs/tutorials/*.ipynb
+# (ignored), again only when a tutorial or the package changed; a tutorial whose cell raises or
+# that lacks a declared figure leaves no notebook and stops the build.
+TUTORIALS := $(sort $(wildcard docs/tutorials/t[0-9]*.py))
+NOTEBOOKS := $(TUTORIALS:.py=.ipynb)
+PKG_SRC := $(shell find src/exotherm -name '*.py' -o -name '*.yaml')
+docs/tutorials/%.ipynb: docs/tutorials/%.py $(PKG_SRC) $(STAMP)
+	MPLBACKEND=Agg $(VENV)/bin/python docs/scripts/tutorials.py $*
+docs: $(STAMP) $(NOTEBOOKS)
+	NO_MKDOCS_2_WARNING=1 DISABLE_MKDOCS_2_WARNING=true $(VENV)/bin/mkdocs build --strict --quiet
 
 # Headless Chromium for tests/test_report_browser.py (report.html as a browser shows it):
 # Debian's chromium-headless-shell, 18 packages without the recommended ones (needs root or sudo).
@@ -82,4 +95,4 @@ bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/env_throughput.py
 
 clean:
-	rm -rf $(VENV) build src/*.egg-info
+	rm -rf $(VENV) build src/*.egg-info site docs/tutorials/*.ipynb
