@@ -36,6 +36,12 @@ theme:
     - search.highlight
     - content.code.copy
 
+# The offline plugin's web-worker shim for file:// (search), served from the site instead of a CDN:
+# the plugin adds its CDN copy only when no polyfill named iframe-worker is given.
+extra:
+  polyfills:
+    - assets/iframe-worker/shim.js
+
 plugins:
   - search
   # the search index inlined into the pages, so that search works from file:// too (no server)
@@ -62,6 +68,7 @@ plugins:
             show_source: false
             show_root_heading: true
             show_submodules: false
+            show_if_no_docstring: true
             members_order: source
             filters: ["!^_"]
             show_signature_annotations: true

@@ -24,20 +24,25 @@ SITE = Path(__file__).resolve().parents[1] / "site"
 # (and a second for the theme's scripts) write them, the images and the page's content into the DOM.
 EARLY = """<script>window.__errs = [];
 window.addEventListener('error', e => window.__errs.push(
-  e.message || ('resource: ' + (e.target.src || e.target.href))), true);
+  e.message || ('resource: ' + (e.target.outerHTML || '').slice(0, 200))), true);
 window.addEventListener('unhandledrejection', e => window.__errs.push('rejection: ' + e.reason));
 const __ce = console.error; console.error = (...a) => { window.__errs.push(a.join(' ')); __ce(...a); };</script>"""
 LATE = """<script>window.addEventListener('load', () => setTimeout(() => {
-  const imgs = Array.from(document.querySelectorAll('article img'));
-  const out = {errors: window.__errs, images: imgs.length,
-               loaded: imgs.filter(i => i.complete && i.naturalWidth > 0).length,
-               sizes: imgs.map(i => [i.naturalWidth, i.naturalHeight]),
-               resources: performance.getEntriesByType('resource').map(e => e.name),
-               title: document.title, h1: (document.querySelector('article h1') || {}).textContent || '',
-               api_objects: document.querySelectorAll('article .doc-object').length,
-               text: document.querySelector('article').textContent.length};
-  const pre = document.createElement('pre'); pre.id = 'probe'; pre.textContent = JSON.stringify(out);
-  document.body.appendChild(pre);
+  const q = document.querySelector('input.md-search__input');  // search as a reader types it
+  if (q) { q.focus(); q.value = 'frontier'; q.dispatchEvent(new Event('focus')); q.dispatchEvent(new Event('input')); }
+  setTimeout(() => {
+    const imgs = Array.from(document.querySelectorAll('.md-content article img'));
+    const out = {errors: window.__errs, images: imgs.length,
+                 loaded: imgs.filter(i => i.complete && i.naturalWidth > 0).length,
+                 sizes: imgs.map(i => [i.naturalWidth, i.naturalHeight]),
+                 resources: performance.getEntriesByType('resource').map(e => e.name),
+                 title: document.title, h1: (document.querySelector('.md-content article h1') || {}).textContent || '',
+                 api_objects: document.querySelectorAll('.md-content article .doc-object').length,
+                 text: document.querySelector('.md-content article').textContent.length,
+                 search_results: document.querySelectorAll('.md-search-result__item').length};
+    const pre = document.createElement('pre'); pre.id = 'probe'; pre.textContent = JSON.stringify(out);
+    document.body.appendChild(pre);
+  }, 3000);
 }, 1000));</script>"""
 PAGES = {"home": "index.html", "tutorial": "tutorials/t1_reactor.html", "api": "reference/oracle/frontier.html",
          "results": "results.html"}
@@ -79,6 +84,7 @@ def test_site_pages_render_offline_with_their_figures(site):
     for name, g in got.items():
         _clean(g, name)
     assert got["home"]["h1"].strip().startswith("exotherm") and got["home"]["text"] > 1000
+    assert got["home"]["search_results"] > 0, got["home"]  # the offline search answers from file://
     tut = got["tutorial"]
     assert "The reactor" in tut["h1"] and tut["images"] == 3, tut  # the tutorial's 3 figures, decoded
     assert all(w > 300 and h > 150 for w, h in tut["sizes"]), tut["sizes"]
@@ -103,15 +109,16 @@ def test_site_search_index_is_offline_and_covers_the_reference(site):
     text = index.read_text(encoding="utf-8")
     for word in ("PIController", "FilteredController", "frontier", "T_hard"):
         assert word in text, word
-    assert "search_index.js" in (site / "index.html").read_text(encoding="utf-8")
+    shim = site / "assets" / "iframe-worker" / "shim.js"  # the search worker on file://, served locally
+    assert shim.is_file() and 'src="assets/iframe-worker/shim.js"' in (site / "index.html").read_text(encoding="utf-8")
 
 
 @pytest.mark.slow
 def test_the_probe_sees_a_script_error_and_a_broken_image(tmp_path):
     """The checks above can fail: a throwing script and an undecodable image are reported."""
     exe = _chromium()
-    (tmp_path / "p.html").write_text("<html><head></head><body><article><h1>x</h1>"
-                                     "<img src='data:image/png;base64,iVBORw0KGgoAAAAN'></article>"
+    (tmp_path / "p.html").write_text("<html><head></head><body><div class='md-content'><article><h1>x</h1>"
+                                     "<img src='data:image/png;base64,iVBORw0KGgoAAAAN'></article></div>"
                                      "<script>throw new Error('boom')</script></body></html>", encoding="utf-8")
     got = probe(exe, tmp_path, "p.html")
     assert got["images"] == 1 and got["loaded"] == 0

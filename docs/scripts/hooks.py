@@ -4,6 +4,10 @@ Two kinds of link in the Markdown point outside the site's pages: ``../README.md
 README, outside docs/) goes to the site's copy of it (``readme.md``, docs/scripts/gen_readme.py), and a
 link to a folder of ``docs/results/`` goes to the folder's README page where it has one, else to the
 folder's section of the results page (docs/scripts/gen_results.py).  The Markdown files are not changed.
+
+And the tutorials' pages lose the empty ``<script src="">`` that mkdocs-jupyter writes for MathJax when no
+MathJax URL is given (the browser loads the page itself as a script: an error; the tutorials have no
+math, and MathJax would come from a CDN).
 """
 
 from __future__ import annotations
@@ -46,3 +50,10 @@ def rewrite(markdown: str, page: str) -> str:
 
 def on_page_markdown(markdown: str, page, config, files) -> str:  # noqa: ARG001 (MkDocs' signature)
     return rewrite(markdown, page.file.src_uri)
+
+
+EMPTY_SCRIPT = '<script src=""> </script>'
+
+
+def on_post_page(output: str, page, config) -> str:  # noqa: ARG001 (MkDocs' signature)
+    return output.replace(EMPTY_SCRIPT, "") if page.file.src_uri.endswith(".ipynb") else output
