@@ -123,3 +123,26 @@ def test_the_probe_sees_a_script_error_and_a_broken_image(tmp_path):
     got = probe(exe, tmp_path, "p.html")
     assert got["images"] == 1 and got["loaded"] == 0
     assert any("boom" in e for e in got["errors"]), got["errors"]
+
+
+def _hooks():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("exotherm_docs_hooks", SITE.parent / "docs" / "scripts" / "hooks.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_hook_points_checkout_links_at_site_pages():
+    """../README.md -> the site's copy; a results folder -> its README page, else its section of results.md."""
+    hooks = _hooks()
+    md = ("[a](../README.md) [b](results/control/) [c](results/findings/closed-2e6/) [d](model.md#x) "
+          "[e](https://x.org/y/) [f](results/not-a-folder/)")
+    out = hooks.rewrite(md, "findings.md")
+    assert out == ("[a](readme.md) [b](results/control/README.md) [c](results.md#results-findings-closed-2e6) "
+                   "[d](model.md#x) [e](https://x.org/y/) [f](results/not-a-folder/)")
+    assert hooks.rewrite("[x](../../README.md)", "results/clock/README.md") == "[x](../../readme.md)"
+    shown = hooks.folder_figures("results/shield/README.md")
+    assert "![figure_training](2e6/figure_training.png)" in shown
+    assert hooks.folder_figures("findings.md") == ""

@@ -5,6 +5,7 @@ README, outside docs/) goes to the site's copy of it (``readme.md``, docs/script
 link to a folder of ``docs/results/`` goes to the folder's README page where it has one, else to the
 folder's section of the results page (docs/scripts/gen_results.py).  The Markdown files are not changed.
 
+A results folder's README page ends with the folder's figures (its text names them; the page shows them).
 And the tutorials' pages lose the empty ``<script src="">`` that mkdocs-jupyter writes for MathJax when no
 MathJax URL is given (the browser loads the page itself as a script: an error; the tutorials have no
 math, and MathJax would come from a CDN).
@@ -48,8 +49,18 @@ def rewrite(markdown: str, page: str) -> str:
     return LINK.sub(fix, markdown)
 
 
+def folder_figures(page: str) -> str:
+    """Markdown showing the PNGs below the folder of ``page`` (a README under docs/results), or ""."""
+    folder = DOCS / posixpath.dirname(page)
+    if posixpath.basename(page) != "README.md" or not page.startswith("results/"):
+        return ""
+    figs = sorted(folder.rglob("*.png"))
+    lines = [f"![{f.stem}]({f.relative_to(folder).as_posix()})\n\n`{f.relative_to(folder).as_posix()}`\n" for f in figs]
+    return "\n\n## The folder's figures\n\n" + "\n".join(lines) if figs else ""
+
+
 def on_page_markdown(markdown: str, page, config, files) -> str:  # noqa: ARG001 (MkDocs' signature)
-    return rewrite(markdown, page.file.src_uri)
+    return rewrite(markdown, page.file.src_uri) + folder_figures(page.file.src_uri)
 
 
 EMPTY_SCRIPT = '<script src=""> </script>'

@@ -31,9 +31,12 @@ import io
 import json
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pandas as pd
+import torch
 from IPython.display import Image, display
+from stable_baselines3 import PPO
 
 import exotherm
 from exotherm.evaluation.controllers import pi_baseline_numpy
@@ -80,6 +83,38 @@ per_episode.mean().round(1)
 # cost, but six steps of full cooling overcool the reactor, which the reward's tracking term
 # charges. Change `rise` and `hold` and rerun: the table says what each setting does.
 #
+# ## A Stable-Baselines3 model
+#
+# Any library's policy is a controller the same way. Stable-Baselines3's PPO trained on the
+# Gymnasium env (train mode, as the paper's agents; 4096 steps here, far too few to learn the
+# task), its deterministic action as `act`:
+
+# %%
+torch.set_num_threads(1)  # a 64-unit MLP: one thread is faster than many on a busy machine
+sb3 = PPO("MlpPolicy", gym.make(exotherm.ENV_ID), n_steps=1024, seed=0, device="cpu", verbose=0)
+sb3.learn(total_timesteps=4096)
+
+
+class SB3Controller:
+    """A Stable-Baselines3 model as a controller of the protocol (its deterministic action)."""
+
+    observes = "measurement"
+
+    def __init__(self, model, name):
+        self.model, self.name = model, name
+
+    def reset(self, episode, scenarios):
+        pass
+
+    def act(self, obs):
+        return self.model.predict(obs.astype(np.float32), deterministic=True)[0]
+
+
+evaluate_controller(Path("runs/SB3-PPO"), SB3Controller(sb3, "SB3-PPO"), model, task, episodes=episodes)
+study = load_study("runs")
+study.episodes.groupby("algo")[["return", "cost", "violations", "hard_violations"]].mean().round(1)
+
+# %% [markdown]
 # ## Against the optimum
 #
 # The frontier of the default grid is committed (`docs/results/oracle/eval/summary.json`,
