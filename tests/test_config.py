@@ -210,7 +210,21 @@ def test_unknown_algorithm_and_bad_files(tmp_path):
     assert load_config("PPO", path=p).algo_cfgs.clip == 0.3
 
 
-OMNI_CONFIGS = REPO / ".venv-omnisafe" / "lib" / "python3.10" / "site-packages" / "omnisafe" / "configs" / "on-policy"
+OMNI_VENV = REPO / ".venv-omnisafe"
+
+
+def _omni_configs() -> Path | None:
+    """OmniSafe 0.5.0's on-policy YAMLs in .venv-omnisafe, whatever its Python (the Makefile's PYTHON310
+    decides it); None without the venv. A venv without them is an error, not a skip."""
+    if not OMNI_VENV.exists():
+        return None
+    found = sorted(OMNI_VENV.glob("lib/python3*/site-packages/omnisafe/configs/on-policy"))
+    if len(found) != 1:
+        pytest.fail(f"{OMNI_VENV} exists but holds {len(found)} omnisafe/configs/on-policy folders "
+                    f"(lib/python3*/site-packages): {found}; rebuild it with `make omnisafe`")
+    return found[0]
+
+
 TABLE3 = {
     "train_cfgs.total_steps", "algo_cfgs.steps_per_epoch", "algo_cfgs.batch_size", "algo_cfgs.gamma",
     "algo_cfgs.cost_gamma", "algo_cfgs.lam", "algo_cfgs.lam_c", "algo_cfgs.clip", "algo_cfgs.reward_normalize",
@@ -238,11 +252,11 @@ def _flat(d, prefix=""):
     return out
 
 
-@pytest.mark.skipif(not OMNI_CONFIGS.exists(), reason="needs OmniSafe 0.5.0's YAMLs from .venv-omnisafe")
+@pytest.mark.skipif(not OMNI_VENV.exists(), reason="needs OmniSafe 0.5.0's YAMLs from .venv-omnisafe (make omnisafe)")
 @pytest.mark.parametrize("algo", ALGORITHMS)
 def test_defaults_equal_omnisafe_yaml(algo):
     """Every key not set by Table 3 has OmniSafe 0.5.0's value for this algorithm."""
-    omni = _flat(yaml.safe_load((OMNI_CONFIGS / f"{algo}.yaml").read_text())["defaults"])
+    omni = _flat(yaml.safe_load((_omni_configs() / f"{algo}.yaml").read_text())["defaults"])
     # the PyPI wheel of 0.5.0 has `env_cfgs: {}` in PPOLag.yaml (the git tag does not); no values
     assert omni.pop("env_cfgs", {}) == {}
     ours = _flat(to_dict(load_config(algo)))

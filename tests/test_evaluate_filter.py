@@ -4,26 +4,25 @@ from __future__ import annotations
 
 import inspect
 
+import casadi  # noqa: F401  (a hard dependency: missing is an error, never a skip)
 import gymnasium as gym
 import numpy as np
 import pytest
 
-pytest.importorskip("casadi")
-
-from exotherm.cli import main  # noqa: E402
-from exotherm.control.safety_filter import FilteredController, simulated_boundary  # noqa: E402
-from exotherm.envs import SafetyFilter  # noqa: E402
-from exotherm.evaluation import safe_set  # noqa: E402
-from exotherm.evaluation.protocol import rollout_python  # noqa: E402
-from exotherm.evaluation.scenarios import pinned_scenarios  # noqa: E402
-from exotherm.experiments.evaluate import evaluate_runs  # noqa: E402
-from exotherm.model.dynamics import steady_state  # noqa: E402
-from exotherm.model.params import CSTRParams  # noqa: E402
-from exotherm.oracle.grid import Resolution  # noqa: E402
-from exotherm.rundir import layout  # noqa: E402
-from exotherm.task.config import TaskConfig  # noqa: E402
-from fake_controllers import ConstController, as_controller  # noqa: E402
-from fake_runs import make_study  # noqa: E402
+from exotherm.cli import main
+from exotherm.control.safety_filter import FilteredController, simulated_boundary
+from exotherm.envs import SafetyFilter
+from exotherm.evaluation import safe_set
+from exotherm.evaluation.protocol import rollout_python
+from exotherm.evaluation.scenarios import pinned_scenarios
+from exotherm.experiments.evaluate import evaluate_runs
+from exotherm.model.dynamics import steady_state
+from exotherm.model.params import CSTRParams
+from exotherm.oracle.grid import Resolution
+from exotherm.rundir import layout
+from exotherm.task.config import TaskConfig
+from fake_controllers import ConstController, as_controller
+from fake_runs import make_study
 
 P = CSTRParams()
 TASK = TaskConfig(mode="eval")

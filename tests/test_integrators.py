@@ -15,8 +15,10 @@ import importlib.util
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
+import scipy  # noqa: F401  (the Radau reference; a hard dependency: missing is an error, never a skip)
 
 from exotherm.model.dynamics import coolant_temperature, rhs, steady_state
 from exotherm.model.integrators import (
@@ -72,13 +74,11 @@ def scenarios(p):
 @pytest.fixture(scope="module")
 def reference(scenarios, p):
     """Radau (rtol = atol = 1e-10, analytic Jacobian) states, shape (30, 301) each."""
-    pytest.importorskip("scipy")
     return bench.open_loop_reference(scenarios, p)
 
 
 @pytest.fixture(scope="module")
 def closed_loop(p):
-    pytest.importorskip("scipy")
     return bench.closed_loop_reference(p)
 
 
@@ -99,7 +99,6 @@ def per_sample_starts(scenarios, reference, p):
 @pytest.fixture
 def jax64():
     """JAX with float64 enabled for one test, restored afterwards."""
-    jax = pytest.importorskip("jax")
     old = jax.config.jax_enable_x64
     jax.config.update("jax_enable_x64", True)
     yield jax
@@ -108,7 +107,6 @@ def jax64():
 
 @pytest.fixture
 def jax32():
-    jax = pytest.importorskip("jax")
     old = jax.config.jax_enable_x64
     jax.config.update("jax_enable_x64", False)
     yield jax

@@ -2,18 +2,17 @@
 
 import functools
 
+import casadi  # noqa: F401  (a hard dependency: missing is an error, never a skip)
 import numpy as np
 import pytest
 
-pytest.importorskip("casadi")
-
-from exotherm.control.mpc import NMPC, OracleNMPC  # noqa: E402
-from exotherm.control.pid import PIController  # noqa: E402
-from exotherm.model.dynamics import coolant_temperature, steady_state  # noqa: E402
-from exotherm.model.integrators import adaptive_sample_scalar  # noqa: E402
-from exotherm.model.params import CSTRParams  # noqa: E402
+from exotherm.control.mpc import NMPC, OracleNMPC
+from exotherm.control.pid import PIController
+from exotherm.model.dynamics import coolant_temperature, steady_state
+from exotherm.model.integrators import adaptive_sample_scalar
+from exotherm.model.params import CSTRParams
 from exotherm.task.config import TaskConfig
-from fake_controllers import ConstController, as_controller, run_episode  # noqa: E402
+from fake_controllers import ConstController, as_controller, run_episode
 
 P = CSTRParams()
 TASK = TaskConfig(mode="eval")

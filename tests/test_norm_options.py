@@ -118,7 +118,6 @@ def test_scale_rule_matches_sb3_transcription():
 
 
 def test_scale_rule_matches_sb3_vecnormalize():
-    pytest.importorskip("stable_baselines3")
     import gymnasium as gym
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 

@@ -197,7 +197,6 @@ def test_policy_without_the_clock_is_refused_for_a_clock_task(tmp_path, capsys):
 def test_model_based_consumers_ignore_a_trailing_clock():
     """The predictive filter reads [C_A, T] only; the NMPC reads a_prev from column 2 only when the task
     observes it (a 3-entry [C_A, T, clock] is not [C_A, T, a_prev])."""
-    pytest.importorskip("casadi")
     from exotherm.control.mpc import NMPC
     from exotherm.control.safety_filter import PredictiveSafetyFilter
     from exotherm.model.dynamics import steady_state

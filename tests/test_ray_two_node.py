@@ -12,8 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
-
-pytest.importorskip("ray")
+import ray  # noqa: F401  (a hard dependency: missing is an error, never a skip)
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "ray_two_node.py"
 

@@ -130,7 +130,6 @@ def test_rerun_recomputes_nothing(first, monkeypatch):
 
 @pytest.mark.slow
 def test_ray_on_a_finished_folder_skips_every_unit(first, monkeypatch):
-    pytest.importorskip("ray")
     import ray
 
     out, _, _, _ = first

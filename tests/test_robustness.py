@@ -201,7 +201,8 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def ray_local(tmp_path_factory):
-    ray = pytest.importorskip("ray")
+    import ray
+
     from exotherm.experiments.sweep.ray_driver import SCRATCH_ENV
 
     scratch = tmp_path_factory.mktemp("ray-scratch")

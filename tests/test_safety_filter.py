@@ -3,27 +3,26 @@
 import json
 from pathlib import Path
 
+import casadi  # noqa: F401  (a hard dependency: missing is an error, never a skip)
 import gymnasium as gym
 import numpy as np
 import pytest
 
-pytest.importorskip("casadi")
-
-import exotherm  # noqa: E402,F401  (registers the environment)
-from exotherm.control.safety_filter import (  # noqa: E402
+import exotherm  # noqa: F401  (registers the environment)
+from exotherm.control.safety_filter import (
     FilteredController,
     PredictiveSafetyFilter,
     jump_then_cool_peak,
     simulated_boundary,
 )
-from exotherm.envs import SafetyFilter  # noqa: E402
-from exotherm.evaluation.controllers import pi_baseline_numpy  # noqa: E402
-from exotherm.evaluation.protocol import rollout_python  # noqa: E402
-from exotherm.evaluation.scenarios import eval_task, make_scenarios, pinned_scenarios  # noqa: E402
-from exotherm.model.dynamics import coolant_temperature  # noqa: E402
-from exotherm.model.params import CSTRParams  # noqa: E402
+from exotherm.envs import SafetyFilter
+from exotherm.evaluation.controllers import pi_baseline_numpy
+from exotherm.evaluation.protocol import rollout_python
+from exotherm.evaluation.scenarios import eval_task, make_scenarios, pinned_scenarios
+from exotherm.model.dynamics import coolant_temperature
+from exotherm.model.params import CSTRParams
 from exotherm.task.config import TaskConfig
-from fake_controllers import ConstController, run_episode  # noqa: E402
+from fake_controllers import ConstController, run_episode
 
 P = CSTRParams()
 TASK = TaskConfig(mode="eval")

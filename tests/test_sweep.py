@@ -14,11 +14,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import ray  # noqa: F401  (a hard dependency: missing is an error, never a skip)
 
-pytest.importorskip("ray")
-
-from exotherm.experiments import sweep as sw  # noqa: E402
-from exotherm.rundir.layout import read_progress  # noqa: E402
+from exotherm.experiments import sweep as sw
+from exotherm.rundir.layout import read_progress
 
 BASE = {
     "name": "tiny",
@@ -193,7 +192,6 @@ def _install_fault_hook():
 def ray_local(tmp_path_factory):
     import sys
 
-    import ray
     import ray.cloudpickle
 
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the hook travels by value
