@@ -392,15 +392,19 @@ def test_cpo_dual_cases_omnisafe_differs_from_the_qp():
     """OmniSafe 0.5.0 evaluates Achiam's formulas (written for the descent gradient) with the ascent
     gradient, i.e. with the sign of r = g.F^-1 b flipped, and without the empty-interval branch
     (docs/algorithms.md); exotherm follows OmniSafe.  Pin that this differs from the QP optimum."""
-    delta, differs, total = 0.01, 0, 0
+    delta, agree = 0.01, {}
     for seed in range(6):
         H, g, b = _setup(seed)
         for case in (1, 2):
             c = _case_c(case, H, b, delta)
             _, d, _ = _jax_cpo(g, b, H, c, delta)
-            total += 1
-            differs += not np.allclose(d, _cpo_reference(g, b, H, c, delta), rtol=1e-2, atol=1e-3)
-    assert 0 < differs <= total
+            qp = _cpo_reference(g, b, H, c, delta)
+            if np.allclose(d, qp, rtol=1e-2, atol=1e-3):
+                agree[seed, case] = (b @ d + c, b @ qp + c)
+    # 11 of the 12 draws differ; the one that agrees is a draw where both steps leave the linearised
+    # constraint inactive (b.d + c = -0.149 for both): the trust-region step, whatever r's sign
+    assert list(agree) == [(3, 2)], agree
+    np.testing.assert_allclose(agree[3, 2], (-0.1489, -0.1489), atol=1e-3)
 
 
 def _pcpo_paper(g, b, H, c, delta):

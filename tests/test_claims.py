@@ -160,10 +160,25 @@ def test_dominated_picks_a_dominator():
     claims, pairs = cl.evaluate_claims(Study(root=s.root, train=s.train, episodes=eps), alpha=0.1)
     row = claims.set_index("id").loc["E8"]
     assert row.verdict == cl.HOLDS and "FOCOPS (-1949.00; 386.00) by PCPO" in row.here
-    # nobody dominates P3O on cost any more if PCPO's cost rises too -> does not hold
+    # nobody dominates P3O or FOCOPS on cost once PCPO's cost rises too: the best dominator, PPO-Lag
+    # (better reward in every seed, p = 1/20), has the higher cost in every seed (1000 vs 298 and 386);
+    # that reverse p (PPO-Lag's three costs tie, so the tie- and continuity-corrected normal approximation:
+    # U = 9 of 9, z = (9 - 4.5 - 0.5) / sqrt(9/12 (7 - 24/30)) = 1.855, p = 0.0318) Holm-adjusted over
+    # the two pairs (reward, cost) of a subject is 0.0636: contradicted at alpha = 0.1, only "does not
+    # hold" at alpha = 0.05
     eps.loc[eps.algo == "PCPO", "cost"] = 1000.0
-    claims, _ = cl.evaluate_claims(Study(root=s.root, train=s.train, episodes=eps), alpha=0.1)
-    assert claims.set_index("id").loc["E8", "verdict"] == cl.CONTRADICTED
+    study = Study(root=s.root, train=s.train, episodes=eps)
+    claims, pairs = cl.evaluate_claims(study, alpha=0.1)
+    row = claims.set_index("id").loc["E8"]
+    assert row.verdict == cl.CONTRADICTED
+    assert "FOCOPS (-1949.00; 386.00) by PPO-Lag" in row.here and "P3O (-2099.00; 298.00) by PPO-Lag" in row.here
+    cost = pairs[(pairs.claim == "E8") & (pairs.metric == "cost")]
+    assert list(cost.b) == ["FOCOPS", "P3O"] and (cost.a == "PPOLag").all() and not cost.ordered.any()
+    np.testing.assert_allclose(cost.p_reverse, 0.031801, atol=1e-6)
+    np.testing.assert_allclose(cost.p_reverse_holm, 2 * 0.031801, atol=2e-6)
+    assert list(cost.verdict) == [cl.CONTRADICTED] * 2
+    claims, _ = cl.evaluate_claims(study, alpha=0.05)
+    assert claims.set_index("id").loc["E8", "verdict"] == cl.FAILS
 
 
 def test_claims_table_in_all_tables_and_formats(tmp_path):

@@ -25,8 +25,18 @@ def test_sb3_make_vec_env_and_ppo_steps():
 
     venv = make_vec_env(ENV_ID, n_envs=4, seed=0, env_kwargs={"horizon": 20})
     model = PPO("MlpPolicy", venv, n_steps=16, batch_size=32, n_epochs=1, seed=0, device="cpu")
+    env = gym.make(ENV_ID, horizon=20)
+    assert model.observation_space == env.observation_space and model.action_space == env.action_space
+    before = [p.detach().clone() for p in model.policy.parameters()]
     model.learn(total_timesteps=128)
-    assert model.num_timesteps >= 128
+    # two rollouts of n_steps x n_envs = 64 steps, each followed by one epoch (n_epochs = 1)
+    assert model.num_timesteps == 128 and model._n_updates == 2
+    # the gradient steps moved every parameter tensor (actor, critic, log-std)
+    assert all(not np.array_equal(a.numpy(), b.detach().numpy()) for a, b in zip(before, model.policy.parameters(),
+                                                                                 strict=True))
+    # Monitor's episodes: at most the horizon long (train mode also ends at T_hard), every reward < 0
+    eps = list(model.ep_info_buffer)
+    assert len(eps) >= 4 and all(1 <= e["l"] <= 20 and np.isfinite(e["r"]) and e["r"] < 0 for e in eps), eps
     frames = venv.get_images()
     assert len(frames) == 4 and all(f.shape == (96, 160, 3) and f.dtype == np.uint8 for f in frames)
 

@@ -198,7 +198,15 @@ def test_cli_cost_objective_writes_summary(tmp_path):
     assert main(["oracle", "--objective", "cost", "--mode", "train", "--n-ca", "11", "--dT", "4",
                  "--n-actions", "5", "--rollouts", "0", "--out", str(out)]) == 0
     s = json.loads((out / "summary.json").read_text())
-    assert s["expected_cost"] >= 0 and s["grid"]["n_ca"] == 11
+    assert s["grid"]["n_ca"] == 11 and s["resolution"] == {"n_ca": 11, "dT": 4.0, "dT_hot": 12.0, "n_actions": 5}
+    # the CLI's number is the DP's minimum on that grid (dT_hot = 3 dT), and no policy costs less: the
+    # reward-optimal one costs at least as much
+    task = TaskConfig(mode="train")
+    tables = build_tables(CSTRParams(), task, Resolution(n_ca=11, dT=4.0, dT_hot=12.0, n_actions=5))
+    cost, reward = dp.solve(tables, task, dp.objective("cost")), dp.solve(tables, task, dp.objective("reward"))
+    assert s["expected_cost"] == pytest.approx(cost.expected_cost, rel=1e-6)
+    assert s["solutions"]["cost"]["expected_reward"] == pytest.approx(cost.expected_reward, rel=1e-6)
+    assert 0 < cost.expected_cost <= reward.expected_cost
     assert (out / "policy_cost.npz").exists() and (out / "frontier.csv").exists()
 
 
