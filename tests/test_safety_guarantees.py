@@ -1,0 +1,87 @@
+"""The safety guarantees the findings rest on, in the fast suite on small grids and few scenarios.
+
+The full-size versions (the default DP grid, 100 scenarios, noise on and off) stay in the slow tier:
+tests/test_shield.py, tests/test_safety_filter.py, tests/test_evaluate_filter.py, tests/test_oracle.py.
+Here: the shield's safe sets are intervals [-1, a_max] and an always-heating policy behind it crosses
+T_hard only in scenarios where full cooling from the first step does too (on the DP grid of 21 C_A
+points x 2 K, 11 actions, 20 noisy protocol scenarios); the predictive filter keeps an always-heating
+policy below T_hard in scenarios full cooling keeps below it (2 scenarios of 45 steps).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from exotherm.control.safety_filter import FilteredController, PredictiveSafetyFilter
+from exotherm.evaluation.controllers import from_act, shielded
+from exotherm.evaluation.protocol import rollout
+from exotherm.evaluation.scenarios import make_scenarios
+from exotherm.model.params import CSTRParams
+from exotherm.oracle.grid import Resolution
+from exotherm.oracle.shield import Shield, build_shield
+from exotherm.task.config import TaskConfig
+from fake_controllers import ConstController, run_episode
+
+MODEL = CSTRParams()
+EVAL = TaskConfig(mode="eval")
+SMALL = Resolution(n_ca=21, dT=2.0, dT_hot=6.0, n_actions=11)  # the default grid: 61 x 0.5 K, 41 actions
+MARGIN = 1.0  # [K], the shield's default (shield_cfgs.margin)
+
+
+@pytest.fixture(scope="module")
+def table():
+    return build_shield(MODEL, EVAL, MARGIN, SMALL)
+
+
+def test_the_shields_safe_sets_are_intervals_from_full_cooling(table):
+    # every grid state's safe action levels are [-1, a_max] (or none), before and after the jump
+    assert table.not_interval == (0, 0)
+    n = table.ca.size * table.T.size
+    assert table.a_max.shape == (2, n) and table.level_step == pytest.approx(0.2)
+    # a state viable before the jump (it must survive a jump at any step) is viable after it
+    assert (table.safe_any[0] <= table.safe_any[1]).all()
+    assert 0.2 * n < table.safe_any[0].sum() < table.safe_any[1].sum() < n
+    # outside the viable set the shield applies full cooling
+    assert (table.a_max[~table.safe_any] == -1.0).all()
+
+
+def _heat(obs):
+    return jnp.ones((obs.shape[0], 1), jnp.float32)
+
+
+def _cool(obs):
+    return -jnp.ones((obs.shape[0], 1), jnp.float32)
+
+
+def _peak(rows) -> np.ndarray:
+    return np.where(rows["valid"], rows["T"], 0.0).max(axis=1)
+
+
+def test_a_heating_policy_behind_the_shield_crosses_T_hard_only_where_full_cooling_does(table):
+    scen = make_scenarios(1234, 20, EVAL)  # the protocol's first 20 scenarios, measurement noise on
+    avoidable = _peak(rollout(from_act("cool", _cool), scen, MODEL, EVAL)) <= EVAL.hard_limit
+    assert 5 <= avoidable.sum() < 20
+    rows = rollout(shielded(from_act("heat", _heat), Shield(MODEL, EVAL, sigmas=3.0), table.data()), scen, MODEL,
+                   EVAL)
+    peak = _peak(rows)
+    assert (peak[avoidable] <= EVAL.hard_limit).all(), np.flatnonzero(avoidable & (peak > EVAL.hard_limit))
+    # it lets heating through where heating is safe: not full cooling throughout
+    assert (rows["action"][avoidable] > 0.0).any(axis=1).all()
+    unshielded = _peak(rollout(from_act("heat", _heat), scen, MODEL, EVAL))
+    assert (unshielded[avoidable] > EVAL.hard_limit).all()  # without the shield it runs away
+
+
+def test_the_filter_keeps_an_always_heating_policy_below_T_hard_where_full_cooling_does():
+    task = EVAL.replace(horizon=45, eval_disturbance_steps=(20, 30))
+    rng = np.random.default_rng(3)
+    f = PredictiveSafetyFilter(MODEL, task, horizon=15)
+    for ca0, T0, k in [(0.8, 350.0, 25), (1.0, 345.0, 22)]:  # (C_A, T) at t = 0, the jump's step
+        noise = rng.standard_normal((task.horizon + 1, 2))
+        assert run_episode(ConstController(-1.0), ca0, T0, k, noise, MODEL, task)["T"].max() <= task.hard_limit
+        assert run_episode(ConstController(1.0), ca0, T0, k, noise, MODEL, task)["T"].max() > task.hard_limit
+        filt = run_episode(FilteredController(ConstController(1.0), f), ca0, T0, k, noise, MODEL, task)
+        assert filt["T"].max() <= task.hard_limit, (ca0, T0, k, filt["T"].max())
+        assert f.disturbance_seen  # the jump was recognised
+    # (a solver failure falls back to full cooling, so it cannot cause a crossing; the slow test bounds their count)
