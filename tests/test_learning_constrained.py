@@ -62,11 +62,40 @@ def test_update_statistics(history):
     assert ("Metrics/LagrangeMultiplier" in h) == (algo in ("FOCOPS", "CPPOPID"))
     if algo in ("CPO", "PCPO"):
         assert (h["Train/StopIter"] == cfg.algo_cfgs.update_iters).all()
-        steps = h["Misc/AcceptanceStep"]
+        steps, norm, kl = h["Misc/AcceptanceStep"], h["Misc/FinalStepNorm"], h["Train/KL"]
+        accepted = steps > 0
         assert ((steps >= 0) & (steps <= (20 if algo == "CPO" else 200))).all()
-        assert (steps > 0).any()  # the actor moved
+        # the line search's contract: an accepted candidate moves the actor within the trust region,
+        # a search without one leaves it where it was (step 0)
+        assert (norm[accepted] > 0).all() and (norm[~accepted] == 0).all()
+        assert (kl[accepted] <= cfg.algo_cfgs.target_kl).all()
+        assert (h["Metrics/EpCost"] > cfg.cost_limit).all()  # c = Jc - d > 0 in every epoch of this budget
+        if algo == "CPO":
+            # infeasible (case 0) every epoch: the pure cost step of KL size target_kl (to second
+            # order), which lowers the cost surrogate and passes at the first trial
+            assert (h["Misc/OptimCase"] == 0).all() and (steps == 1).all()
+        else:
+            # OmniSafe's PCPO with c ~ 2000 in raw units: the projected step overflows the log-std, so
+            # a search fails on a non-finite KL, and one that passes does so only after shrinking the
+            # step by 0.8**30 ~ 1e-3 or more; some epochs of each seed pass (the actor moves)
+            assert not np.isfinite(kl[~accepted]).any()
+            assert (steps[accepted] > 30).all() and accepted.any(0).all(), steps.T
     else:
         assert (h["Train/KL"] >= 0).all()
+
+
+def _adam_replay(ep_cost: np.ndarray, lc) -> np.ndarray:
+    """torch.optim.Adam (betas 0.9, 0.999, eps 1e-8) on the loss -lambda (Jc - d), clamped to [0, upper],
+    over the epochs' logged Jc, in float64: lambda after each epoch, (epochs, seeds)."""
+    lam = np.full(ep_cost.shape[1], max(lc.lagrangian_multiplier_init, 0.0))
+    m, v, out = np.zeros_like(lam), np.zeros_like(lam), []
+    for t, jc in enumerate(ep_cost.astype(np.float64), 1):
+        g = -(jc - lc.cost_limit)
+        m, v = 0.9 * m + 0.1 * g, 0.999 * v + 0.001 * g * g
+        lam = lam - lc.lambda_lr / (1 - 0.9**t) * m / (np.sqrt(v) / np.sqrt(1 - 0.999**t) + 1e-8)
+        lam = np.clip(lam, 0.0, lc.lagrangian_upper_bound)
+        out.append(lam)
+    return np.stack(out)
 
 
 def test_multipliers_rise_while_cost_above_limit():
@@ -77,9 +106,12 @@ def test_multipliers_rise_while_cost_above_limit():
         init = cfg.lagrange_cfgs.lagrangian_multiplier_init if algo == "FOCOPS" else 0.0
         prev = np.vstack([np.full((1, lam.shape[1]), init), lam[:-1]])
         above = cost > cfg.cost_limit
-        if algo == "FOCOPS":  # Adam steps up to the upper bound 2.0
-            assert (lam[above] > prev[above]).all() or (lam[above] == 2.0).any()
-            assert (lam <= 2.0).all()
+        if algo == "FOCOPS":  # torch's Adam on -lambda (Jc - d), then the clamp to [0, 2]
+            assert above.all()  # every epoch of this budget: lambda rises every epoch, never to the bound
+            np.testing.assert_allclose(lam, _adam_replay(cost, cfg.lagrange_cfgs), rtol=1e-5)
+            # Adam's first (bias-corrected) step is exactly lr in the gradient's sign: 0.001 + 0.035
+            np.testing.assert_allclose(lam[0], init + cfg.lagrange_cfgs.lambda_lr, rtol=1e-6)
+            assert (lam > prev).all() and (lam < 2.0).all()
         else:  # the integral term grows with Jc - d > 0
             assert (lam[above] > prev[above]).all()
         assert (lam >= 0).all()
