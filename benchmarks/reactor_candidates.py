@@ -137,7 +137,10 @@ def ppolag_table(root: Path, names: list[str]) -> str:
                     f"| {ps.train_reward_per_step:.1f} | {t5.cost_median:.1f} | {t5.violations_mean:.2f} +- "
                     f"{t5.violations_std:.2f} | {100 * own['diverged']:.0f}% | {dflt['violations']:.2f} "
                     f"| {dflt['hard_violations']:.2f} |")
-    return "\n".join(rows) + "\n"
+    note = ("PPO-Lag, Table 3 configs, d = 80, 3 seeds x 1e6 env steps per candidate; final = last epoch; "
+            "evaluated by the protocol (100 scenarios, eval seed 1234, 3 x 100 episodes), on its own reactor and "
+            "on the default one.")
+    return "\n".join(rows) + "\n\n" + note + "\n"
 
 
 def candidate(name: str, overrides: dict, out: Path, res: Resolution) -> dict:
@@ -171,23 +174,32 @@ def candidate(name: str, overrides: dict, out: Path, res: Resolution) -> dict:
     return rec
 
 
-PAPER = ("| paper (Tables 4-5) | PPO-Lag 77.6, PCPO 73.7 | PPO-Lag 147 | PPO-Lag -264, PPO -154 | - | - | - | - | - "
-         "| - | PPO-Lag -1166, PCPO -1220 | PPO-Lag 214 | 3.1-4.4 (safe), 8.5 (PPO) |")
+PAPER = ("| paper (Tables 4-5) | RK4 | ? | PPO-Lag 77.6, PCPO 73.7 (d = 80) | PPO-Lag 147 | - | - | - | - | - | - "
+         "| - | safe methods 214-386 | safe methods 3.1-4.4, PPO 8.5 | - |")
+CAPTION = ("Train: 200 episodes of full cooling (a = -1) in train mode; the DP on the coarse grid (31 C_A points x "
+           "1 K x 21 actions) in train and eval mode; protocol: 100 scenarios, eval seed 1234, horizon 300; "
+           "violations = steps above T_soft per episode; cost limit d = 80. 'no policy avoids T_hard': share of "
+           "64 x 64 initial states outside the windowed viability set (eval mode; 0.0% on RK4 variants, where "
+           "divergence ends the episode first).")
 
 
 def table(recs: list[dict]) -> str:
-    head = ("| candidate | full cooling: train EpCost | EpLen | EpRet | ends diverged | DP train min E[C] "
-            "| DP train max E[R] (its E[C]) | DP eval min E[C] | DP eval max E[R] | no policy avoids T_hard "
-            "| DP-reward median reward (protocol) | its median cost | full cooling: eval violations |")
-    rows = [head, "|" + " --- |" * 13, PAPER]
+    head = ("| candidate | integrator | dt [min] | full cooling: train EpCost | EpLen | ends diverged "
+            "| DP train min E[C] | DP train max E[R] (its E[C]) | DP eval min E[C] | DP eval max E[R] "
+            "| no policy avoids T_hard | DP-reward median reward (protocol) | its median cost | its violations "
+            "| full cooling: eval violations |")
+    rows = [head, "|" + " --- |" * 15, PAPER]
     for r in recs:
         fc, fe, dt, de = r["full_cooling_train"], r["full_cooling_eval"], r["dp_train"], r["dp_eval"]
-        rows.append(f"| {r['name']} | {fc['ep_cost']:.1f} | {fc['ep_len']:.1f} | {fc['ep_ret']:.0f} "
+        task = TaskConfig(**r["overrides"])
+        kind = "RODAS4" if task.integrator == "adaptive" else f"RK4 x {task.rk4_substeps}"
+        pr = de["protocol"]
+        rows.append(f"| {r['name']} | {kind} | {task.dt:g} | {fc['ep_cost']:.1f} | {fc['ep_len']:.1f} "
                     f"| {100 * fc['diverged']:.1f}% | {dt['min_cost']:.1f} | {dt['max_reward']:.0f} "
                     f"({dt['max_reward_cost']:.1f}) | {de['min_cost']:.1f} | {de['max_reward']:.0f} "
-                    f"| {100 * r['doomed_no_jump']:.1f}% | {de['protocol']['reward_median']:.0f} "
-                    f"| {de['protocol']['cost_median']:.1f} | {fe['violations']:.2f} |")
-    return "\n".join(rows) + "\n"
+                    f"| {100 * r['doomed_no_jump']:.1f}% | {pr['reward_median']:.0f} | {pr['cost_median']:.1f} "
+                    f"| {pr['violations']:.2f} | {fe['violations']:.2f} |")
+    return "\n".join(rows) + "\n\n" + CAPTION + "\n"
 
 
 def main() -> None:
