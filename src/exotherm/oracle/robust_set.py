@@ -41,10 +41,14 @@ import numpy as np
 from exotherm.model.params import CSTRParams
 from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution
 from exotherm.oracle.tables import Tables, build_tables
-from exotherm.oracle.viability import Viability, robust_viability
+from exotherm.oracle.viability import Viability, WindowedViability, robust_viability, windowed_set
 from exotherm.task.config import TaskConfig
 
 CACHE_ENV = "EXOTHERM_ORACLE_CACHE"
+#: Which of the DP's sets a filter or shield guards: ``windowed`` (S_t of the task's disturbance window,
+#: :func:`windowed`; the step is counted) or ``robust`` (time-blind, :func:`viability`: the jump at any step).
+SAFE_SETS = ("windowed", "robust")
+DEFAULT_SAFE_SET = "windowed"
 #: Packages (every ``.py`` file) and single modules whose source is part of the disk-cache key:
 #: the model, the task's transition, the environment's JAX integrator and the oracle itself.
 SOURCE_PACKAGES = ("model", "task", "oracle")
@@ -102,6 +106,48 @@ def robust_set(model: CSTRParams, task: TaskConfig, res: Resolution = DEFAULT_RE
     """(eval-mode tables, their robust viability set) of (model, task) on ``res``; each built at most once."""
     tables = eval_tables(model, task, res, progress)
     return tables, viability(model, task, res)
+
+
+def check_safe_set(safe_set: Any) -> str:
+    """``safe_set`` if it is one of :data:`SAFE_SETS` (a one-line ValueError otherwise)."""
+    if safe_set not in SAFE_SETS:
+        raise ValueError(f"safe set must be one of {SAFE_SETS}, got {safe_set!r}")
+    return str(safe_set)
+
+
+def window_of(task: TaskConfig) -> tuple[int, int]:
+    """The disturbance window (lo, hi) [steps] the windowed set of ``task`` is for: its own mode's
+    (train 40-60, eval 60-80 by default), while the tables are always the eval-mode ones."""
+    lo, hi = (int(k) for k in task.disturbance_steps)
+    if hi >= task.horizon:
+        raise ValueError(f"the disturbance window {lo}-{hi} must end before the horizon {task.horizon}")
+    return lo, hi
+
+
+def windowed(model: CSTRParams, task: TaskConfig, res: Resolution = DEFAULT_RESOLUTION,
+             progress: Callable[[int, int], None] | None = None) -> WindowedViability:
+    """The window-aware set S_t(jumped) of ``task``'s disturbance window (:func:`window_of`) on ``res``:
+    memory, else disk (``windowed-<key>.npz``, key with the window), else built from the eval-mode tables
+    and :func:`viability` (seconds on top of them)."""
+    _check(model, task, res)
+    window = window_of(task)
+    return cached("windowed", model, task, res,
+                  lambda: windowed_set(eval_tables(model, task, res, progress), viability(model, task, res), window),
+                  _windowed_arrays, _windowed_from, window=list(window))
+
+
+def _windowed_arrays(v: WindowedViability) -> dict[str, np.ndarray]:
+    return {"w0": v.w0, "w1": v.w1, "ca": v.ca, "T_max": v.T_max, "T_max_after": v.T_max_after,
+            "window": np.asarray(v.window, np.int64)}
+
+
+def _windowed_from(z: Mapping[str, np.ndarray]) -> WindowedViability:
+    lo, hi = (int(k) for k in z["window"])
+    n_x, n_ca = z["w1"].shape[0], z["ca"].shape[0]
+    if z["w0"].shape != (hi + 2, n_x) or z["T_max"].shape != (hi + 2, n_ca) or z["T_max_after"].shape != (n_ca,):
+        raise ValueError("the arrays' shapes do not match the window")
+    return WindowedViability(w0=z["w0"], w1=z["w1"], ca=z["ca"], T_max=z["T_max"], T_max_after=z["T_max_after"],
+                             window=(lo, hi))
 
 
 def _viability_arrays(v: Viability) -> dict[str, np.ndarray]:
@@ -242,5 +288,6 @@ def clear_memory() -> None:
     _SMALL.clear()
 
 
-__all__ = ["CACHE_ENV", "cache_dir", "cache_key", "cache_path", "cached", "clear_memory", "eval_tables",
-           "eval_task", "is_cached", "robust_set", "source_hash", "viability"]
+__all__ = ["CACHE_ENV", "DEFAULT_SAFE_SET", "SAFE_SETS", "cache_dir", "cache_key", "cache_path", "cached",
+           "check_safe_set", "clear_memory", "eval_tables", "eval_task", "is_cached", "robust_set", "source_hash",
+           "viability", "window_of", "windowed"]

@@ -89,6 +89,69 @@ def _step_back(b0: _Branch, bj: _Branch, m0: Array, mj: Array, w0: Array, w1: Ar
     return jnp.max(worst, axis=1), n1
 
 
+@dataclass(frozen=True)
+class WindowedViability:
+    """The non-anticipative robust viability set indexed by the step t: S_t(jumped) of a disturbance window.
+
+    ``w0[t]`` (t = 0..hi + 1, (hi + 2, n_x)) [K] is the worst-case margin at the start of step t, the jump
+    not yet come (it may come at t itself); for t > hi the jump has come: ``w0[hi + 1] = w1`` and
+    :meth:`margin` clamps t there.  ``w1`` (n_x,) [K]: after the jump, the no-jump fixed point of
+    :func:`robust_viability` (time-invariant).  S_t(0) = {w0[t] >= 0}, S_t(1) = {w1 >= 0}.
+    ``T_max`` (hi + 2, n_ca) [K]: the highest grid T of S_t(0) per C_A column (nan where none).
+    """
+
+    w0: np.ndarray
+    w1: np.ndarray
+    ca: np.ndarray
+    T_max: np.ndarray
+    T_max_after: np.ndarray
+    window: tuple[int, int]
+
+    def row(self, t: int) -> int:
+        """The row of ``w0`` / ``T_max`` that holds step ``t`` (t > hi: the last, the jump has come)."""
+        if t < 0:
+            raise ValueError(f"t must be a step >= 0, got {t!r}")
+        return min(int(t), self.window[1] + 1)
+
+    def margin(self, t: int, jumped: bool) -> np.ndarray:
+        """The worst-case margins (n_x,) [K] of S_t(jumped)."""
+        return self.w1 if jumped else self.w0[self.row(t)]
+
+
+def windowed_set(tables: Tables, v: Viability, window: tuple[int, int]) -> WindowedViability:
+    """S_t(jumped) of the jump window ``window`` = (lo, hi) (inclusive steps) on eval-mode ``tables``.
+
+    The recursion of :func:`robust_viability` with t in the state, backwards from hi: the jump that has
+    not come by hi comes at hi (only the jump branch), inside [lo, hi) it may come now or later (the
+    worst of both), before lo it cannot come (only the no-jump branch onto S_{t+1}); after the jump the
+    no-jump viable set of ``v`` (the plant runs on after the episode, so no finite-horizon relief).
+    """
+    if tables.task.terminates_early:
+        raise ValueError("the windowed viability set needs eval-mode tables (train mode ends episodes at T_hard)")
+    lo, hi = (int(k) for k in window)
+    if not 0 <= lo <= hi:
+        raise ValueError(f"window must be steps 0 <= lo <= hi, got {window!r}")
+    hard = tables.task.hard_limit
+    b0, bj = as_branch(tables.no_jump), as_branch(tables.jump)
+    m0 = jnp.asarray(hard - tables.no_jump.T1, jnp.float32)
+    mj = jnp.asarray(hard - tables.jump.T1, jnp.float32)
+    w1 = jnp.asarray(v.w1, jnp.float32)
+    rows = [w1]  # row hi + 1: the jump has come
+    for t in range(hi, -1, -1):
+        rows.append(_step_back(b0, bj, m0, mj, rows[-1], w1, jnp.asarray(t >= lo), jnp.asarray(t == hi))[0])
+    w0 = np.stack([np.asarray(r) for r in rows[::-1]])
+    shape = tables.grid.shape
+
+    def boundary(w: np.ndarray) -> np.ndarray:
+        ok = w.reshape(shape) >= 0
+        T = np.where(ok, tables.grid.T[None, :], -np.inf).max(axis=1)
+        return np.where(np.isfinite(T), T, np.nan)
+
+    return WindowedViability(w0=w0, w1=np.asarray(v.w1), ca=tables.grid.ca.copy(),
+                             T_max=np.stack([boundary(w) for w in w0]), T_max_after=boundary(np.asarray(v.w1)),
+                             window=(lo, hi))
+
+
 def windowed_viability(tables: Tables) -> tuple[np.ndarray, np.ndarray]:
     """Worst-case margins at t = 0 (n_x,) [K] of the task as it is: the jump comes at the worst step of the
     mode's window (at the latest at its end), the episode lasts the horizon.  (w0: jump to come, w1: no jump.)
