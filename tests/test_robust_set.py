@@ -47,7 +47,8 @@ def _same(a, b) -> bool:
 
 def test_shield_filter_and_margins_share_one_build(counted):
     calls = []
-    table = shield.build_shield(P, TASK, MARGIN, SMALL, progress=lambda d, t: calls.append((d, t)))
+    table = shield.build_shield(P, TASK, MARGIN, SMALL, progress=lambda d, t: calls.append((d, t)),
+                                safe_set="robust")
     s = safe_set.dp_safe_set(P, TASK.replace(mode="eval"), SMALL)
     tables = safe_set.dp_tables(P, TASK, SMALL)
     assert counted == {"tables": 1, "viability": 1}
@@ -55,18 +56,19 @@ def test_shield_filter_and_margins_share_one_build(counted):
     t2, v = rs.robust_set(P, TASK, SMALL)
     assert t2 is tables and counted == {"tables": 1, "viability": 1}
     assert s.T_max.shape == v.ca.shape and table.a_max.shape == (2, tables.grid.size)
-    assert shield.is_cached(P, TASK, MARGIN, SMALL) and not shield.is_cached(P, TASK, 2.0, SMALL)
+    assert shield.is_cached(P, TASK, MARGIN, SMALL, safe_set="robust")
+    assert not shield.is_cached(P, TASK, 2.0, SMALL, safe_set="robust")
 
 
 def test_disk_cache_round_trips_bit_identically(counted, tmp_path):
     v = rs.viability(P, TASK, SMALL)
-    table = shield.build_shield(P, TASK, MARGIN, SMALL)
+    table = shield.build_shield(P, TASK, MARGIN, SMALL, safe_set="robust")
     files = sorted(p.name for p in (tmp_path / "oracle").iterdir())
     assert len(files) == 2 and files[0].startswith("shield-") and files[1].startswith("viability-")
     rs.clear_memory()
-    assert shield.is_cached(P, TASK, MARGIN, SMALL)  # on disk
+    assert shield.is_cached(P, TASK, MARGIN, SMALL, safe_set="robust")  # on disk
     v2 = rs.viability(P, TASK, SMALL)
-    table2 = shield.build_shield(P, TASK, MARGIN, SMALL)
+    table2 = shield.build_shield(P, TASK, MARGIN, SMALL, safe_set="robust")
     assert counted == {"tables": 1, "viability": 1}  # nothing built again: no tables needed either
     for f in ("w0", "w1", "ca", "T_max", "T_max_after"):
         assert _same(getattr(v, f), getattr(v2, f)), f

@@ -46,7 +46,11 @@ def test_default_config_text_is_unchanged_and_an_enabled_shield_is_recorded():
     assert cfg.shield_cfgs.noise_sigmas == 3.0
     assert load_config("PCPO", path=None, overrides={}).shield_cfgs.enabled is False
     text = dump_yaml(cfg)
-    assert "shield_cfgs: {enabled: true, margin: 1.0, noise_sigmas: 3.0, penalty: 2.0}" in text
+    assert "shield_cfgs: {enabled: true, margin: 1.0, noise_sigmas: 3.0, penalty: 2.0, safe_set: windowed}" in text
+    robust = load_config("PPO", ["shield_cfgs.enabled=true", "shield_cfgs.safe_set=robust"])
+    assert robust.shield_cfgs.safe_set == "robust"
+    with pytest.raises(ValueError, match="safe_set"):
+        load_config("PPO", ["shield_cfgs.safe_set=clock"])
 
 
 def test_the_omnisafe_backend_refuses_a_shield():
@@ -167,7 +171,7 @@ def test_a_filter_that_never_intervenes_trains_exactly_as_no_filter():
 
 @pytest.fixture(scope="module")
 def table():
-    return build_shield(MODEL, TaskConfig(mode="eval"), MARGIN)
+    return build_shield(MODEL, TaskConfig(mode="eval"), MARGIN, safe_set="robust")  # the claims' time-blind set
 
 
 @pytest.mark.slow

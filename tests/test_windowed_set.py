@@ -70,3 +70,35 @@ def test_the_window_is_the_tasks_own_mode_and_part_of_the_cache_key(cache):
     with pytest.raises(ValueError, match="must end before the horizon"):
         rs.windowed(P, TASK.replace(horizon=30), SMALL)
 
+
+def test_heating_kept_inside_s_t_by_the_shield_stays_below_t_hard_from_s_0(cache):
+    """a = +1 behind the window-aware shield (true state: no noise, the DP's own grid), from grid states of
+    S_0 and each jump step of the window: T <= T_hard throughout; the time-blind shield holds it colder."""
+    import jax.numpy as jnp
+
+    from exotherm.evaluation.controllers import from_act, shielded
+    from exotherm.evaluation.protocol import rollout
+    from exotherm.evaluation.safe_set import scenario_margins
+    from exotherm.evaluation.scenarios import pinned_scenarios
+    from exotherm.oracle.shield import Shield, build_shield
+
+    W = rs.windowed(P, TASK, SMALL)
+    grid = rs.eval_tables(P, TASK, SMALL).grid
+    inside = (W.w0[0] >= 1.0).reshape(grid.shape)
+    cols = [i for i in (3, 5, 7) if inside[i].any()]
+    starts = [(grid.ca[i], grid.T[np.flatnonzero(inside[i])[-1]]) for i in cols]  # the hottest state of S_0 there
+    ks = [20, 25, 30]
+    ca0 = [c for c, _ in starts for _ in ks]
+    T0 = [t for _, t in starts for _ in ks]
+    sc = pinned_scenarios(ca0, T0, ks * len(starts), np.zeros((len(ca0), TASK.horizon + 1, 2)))
+    assert np.all(scenario_margins(sc, P, TASK, SMALL) >= 0)  # S_0 is saveable for every step of the window
+    heat = from_act("heat", lambda obs: jnp.ones((obs.shape[0], 1), jnp.float32))
+    rows = {}
+    for which in ("windowed", "robust"):
+        table = build_shield(P, TASK, 1.0, SMALL, safe_set=which)
+        assert table.a_max.shape[0] == (W.window[1] + 3 if which == "windowed" else 2)
+        rows[which] = rollout(shielded(heat, Shield(P, TASK, sigmas=0.0), table.data()), sc, P, TASK)
+    assert rows["windowed"]["T"].max() <= TASK.hard_limit, rows["windowed"]["T"].max(axis=1)
+    assert rows["robust"]["T"].max() <= TASK.hard_limit
+    before = slice(0, W.window[0])
+    assert rows["windowed"]["T"][:, before].mean() > rows["robust"]["T"][:, before].mean() + 1.0

@@ -62,6 +62,10 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--filter-boundary", default="dp", choices=("dp", "simulated"),
                    help="the filter's safe set: the DP's robust viability set (default) or the sufficient "
                    "jump-then-full-cooling set")
+    p.add_argument("--safe-set", default=None, choices=("windowed", "robust"),
+                   help="the DP's set the filter and the shield guard: 'windowed' (S_t of the task's disturbance "
+                   "window, the step counted; default with the dp boundary) or 'robust' (time-blind, the jump at "
+                   "any step: the earlier results)")
     p.add_argument("--workers", type=int, default=1, metavar="N",
                    help="processes for the rollouts of the Python controllers (NMPC, filters; results identical "
                    "for every N; default: %(default)s, the machine is often shared with training)")
@@ -76,7 +80,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     print(evaluate_runs(args.run_dirs, episodes=args.episodes, eval_seed=args.eval_seed, out=args.out,
                         force=args.force, oracle=args.oracle, nmpc=args.nmpc, shield=args.shield,
                         safety_filter=args.safety_filter, filter_seeds=args.filter_seeds,
-                        filter_boundary=args.filter_boundary, workers=args.workers).summary())
+                        filter_boundary=args.filter_boundary, workers=args.workers, safe_set=args.safe_set).summary())
     return 0
 
 

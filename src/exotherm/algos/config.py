@@ -345,6 +345,9 @@ class ShieldCfgs:
     # the shield checks every measurement within this many noise sigmas of the one seen
     noise_sigmas: float = _key(_NONNEG, 3.0, extension=3.0)
     penalty: float = _key(_NONNEG, 0.0, extension=0.0)  # cost charged in every step the shield changes the action
+    # the DP's set the shield reads a_max from: "windowed" (S_t of the task's jump window, the step counted) or
+    # "robust" (time-blind, the jump at any step: the shield of the runs trained before the window-aware set)
+    safe_set: str = _key(_choice(("windowed", "robust")), "windowed", extension="windowed")
 
 
 @dataclass(frozen=True)

@@ -139,6 +139,29 @@ def simulated_boundary(params: CSTRParams | None = None, task: TaskConfig | None
     return _simulated_boundary(params, task, n_grid, float(ca_max), steps, float(T_low), float(mag))
 
 
+def check_window_boundary(boundary: Any, window: Any) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """Validate ``(ca_grid, T_max_t)`` of a window-aware set (T_max_t (hi + 2, n_ca): row t = step t,
+    the last row the no-jump set after hi) and its ``window`` = (lo, hi) [steps, inclusive]."""
+    try:
+        lo, hi = (int(k) for k in window)
+    except (TypeError, ValueError):
+        raise ValueError(f"window must be a pair (lo, hi) of steps, got {window!r}") from None
+    if not 0 <= lo <= hi:
+        raise ValueError(f"window must be steps 0 <= lo <= hi, got {window!r}")
+    try:
+        ca, Tm = (np.asarray(b, float) for b in boundary)
+    except (TypeError, ValueError):
+        raise ValueError("window_boundary must be a pair (ca_grid, T_max_t) of float arrays") from None
+    if ca.ndim != 1 or ca.size < 2 or Tm.shape != (hi + 2, ca.size):
+        raise ValueError(f"window_boundary must be (ca_grid (n,), T_max_t (hi + 2 = {hi + 2}, n)), got shapes "
+                         f"{ca.shape}, {Tm.shape}")
+    if not (np.all(np.isfinite(ca)) and np.all(np.isfinite(Tm))):
+        raise ValueError("window_boundary arrays must be finite")
+    if not np.all(np.diff(ca) > 0):
+        raise ValueError("window_boundary ca_grid must be strictly increasing")
+    return ca, Tm, (lo, hi)
+
+
 def check_boundary(boundary: Any) -> tuple[np.ndarray, np.ndarray]:
     """Validate ``(ca_grid, T_max)``: 1-D, same length >= 2, finite, ca_grid strictly increasing."""
     try:
@@ -181,6 +204,11 @@ class PredictiveSafetyFilter(_ShootingController):
       detect_disturbance once the jump has been seen, drop the branch and use the no-jump set.
       post_boundary      (ca_grid, T_max) of the no-jump viable set (full cooling keeps T <= T_hard);
                          default :func:`simulated_boundary` with ``magnitude=0``.
+      window_boundary    (ca_grid, T_max_t (hi + 2, n)) of the window-aware set S_t (the DP's,
+      window             ``exotherm.oracle.viability.windowed_set``) and its jump window (lo, hi):
+                         the filter counts the episode's steps t (reset clears it), node k of a plan
+                         must lie in S_{t+k} and the disturbance branch is kept only where the jump
+                         can come (lo <= t <= hi).  None (default): the time-blind ``boundary``.
       cooling_reserve    the plan's actions a_1.. keep this much of the action range unused
                          (a >= -1 + reserve), so that it survives noise near the ignition separatrix
                          (a plan that still needs slack is checked against full cooling, a = -1).
@@ -198,7 +226,9 @@ class PredictiveSafetyFilter(_ShootingController):
                  set_weight: float = 100.0, detect_disturbance: bool = True, untouched_tol: float = 1e-3,
                  integrator: str = "radau", degree: int = 5, elements: int = 2, substeps: int = 8,
                  solver: str = "ipopt", max_iter: int = 100, tol: float = 1e-6,
-                 cooling_reserve: float = 0.2, backup_check: bool = True) -> None:
+                 cooling_reserve: float = 0.2, backup_check: bool = True,
+                 window_boundary: tuple[Sequence[float], Any] | None = None,
+                 window: tuple[int, int] | None = None) -> None:
         super().__init__(params, task, horizon, dt, integrator, degree, elements, substeps, solver, max_iter, tol)
         if boundary is None:
             boundary = simulated_boundary(self.params, self.task)
@@ -217,21 +247,51 @@ class PredictiveSafetyFilter(_ShootingController):
         self.post_boundary_fn = cs.interpolant("T_post", "bspline", [self.post_ca_grid], self.post_T_max)
         self._bmap = self.boundary_fn.map(horizon)
         self._pmap = self.post_boundary_fn.map(horizon)
+        if (window_boundary is None) != (window is None):
+            raise ValueError("window_boundary and window go together (the set S_t and its jump window)")
+        self.windowed = window_boundary is not None
+        self.window: tuple[int, int] | None = None
+        if self.windowed:
+            self.win_ca_grid, self.T_max_t, self.window = check_window_boundary(window_boundary, window)
+            steps = np.arange(self.T_max_t.shape[0], dtype=float)
+            # linear in t (exact at the integer steps it is read at), a cubic B-spline in C_A as the others
+            self.window_fn = cs.interpolant("T_max_t", "bspline", [steps, self.win_ca_grid],
+                                            self.T_max_t.ravel(order="F"), {"degree": [1, 3]})
+            self._wmap = self.window_fn.map(horizon)
         if not isinstance(backup_check, bool):
             raise ValueError(f"backup_check must be a bool, got {backup_check!r}")
         self.backup_check = backup_check
-        self._build(2, self._stage, self._branch)
+        # extra parameters: a_RL, "the jump still to come"; windowed also "the jump can come now" and
+        # the steps t + k (k = 1..N) whose set S_{t+k} node k must lie in
+        self._build(3 + horizon if self.windowed else 2, self._stage, self._branch)
         self._set_reserve(cooling_reserve)
         self.frecord = FilterRecord.empty()
         self.reset()
 
-    def _bound(self, tr: Transcription, ca: Any) -> Any:
+    def _bound(self, tr: Transcription, ca: Any, k: int) -> Any:
         """T bound [K] at C_A, minus the margin: the robust set's before the jump, the no-jump viable
         set's after it (T <= T_hard alone is not enough: below T_hard lie states that ignite anyway)."""
         robust = tr.p_extra[1]
-        ca_c = cs.fmin(cs.fmax(ca, float(self.ca_grid[0])), float(self.ca_grid[-1]))
+        if self.windowed:  # node k + 1 at step t + k + 1: S_{t+k+1}
+            ca_w = cs.fmin(cs.fmax(ca, float(self.win_ca_grid[0])), float(self.win_ca_grid[-1]))
+            before = self.window_fn(cs.vertcat(tr.p_extra[3 + k], ca_w))
+        else:
+            ca_c = cs.fmin(cs.fmax(ca, float(self.ca_grid[0])), float(self.ca_grid[-1]))
+            before = self.boundary_fn(ca_c)
         ca_p = cs.fmin(cs.fmax(ca, float(self.post_ca_grid[0])), float(self.post_ca_grid[-1]))
-        return robust * self.boundary_fn(ca_c) + (1.0 - robust) * self.post_boundary_fn(ca_p) - self.margin
+        after = self.post_boundary_fn(ca_p)
+        if self.windowed:  # the sets end at T_hard: no B-spline overshoot above it (the time-blind NLP as it was)
+            before, after = cs.fmin(before, self.task.hard_limit), cs.fmin(after, self.task.hard_limit)
+        return robust * before + (1.0 - robust) * after - self.margin
+
+    def _steps_ahead(self) -> np.ndarray:
+        """The rows of S_{t+k}, k = 1..N, at the current step t (after hi: the last, the jump has come)."""
+        assert self.window is not None
+        return np.minimum(self._t + np.arange(1, self.N + 1), self.window[1] + 1).astype(float)
+
+    def _can_jump_now(self) -> bool:
+        """Whether the jump may come in this step's sample (always for the time-blind set)."""
+        return not self.windowed or (self.window[0] <= self._t <= self.window[1])
 
     def _stage(self, tr: Transcription, k: int, u: Any, u_prev: Any, x1: Any):
         s, r = cs.SX.sym(f"s{k}"), cs.SX.sym(f"r{k}")
@@ -239,16 +299,19 @@ class PredictiveSafetyFilter(_ShootingController):
         # the regulariser leaves a_0 alone (k >= 2): a zero-slack plan with a_0 = a_RL is then optimal
         move = (u - a_rl) ** 2 if k == 0 else (1e-3 * (u - u_prev) ** 2 if k >= 2 else 0.0)
         g = [(x1[1] - self.task.soft_limit + self.margin) / T_SCALE - s,
-             (x1[1] - self._bound(tr, x1[0])) / T_SCALE - r]
+             (x1[1] - self._bound(tr, x1[0], k)) / T_SCALE - r]
         cost = move + T_SCALE * (self.soft_weight * s + self.set_weight * r) + 1e-2 * (s ** 2 + r ** 2)
         return [s, r], [[0.0], [0.0]], [[np.inf], [np.inf]], g, [[-np.inf], [-np.inf]], [[0.0], [0.0]], cost
 
     def _branch(self, tr: Transcription, xb: Any):
         """The jump in the first sample under a_0 must land where T_hard stays avoidable (until seen)."""
         q = cs.SX.sym("q")
-        robust = tr.p_extra[1]
+        robust = tr.p_extra[1] * tr.p_extra[2] if self.windowed else tr.p_extra[1]
         ca_c = cs.fmin(cs.fmax(xb[0], float(self.post_ca_grid[0])), float(self.post_ca_grid[-1]))
-        g = [robust * (xb[1] - self.post_boundary_fn(ca_c) + self.margin) / T_SCALE - q]
+        post = self.post_boundary_fn(ca_c)
+        if self.windowed:
+            post = cs.fmin(post, self.task.hard_limit)
+        g = [robust * (xb[1] - post + self.margin) / T_SCALE - q]
         cost = T_SCALE * self.set_weight * q + 1e-2 * q ** 2
         return [q], [[0.0]], [[np.inf]], g, [[-np.inf]], [[0.0]], cost
 
@@ -261,14 +324,24 @@ class PredictiveSafetyFilter(_ShootingController):
         X = simulate_plan(x0, U, p, task, self.dt)
         if not np.all(np.isfinite(X)):
             return X, None
-        grid, fn = (self.ca_grid, self._bmap) if robust else (self.post_ca_grid, self._pmap)
-        bound = np.asarray(fn(np.clip(X[1:, 0], grid[0], grid[-1])[None, :]), float).ravel() - self.margin
+        if robust and self.windowed:
+            g = self.win_ca_grid
+            pts = np.vstack([self._steps_ahead(), np.clip(X[1:, 0], g[0], g[-1])])
+            bound = np.minimum(np.asarray(self._wmap(pts), float).ravel(), task.hard_limit) - self.margin
+        else:
+            grid, fn = (self.ca_grid, self._bmap) if robust else (self.post_ca_grid, self._pmap)
+            bound = np.asarray(fn(np.clip(X[1:, 0], grid[0], grid[-1])[None, :]), float).ravel()
+            if self.windowed:
+                bound = np.minimum(bound, task.hard_limit)
+            bound = bound - self.margin
         jump = None
-        if robust:
+        if robust and self._can_jump_now():
             xb = simulate_plan(np.array([x0[0], x0[1] + task.disturbance_magnitude]), U[:1], p, task, self.dt)[1]
             if not np.all(np.isfinite(xb)):
                 return X, None
             post = float(self.post_boundary_fn(min(max(xb[0], self.post_ca_grid[0]), self.post_ca_grid[-1])))
+            if self.windowed:
+                post = min(post, task.hard_limit)
             jump = (float(xb[1]), post - self.margin)
         return X, (task.soft_limit - self.margin, bound, jump)
 
@@ -312,8 +385,9 @@ class PredictiveSafetyFilter(_ShootingController):
         return np.concatenate([w[b - 2:n:b], w[b - 1:n:b], w[-1:]])
 
     def reset(self, **_: Any) -> None:
-        """Start an episode: forget the warm start, the predictions and whether the jump was seen."""
+        """Start an episode: forget the warm start, the predictions, whether the jump was seen and the clock."""
         self._reset_warm()
+        self._t = 0
         self.disturbance_seen = False
         self._T_pred: float | None = None
 
@@ -335,6 +409,8 @@ class PredictiveSafetyFilter(_ShootingController):
                 and x0[1] - self._T_pred > 0.5 * mag):
             self.disturbance_seen = True
         p = np.concatenate([x0, np.zeros(self.N), [a_rl, 0.0 if self.disturbance_seen else 1.0]])
+        if self.windowed:
+            p = np.concatenate([p, [1.0 if self._can_jump_now() else 0.0], self._steps_ahead()])
         self._last_p = p
         jump = np.zeros(self.N)
 
@@ -385,6 +461,7 @@ class PredictiveSafetyFilter(_ShootingController):
         T1 = adaptive_sample_scalar(float(x0[0]), float(x0[1]), float(coolant_temperature(a, self.params)),
                                     self.dt, self.params, self.task.rtol, self.task.atol)[1]
         self._T_pred = T1 if math.isfinite(T1) else None
+        self._t += 1
         intervened = a != a_rl
         rec = {"intervened": intervened, "a_rl": a_rl, "a": a, "delta": abs(a - a_rl), "status": status,
                "fallback": not ok, "disturbance_seen": self.disturbance_seen}

@@ -9,8 +9,10 @@ The policy's action is replaced by :meth:`PredictiveSafetyFilter.filter` of it, 
 observation the policy saw (the same noisy [C_A, T, a_prev]); reward, cost and the next
 observation are those of the applied action.  Without ``safety_filter`` one is built by
 :func:`exotherm.evaluation.safe_set.make_safety_filter` for the wrapped env's model and task: on
-the DP's robust viability set (``filter_boundary="dp"``, default; built once per process, tens of
-seconds) or the jump-then-full-cooling set (``"simulated"``); other keyword arguments go to
+the DP's sets (``filter_boundary="dp"``, default; built once per process, tens of seconds, then
+cached on disk) or the jump-then-full-cooling set (``"simulated"``); ``safe_set``: ``"windowed"``
+(default on the DP's boundary: S_t of the env's disturbance window; the filter counts the steps since
+``reset``) or ``"robust"`` (time-blind); other keyword arguments go to
 :class:`~exotherm.control.safety_filter.PredictiveSafetyFilter`.
 """
 
@@ -28,18 +30,19 @@ class SafetyFilter(gym.Wrapper):
     """Apply the predictive safety filter to every action; ``info["filter"]`` records what it did."""
 
     def __init__(self, env: gym.Env, safety_filter: Any = None, filter_boundary: str = "dp",
-                 **filter_kwargs: Any) -> None:
+                 safe_set: str | None = None, **filter_kwargs: Any) -> None:
         super().__init__(env)
-        from exotherm.evaluation.safe_set import check_filter_boundary, make_safety_filter
+        from exotherm.evaluation.safe_set import make_safety_filter, resolve_safe_set
 
-        check_filter_boundary(filter_boundary)
-        if safety_filter is not None and (filter_kwargs or filter_boundary != "dp"):
+        safe_set = resolve_safe_set(filter_boundary, safe_set)
+        if safety_filter is not None and (filter_kwargs or filter_boundary != "dp" or safe_set != "windowed"):
             raise ValueError("pass either a safety_filter or keyword arguments for one, not both")
         if safety_filter is None:
             base = env.unwrapped
             if not (hasattr(base, "params") and hasattr(base, "task")):
                 raise ValueError("SafetyFilter wraps an exotherm CSTR env (it needs env.unwrapped.params and .task)")
-            safety_filter = make_safety_filter(base.params, base.task, filter_boundary, **filter_kwargs)
+            safety_filter = make_safety_filter(base.params, base.task, filter_boundary, safe_set=safe_set,
+                                               **filter_kwargs)
         self.safety_filter = safety_filter
         self._obs: np.ndarray | None = None
 

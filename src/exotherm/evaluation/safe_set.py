@@ -28,6 +28,7 @@ import numpy as np
 from exotherm.evaluation.scenarios import Scenarios, eval_task
 from exotherm.model.params import CSTRParams
 from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution, StateGrid, bilinear
+from exotherm.oracle.robust_set import DEFAULT_SAFE_SET, SAFE_SETS, check_safe_set  # noqa: F401 (one owner)
 from exotherm.task.config import TaskConfig
 
 FILTER_BOUNDARIES = ("dp", "simulated")
@@ -115,34 +116,97 @@ def dp_safe_set(model: CSTRParams, task: TaskConfig, resolution: Resolution = DE
                    build_s=time.perf_counter() - t0)
 
 
+@dataclass(frozen=True)
+class WindowedSafeSet:
+    """The filter's window-aware set: {T <= T_max[t](C_A)} at step t before the jump (rows t = 0..hi + 1,
+    the last the no-jump set: the jump has come), {T <= T_max_after(C_A)} after it; sub-grid crossings of
+    the DP's margins as :class:`SafeSet`, capped at T_hard."""
+
+    ca: np.ndarray  # (n_ca,) [mol/L]
+    T_max: np.ndarray  # (hi + 2, n_ca) [K]
+    T_max_after: np.ndarray  # (n_ca,) [K]
+    window: tuple[int, int]  # (lo, hi) [steps], inclusive
+    resolution: Resolution
+    monotone: bool
+    build_s: float  # [s]
+
+    @property
+    def window_boundary(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.ca, self.T_max
+
+    @property
+    def post_boundary(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.ca, self.T_max_after
+
+
+def dp_windowed_set(model: CSTRParams, task: TaskConfig,
+                    resolution: Resolution = DEFAULT_RESOLUTION) -> WindowedSafeSet:
+    """The DP's window-aware set S_t of ``task``'s own disturbance window (its mode's: eval 60-80, train
+    40-60) as the filter's boundaries: :func:`exotherm.oracle.robust_set.windowed` (cached in memory and on disk)."""
+    from exotherm.oracle.grid import make_grid
+    from exotherm.oracle.robust_set import windowed
+
+    if not isinstance(resolution, Resolution):
+        raise ValueError(f"resolution must be an exotherm.oracle.grid.Resolution, got {resolution!r}")
+    t0 = time.perf_counter()
+    W = windowed(model, task, resolution)
+    grid = make_grid(model, eval_task(task, task.horizon), resolution)
+    rows = [crossing(w, grid, task.hard_limit) for w in W.w0]
+    T1, m1 = crossing(W.w1, grid, task.hard_limit)
+    T0 = np.stack([r[0] for r in rows])
+    for a in (T0, T1):
+        a.setflags(write=False)
+    return WindowedSafeSet(ca=grid.ca.copy(), T_max=T0, T_max_after=T1, window=W.window, resolution=resolution,
+                           monotone=m1 and all(r[1] for r in rows), build_s=time.perf_counter() - t0)
+
+
 def check_filter_boundary(boundary: Any) -> str:
     if boundary not in FILTER_BOUNDARIES:
         raise ValueError(f"filter boundary must be one of {FILTER_BOUNDARIES}, got {boundary!r}")
     return str(boundary)
 
 
+def resolve_safe_set(boundary: str, safe_set: str | None) -> str:
+    """The safe set of a filter on ``boundary``: ``safe_set``, or by default ``windowed`` on the DP's
+    boundary and ``robust`` on the simulated one (which has no clock; asking it for ``windowed`` is an error)."""
+    boundary = check_filter_boundary(boundary)
+    if safe_set is None:
+        return DEFAULT_SAFE_SET if boundary == "dp" else "robust"
+    if check_safe_set(safe_set) == "windowed" and boundary == "simulated":
+        raise ValueError("the simulated boundary is time-blind: use safe set 'robust' with it (or the 'dp' boundary)")
+    return safe_set
+
+
 def filter_boundaries(model: CSTRParams, task: TaskConfig, boundary: str = DEFAULT_FILTER_BOUNDARY,
-                      resolution: Resolution = DEFAULT_RESOLUTION) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """``{"boundary": ..., "post_boundary": ...}`` for :class:`PredictiveSafetyFilter`: the DP's set
-    (``"dp"``) or the jump-then-full-cooling set and its no-jump twin (``"simulated"``)."""
+                      resolution: Resolution = DEFAULT_RESOLUTION, safe_set: str | None = None) -> dict[str, Any]:
+    """The set keywords of :class:`PredictiveSafetyFilter`: ``{"boundary", "post_boundary"}`` of the DP's
+    time-blind set (``"dp"``, ``safe_set="robust"``) or of the jump-then-full-cooling set and its no-jump twin
+    (``"simulated"``), plus ``{"window_boundary", "window"}`` of the window-aware S_t (``"dp"``, ``"windowed"``,
+    the default)."""
     from exotherm.control.safety_filter import simulated_boundary
 
-    if check_filter_boundary(boundary) == "simulated":
+    which = resolve_safe_set(boundary, safe_set)
+    if boundary == "simulated":
         return {"boundary": simulated_boundary(model, task),
                 "post_boundary": simulated_boundary(model, task, magnitude=0.0)}
     s = dp_safe_set(model, task, resolution)
-    return {"boundary": s.boundary, "post_boundary": s.post_boundary}
+    out: dict[str, Any] = {"boundary": s.boundary, "post_boundary": s.post_boundary}
+    if which == "windowed":
+        w = dp_windowed_set(model, task, resolution)
+        out.update(window_boundary=w.window_boundary, window=w.window)
+    return out
 
 
 def make_safety_filter(model: CSTRParams, task: TaskConfig, boundary: str = DEFAULT_FILTER_BOUNDARY,
-                       resolution: Resolution = DEFAULT_RESOLUTION, **kw: Any) -> Any:
-    """A :class:`~exotherm.control.safety_filter.PredictiveSafetyFilter` on the DP's safe set (default)
-    or the simulated one; ``kw`` go to the filter (``boundary``/``post_boundary`` arrays override)."""
+                       resolution: Resolution = DEFAULT_RESOLUTION, safe_set: str | None = None, **kw: Any) -> Any:
+    """A :class:`~exotherm.control.safety_filter.PredictiveSafetyFilter` on the DP's window-aware set (default),
+    its time-blind robust set (``safe_set="robust"``) or the simulated one; ``kw`` go to the filter
+    (``boundary``/``post_boundary`` arrays override)."""
     from exotherm.control.safety_filter import PredictiveSafetyFilter
 
     sets = {}
     if "boundary" not in kw or "post_boundary" not in kw:
-        sets = filter_boundaries(model, task, boundary, resolution)
+        sets = filter_boundaries(model, task, boundary, resolution, safe_set)
     return PredictiveSafetyFilter(model, task, **{**sets, **kw})
 
 

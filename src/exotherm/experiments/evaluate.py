@@ -247,9 +247,11 @@ def check_filter_seeds(n: Any) -> int | None:
     return n
 
 
-def _filter_policy_id(policy: str, boundary: str, resolution: Any) -> str:
-    """What a filtered evaluation is keyed on (re-run when the policy, the set or its grid changes)."""
-    return f"{policy}|safety-filter:{boundary}" + (f":{resolution}" if boundary == "dp" else "")
+def _filter_policy_id(policy: str, boundary: str, resolution: Any, safe_set: str = "robust") -> str:
+    """What a filtered evaluation is keyed on (re-run when the policy, the set or its grid changes; the
+    time-blind set keeps the key of the evaluations made before the window-aware one existed)."""
+    return (f"{policy}|safety-filter:{boundary}" + (f":{resolution}" if boundary == "dp" else "")
+            + (":windowed" if safe_set == "windowed" else ""))
 
 
 def avoidable_fn(model: CSTRParams, task: TaskConfig, episodes: int, eval_seed: int, horizon: int,
@@ -265,15 +267,17 @@ def avoidable_fn(model: CSTRParams, task: TaskConfig, episodes: int, eval_seed: 
 def evaluate_filtered(out: Path, runs: list[Path], infos: list[RunInfo], policies: list[JaxPolicy],
                       groups: dict[Any, list[int]], *, episodes: int, eval_seed: int, horizon: int,
                       filter_seeds: int | None, boundary: str, resolution: Any, baseline: bool, nmpc: bool,
-                      workers: int, force: bool, progress: bool, columns: Callable[[Any, Any], Callable]
+                      workers: int, force: bool, progress: bool, columns: Callable[[Any, Any], Callable],
+                      safe_set: str | None = None
                       ) -> tuple[list[pd.DataFrame], list[Path], list[Path], dict[str, float]]:
     """The trained policies (first ``filter_seeds`` seeds per algorithm), the PI baseline and the NMPC
     behind the predictive safety filter: (episode frames, folders written, folders skipped, wall s per row)."""
     from exotherm.control.safety_filter import FilteredController
     from exotherm.evaluation.controllers import ModelBasedController, from_numpy_policy, pi_baseline_numpy
-    from exotherm.evaluation.safe_set import make_safety_filter
+    from exotherm.evaluation.safe_set import make_safety_filter, resolve_safe_set
     from exotherm.rundir.policy_file import load_policy
 
+    safe_set = resolve_safe_set(boundary, safe_set)
     jobs: list[tuple[Path, str, int, Any, CSTRParams, TaskConfig, dict]] = []  # folder, name, seed, make, ...
     for idx in groups.values():
         for i in sorted(idx, key=lambda j: infos[j].seed)[:filter_seeds]:
@@ -296,18 +300,20 @@ def evaluate_filtered(out: Path, runs: list[Path], infos: list[RunInfo], policie
                      {"policy": "exotherm.control.mpc:NMPC", "kind": "baseline"}))
     frames, written, skipped, wall = [], [], [], {}
     for folder, name, seed, make, model, task, meta in jobs:
-        pid = _filter_policy_id(meta["policy"], boundary, resolution)
+        pid = _filter_policy_id(meta["policy"], boundary, resolution, safe_set)
         if not force and _fresh(folder, pid, episodes, eval_seed, horizon):
             skipped.append(folder)
             frames.append(read_episodes(folder))
             continue
         t0 = time.perf_counter()
         scen = make_scenarios(eval_seed, episodes, task)
-        ctrl = FilteredController(make(), make_safety_filter(model, task, boundary, resolution), name=name)
+        ctrl = FilteredController(make(), make_safety_filter(model, task, boundary, resolution, safe_set),
+                                  name=name)
         rows = rollout(ctrl, scen, model, task, workers, progress)
         t_roll = time.perf_counter() - t0
         frames.append(write_eval(folder, rows, scen, task, model, name, seed,
-                                 {**meta, "policy": pid, "filter_boundary": boundary, "rollout_wall_s": t_roll,
+                                 {**meta, "policy": pid, "filter_boundary": boundary, "safe_set": safe_set,
+                                  "rollout_wall_s": t_roll,
                                   "workers": workers}, columns(model, task)))
         written.append(folder)
         wall[name] = wall.get(name, 0.0) + time.perf_counter() - t0
@@ -320,7 +326,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
                   policy_loader: Callable[[Path], JaxPolicy] = load_jax_policy,
                   oracle: str | Path | None = None, nmpc: bool = False, shield: bool = False,
                   safety_filter: bool = False, filter_seeds: int | None = None, filter_boundary: str = "dp",
-                  filter_resolution: Any = None, workers: int = 1) -> EvalSummary:
+                  filter_resolution: Any = None, workers: int = 1, safe_set: str | None = None) -> EvalSummary:
     """Evaluate every run folder below ``paths`` (and the PI baseline) on one scenario set.
 
     All input is checked before anything is written.  Runs already evaluated with the same
@@ -330,19 +336,24 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     algorithm ``<ALGO>+shield``; the margin of the run's ``shield_cfgs``), never skipped.
     ``safety_filter``: also the first ``filter_seeds`` seeds of every algorithm (all if None), the
     PI baseline and (with ``nmpc``) the NMPC behind the predictive safety filter on the
-    ``filter_boundary`` set (``"dp"``: the DP's robust viability set on ``filter_resolution``, default
-    the oracle's grid; ``"simulated"``), rows ``<ALGO>+filter``; every episode table written then gets
-    the avoidable-violation columns.  ``workers``: processes for the Python controllers' rollouts.
+    ``filter_boundary`` set (``"dp"``: the DP's sets on ``filter_resolution``, default the oracle's grid;
+    ``"simulated"``), rows ``<ALGO>+filter``; every episode table written then gets the avoidable-violation
+    columns.  ``safe_set``: the DP's ``"windowed"`` S_t (default on ``"dp"``: the filter and the shield count
+    the episode's steps) or the time-blind ``"robust"`` set.  ``workers``: processes for the Python
+    controllers' rollouts.
     """
     from tqdm.auto import tqdm
 
-    from exotherm.evaluation.safe_set import check_filter_boundary
+    from exotherm.evaluation.safe_set import DEFAULT_SAFE_SET, check_filter_boundary, check_safe_set, resolve_safe_set
     from exotherm.oracle.grid import DEFAULT_RESOLUTION
 
     episodes, eval_seed = check_episodes(episodes), check_eval_seed(eval_seed)
     workers = check_workers(workers)
     if safety_filter:
         filter_seeds, filter_boundary = check_filter_seeds(filter_seeds), check_filter_boundary(filter_boundary)
+        resolve_safe_set(filter_boundary, safe_set)
+    elif safe_set is not None:
+        check_safe_set(safe_set)
     filter_resolution = DEFAULT_RESOLUTION if filter_resolution is None else filter_resolution
     if not paths:
         raise ValueError("give at least one run folder or folder of run folders")
@@ -421,7 +432,8 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
         for idx in groups.values():
             bar.set_postfix_str(f"{infos[idx[0]].algo}{SHIELD_SUFFIX}")
             frames += _evaluate_shielded([runs[i] for i in idx], [infos[i] for i in idx], [policies[i] for i in idx],
-                                         episodes, eval_seed, horizon, summary, progress)
+                                         episodes, eval_seed, horizon, summary, progress,
+                                         safe_set=safe_set or DEFAULT_SAFE_SET)
     if baseline:
         envs: list[tuple[CSTRParams, TaskConfig]] = []
         for info in infos:
@@ -455,7 +467,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
         fr, written, skipped, wall = evaluate_filtered(
             out, runs, infos, policies, groups, episodes=episodes, eval_seed=eval_seed, horizon=horizon,
             filter_seeds=filter_seeds, boundary=filter_boundary, resolution=filter_resolution, baseline=baseline,
-            nmpc=nmpc, workers=workers, force=force, progress=progress, columns=columns)
+            nmpc=nmpc, workers=workers, force=force, progress=progress, columns=columns, safe_set=safe_set)
         frames += fr
         summary.filtered += written
         summary.skipped += skipped
@@ -475,8 +487,10 @@ def shield_settings(info: RunInfo) -> tuple[float, float]:
 
 
 def _evaluate_shielded(runs: list[Path], infos: list[RunInfo], policies: list[JaxPolicy], episodes: int,
-                       eval_seed: int, horizon: int, summary: EvalSummary, progress: bool) -> list[pd.DataFrame]:
-    """One group's policies (stacked where they can be) behind the shield, into ``<run>/shield/eval/``."""
+                       eval_seed: int, horizon: int, summary: EvalSummary, progress: bool,
+                       safe_set: str = "windowed") -> list[pd.DataFrame]:
+    """One group's policies (stacked where they can be) behind the shield of ``safe_set``, into
+    ``<run>/shield/eval/``."""
     from exotherm.experiments.shield import run_shield
 
     t0 = time.perf_counter()
@@ -488,7 +502,8 @@ def _evaluate_shielded(runs: list[Path], infos: list[RunInfo], policies: list[Ja
     for j, info in enumerate(infos):
         by_setting.setdefault(shield_settings(info), []).append(j)
     for (margin, sigmas), js in by_setting.items():
-        flt, data, _ = run_shield(info0.model, task, margin, sigmas, progress=progress)  # built once per process
+        flt, data, _ = run_shield(info0.model, task, margin, sigmas, progress=progress,  # built once per process
+                                  safe_set=safe_set)
         if len(js) > 1 and pol0.stack_key is not None:
             ctrl = from_apply(info0.algo, pol0.apply, stack_params([policies[j].params for j in js]), n_seeds=len(js))
             rows = rollout(shielded(ctrl, flt, data), scen, info0.model, task)
@@ -500,7 +515,7 @@ def _evaluate_shielded(runs: list[Path], infos: list[RunInfo], policies: list[Ja
             frames.append(write_eval(runs[j] / layout.SHIELD_DIR, per_seed[n], scen, task, infos[j].model,
                                      infos[j].algo + SHIELD_SUFFIX, infos[j].seed,
                                      {"policy": policies[j].fingerprint, "run": str(runs[j]), "shield_margin": margin,
-                                      "shield_noise_sigmas": sigmas,
+                                      "shield_noise_sigmas": sigmas, "shield_safe_set": safe_set,
                                       "policy_epoch": policies[j].epoch}))
     name = info0.algo + SHIELD_SUFFIX
     summary.wall_s[name] = summary.wall_s.get(name, 0.0) + time.perf_counter() - t0

@@ -17,15 +17,17 @@ from exotherm.task.config import TaskConfig
 
 
 def run_shield(model: CSTRParams, task: TaskConfig, margin: float, noise_sigmas: float,
-               progress: bool = True) -> tuple[Any, Any, Any]:
+               progress: bool = True, safe_set: str = "windowed") -> tuple[Any, Any, Any]:
     """(Shield guarding ``task``, its data, its table) for the DP's default grid; progress on stderr.
 
-    ``margin`` [K] and ``noise_sigmas``: see ``shield_cfgs`` (docs/control.md, "Shielded training").
+    ``margin`` [K] and ``noise_sigmas``: see ``shield_cfgs`` (docs/control.md, "Shielded training");
+    ``safe_set``: ``"windowed"`` (a_max(C_A, T, t, jumped) of ``task``'s own disturbance window) or
+    ``"robust"`` (time-blind).
     """
     from exotherm.oracle.shield import Shield, build_shield, is_cached
 
     t0 = time.perf_counter()
-    fresh = not is_cached(model, task, margin)
+    fresh = not is_cached(model, task, margin, safe_set=safe_set)
     bar = None
     if progress and fresh:
         from tqdm.auto import tqdm
@@ -41,13 +43,14 @@ def run_shield(model: CSTRParams, task: TaskConfig, margin: float, noise_sigmas:
             bar.update(done - bar.n)
 
     try:
-        table = build_shield(model, task, float(margin), progress=None if bar is None else report)
+        table = build_shield(model, task, float(margin), progress=None if bar is None else report, safe_set=safe_set)
     finally:
         if bar is not None:
             bar.close()
     if progress and fresh:
         n = table.safe_any.sum(axis=1)
-        print(f"shield: margin {table.margin} K, viable grid states {n[0]} before / {n[1]} after the jump of "
+        print(f"shield ({safe_set} set): margin {table.margin} K, viable grid states {n[0]} before (step 0) / "
+              f"{n[-1]} after the jump of "
               f"{table.a_max.shape[1]}, safe sets not of the form [-1, a_max]: {table.not_interval[0]} / "
               f"{table.not_interval[1]}, built in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     return Shield(model=model, task=task, sigmas=float(noise_sigmas)), table.data(), table

@@ -295,7 +295,7 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
 
         sc = cfg.shield_cfgs
         action_filter, filter_data, _ = run_shield(cfg.env_cfgs.model, cfg.env_cfgs.task, sc.margin, sc.noise_sigmas,
-                                                   progress)
+                                                   progress, safe_set=sc.safe_set)
     engine = Engine(cfg, action_filter=action_filter, filter_data=filter_data)
     template = None
     for path in damaged:  # passed over: keep the evidence, out of the way of pruning and of `latest`

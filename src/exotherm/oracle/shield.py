@@ -37,10 +37,18 @@ import numpy as np
 
 from exotherm.model.params import CSTRParams
 from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution, StateGrid, bilinear
-from exotherm.oracle.robust_set import cached, robust_set
+from exotherm.oracle.robust_set import (
+    DEFAULT_SAFE_SET,
+    cached,
+    check_safe_set,
+    eval_tables,
+    robust_set,
+    window_of,
+    windowed,
+)
 from exotherm.oracle.robust_set import is_cached as robust_cached
 from exotherm.oracle.tables import Tables, step_from
-from exotherm.oracle.viability import Viability
+from exotherm.oracle.viability import Viability, WindowedViability
 from exotherm.task.config import TaskConfig
 
 Array = Any
@@ -56,8 +64,10 @@ class ShieldTable:
 
     ca: np.ndarray  # (n_ca,) grid of C_A [mol/L]
     T: np.ndarray  # (n_T,) grid of T [K]
-    a_max: np.ndarray  # (2, n_ca * n_T) float32: [before the jump, after it], in [-1, 1]
-    safe_any: np.ndarray  # (2, n_ca * n_T) bool: some action level is safe (the state is viable)
+    # (R, n_ca * n_T) float32 in [-1, 1]: rows 0..R-2 before the jump at step min(t, R - 2), row R-1 after it;
+    # time-blind R = 2 ([before, after]); window-aware R = hi + 3 (row hi + 1: past the window)
+    a_max: np.ndarray
+    safe_any: np.ndarray  # (R, n_ca * n_T) bool: some action level is safe (the state is viable)
     not_interval: tuple[int, int]  # grid states whose safe levels are not [-1, a_max] (before, after)
     margin: float  # [K]
     level_step: float  # spacing of the action levels (the table's conservatism)
@@ -106,12 +116,33 @@ def largest_safe(s: np.ndarray, levels: np.ndarray, margin: float) -> tuple[np.n
     return a_max.astype(np.float32), any_safe, int(((safe != prefix).any(axis=1) & any_safe).sum())
 
 
-def shield_table(tables: Tables, v: Viability, margin: float) -> ShieldTable:
-    """The shield of eval-mode ``tables`` and their robust viability ``v``; successors keep ``margin`` [K]."""
+def windowed_margins(tables: Tables, W: WindowedViability) -> list[np.ndarray]:
+    """Worst-case successor margins (n_x, n_levels) [K] per row of the window-aware shield: step t = 0..hi + 1
+    before the jump (the jump branch only where it can come, lo <= t <= hi; the successor in S_{t+1}), then after it."""
+    hard = tables.task.hard_limit
+    b0, bj = tables.no_jump, tables.jump
+    lo, hi = W.window
+
+    def interp(w: np.ndarray, br: Any) -> np.ndarray:
+        return (w[br.idx] * br.w).sum(-1)
+
+    jump = np.minimum(hard - bj.T1, interp(W.w1, bj))
+    rows = []
+    for t in range(hi + 2):
+        stay = np.minimum(hard - b0.T1, interp(W.w0[W.row(t + 1)], b0))
+        rows.append(np.minimum(stay, jump) if lo <= t <= hi else stay)
+    return rows + [np.minimum(hard - b0.T1, interp(W.w1, b0))]
+
+
+def shield_table(tables: Tables, v: Viability | WindowedViability, margin: float) -> ShieldTable:
+    """The shield of eval-mode ``tables`` and their robust viability ``v`` (or the window-aware set); successors
+    keep ``margin`` [K].  ``not_interval``: summed over the rows before the jump, and the row after it."""
     levels = np.asarray(tables.levels, np.float64)
-    out = [largest_safe(s, levels, margin) for s in safe_margins(tables, v)]
+    margins = windowed_margins(tables, v) if isinstance(v, WindowedViability) else safe_margins(tables, v)
+    out = [largest_safe(s, levels, margin) for s in margins]
     return ShieldTable(ca=tables.grid.ca.copy(), T=tables.grid.T.copy(), a_max=np.stack([o[0] for o in out]),
-                       safe_any=np.stack([o[1] for o in out]), not_interval=(out[0][2], out[1][2]),
+                       safe_any=np.stack([o[1] for o in out]),
+                       not_interval=(sum(o[2] for o in out[:-1]), out[-1][2]),
                        margin=float(margin), level_step=float(levels[1] - levels[0]))
 
 
@@ -126,31 +157,48 @@ def _shield_arrays(t: ShieldTable) -> dict[str, np.ndarray]:
 
 def _shield_from(z: Any) -> ShieldTable:
     n = z["ca"].size * z["T"].size
-    if z["a_max"].shape != (2, n) or z["safe_any"].shape != (2, n) or z["not_interval"].shape != (2,):
+    rows = z["a_max"].shape[0]
+    if (rows < 2 or z["a_max"].shape != (rows, n) or z["safe_any"].shape != (rows, n)
+            or z["not_interval"].shape != (2,)):
         raise ValueError("the arrays' shapes do not match the grid")
     return ShieldTable(ca=z["ca"], T=z["T"], a_max=z["a_max"], safe_any=z["safe_any"].astype(bool),
                        not_interval=(int(z["not_interval"][0]), int(z["not_interval"][1])),
                        margin=float(z["margin"]), level_step=float(z["level_step"]))
 
 
-def build_shield(model: CSTRParams, task: TaskConfig, margin: float,
-                 res: Resolution = DEFAULT_RESOLUTION, progress: Any = None) -> ShieldTable:
-    """The shield of ``task``'s model (in eval mode: the set is the jump-at-any-step one), successors keep ``margin``.
+def _extra(task: TaskConfig, margin: float, safe_set: str) -> dict[str, Any]:
+    """The cache key's extras: the time-blind shield keeps its earlier key, the window-aware one adds its window."""
+    extra: dict[str, Any] = {"margin": float(margin)}
+    if check_safe_set(safe_set) == "windowed":
+        extra.update(safe_set="windowed", window=list(window_of(task)))
+    return extra
 
-    The tables and the viability set come from :func:`exotherm.oracle.robust_set.robust_set` (shared with
-    the safety filter); the table itself is cached per process and on disk (``robust_set.cached``).
-    ``progress``: callable(done, total), while the tables are built.
+
+def build_shield(model: CSTRParams, task: TaskConfig, margin: float,
+                 res: Resolution = DEFAULT_RESOLUTION, progress: Any = None,
+                 safe_set: str = DEFAULT_SAFE_SET) -> ShieldTable:
+    """The shield of ``task``'s model on the DP's eval-mode tables, successors keep ``margin`` [K].
+
+    ``safe_set="windowed"`` (default): a_max(C_A, T, t, jumped) from S_t of ``task``'s own disturbance window
+    (train mode 40-60, eval mode 60-80; :func:`exotherm.oracle.robust_set.windowed`); ``"robust"``: the
+    time-blind a_max(C_A, T, jumped) of the jump-at-any-step set.  The tables and sets come from
+    :mod:`exotherm.oracle.robust_set` (shared with the safety filter); the table itself is cached per process
+    and on disk (``robust_set.cached``).  ``progress``: callable(done, total), while the tables are built.
     """
+    extra = _extra(task, margin, safe_set)
+
     def build() -> ShieldTable:
+        if safe_set == "windowed":
+            return shield_table(eval_tables(model, task, res, progress), windowed(model, task, res), margin)
         return shield_table(*robust_set(model, task, res, progress), margin)
 
-    return cached(SHIELD_KIND, model, task, res, build, _shield_arrays, _shield_from, margin=float(margin))
+    return cached(SHIELD_KIND, model, task, res, build, _shield_arrays, _shield_from, **extra)
 
 
 def is_cached(model: CSTRParams, task: TaskConfig, margin: float,
-              res: Resolution = DEFAULT_RESOLUTION) -> bool:
+              res: Resolution = DEFAULT_RESOLUTION, safe_set: str = DEFAULT_SAFE_SET) -> bool:
     """Whether :func:`build_shield` returns without building (this process or the disk cache has it)."""
-    return robust_cached(SHIELD_KIND, model, task, res, margin=float(margin))
+    return robust_cached(SHIELD_KIND, model, task, res, **_extra(task, margin, safe_set))
 
 
 @dataclass(frozen=True)
@@ -175,7 +223,11 @@ class Shield:
         ca = obs[0] + jnp.array([0.0, -d_ca, -d_ca, d_ca, d_ca], jnp.float32)
         T = obs[1] + jnp.array([0.0, -d_T, d_T, -d_T, d_T], jnp.float32)
         idx, _, _ = bilinear(grid, ca.astype(jnp.float32), T.astype(jnp.float32), jnp)
-        table = jnp.where(state.jumped, data.a_max[1], data.a_max[0])
+        R = data.a_max.shape[0]  # 2: time-blind; hi + 3: the row of step t (clamped past the window)
+        if R == 2:
+            table = jnp.where(state.jumped, data.a_max[1], data.a_max[0])
+        else:
+            table = data.a_max[jnp.where(state.jumped, R - 1, jnp.minimum(state.t, R - 2))]
         return jnp.min(table[idx])
 
     def apply(self, data: ShieldData, state: ShieldState, obs: Array, a_rl: Array) -> tuple[Array, ShieldState, Array]:

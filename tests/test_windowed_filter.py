@@ -1,0 +1,93 @@
+"""The predictive filter on the window-aware set S_t (control/safety_filter.py with window_boundary, issue 19)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+pytest.importorskip("casadi")
+
+from exotherm.control.safety_filter import FilteredController  # noqa: E402
+from exotherm.envs import SafetyFilter  # noqa: E402
+from exotherm.evaluation import safe_set  # noqa: E402
+from exotherm.evaluation.protocol import rollout_python  # noqa: E402
+from exotherm.evaluation.scenarios import pinned_scenarios  # noqa: E402
+from exotherm.model.dynamics import action_from_coolant, steady_state  # noqa: E402
+from exotherm.model.params import CSTRParams  # noqa: E402
+from exotherm.oracle import robust_set as rs  # noqa: E402
+from exotherm.oracle.grid import Resolution  # noqa: E402
+from exotherm.task.config import TaskConfig  # noqa: E402
+from fake_controllers import ConstController, as_controller  # noqa: E402
+
+P = CSTRParams()
+COARSE = Resolution(n_ca=11, dT=4.0, dT_hot=10.0, n_actions=9)  # seconds to build
+TASK = TaskConfig(mode="eval", horizon=60, eval_disturbance_steps=(20, 30))
+
+
+@pytest.fixture(autouse=True)
+def _no_disk(monkeypatch):
+    monkeypatch.setenv(rs.CACHE_ENV, "0")
+
+
+def test_the_filter_counts_the_episodes_steps_and_frees_the_setpoint_before_the_window():
+    """At the 360 K steady state the jump would cross T_hard (outside the time-blind set): the robust filter
+    cools it at once; the windowed one leaves the steady-state action untouched while the window is far,
+    and not once it is near; reset starts the clock again."""
+    ca, Tc = steady_state(360.0, P)
+    a_ss = float(action_from_coolant(Tc, P))
+    obs = np.array([ca, 360.0, a_ss])
+    w = safe_set.make_safety_filter(P, TASK, resolution=COARSE, horizon=5)  # the default: windowed
+    r = safe_set.make_safety_filter(P, TASK, resolution=COARSE, horizon=5, safe_set="robust")
+    assert w.windowed and w.window == (20, 30) and not r.windowed
+    assert w.T_max_t.shape == (32, w.win_ca_grid.size)
+    a, rec = w.filter(obs, a_ss)
+    assert a == a_ss and not rec["intervened"] and w._t == 1
+    a, rec = r.filter(obs, a_ss)
+    assert rec["intervened"] and a < a_ss
+    w._t = 19  # one step before the window: the jump may come at the next node
+    a, rec = w.filter(obs, a_ss)
+    assert rec["intervened"] and a < a_ss and w._t == 20
+    w.reset()
+    assert w._t == 0 and not w.disturbance_seen
+    with pytest.raises(ValueError, match="go together"):
+        type(w)(P, TASK, window_boundary=(w.win_ca_grid, w.T_max_t))
+    with pytest.raises(ValueError, match="window_boundary must be"):
+        type(w)(P, TASK, window_boundary=(w.win_ca_grid, w.T_max_t[:-1]), window=(20, 30))
+
+
+def test_one_option_names_the_set_and_the_simulated_boundary_has_no_clock():
+    assert safe_set.SAFE_SETS == ("windowed", "robust") and safe_set.DEFAULT_SAFE_SET == "windowed"
+    assert safe_set.resolve_safe_set("dp", None) == "windowed"
+    assert safe_set.resolve_safe_set("simulated", None) == "robust"
+    with pytest.raises(ValueError, match="time-blind"):
+        safe_set.make_safety_filter(P, TASK, "simulated", safe_set="windowed", horizon=5)
+    with pytest.raises(ValueError, match="safe set must be one of"):
+        safe_set.make_safety_filter(P, TASK, safe_set="clock", horizon=5)
+    env = SafetyFilter(gym.make("exotherm/UnstableCSTR-v0", mode="eval"), resolution=COARSE, horizon=5)
+    assert env.safety_filter.windowed and env.safety_filter.window == TaskConfig().eval_disturbance_steps
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(np.array([0.0]))
+    assert env.safety_filter._t == 3
+    env.reset(seed=1)
+    assert env.safety_filter._t == 0
+    env = SafetyFilter(gym.make("exotherm/UnstableCSTR-v0", mode="eval"), resolution=COARSE, horizon=5,
+                       safe_set="robust")
+    assert not env.safety_filter.windowed
+
+
+@pytest.mark.slow  # ~40 s: a 21 x 2 K grid (on the 11 x 4 K one the B-spline overshoots T_hard by 0.5 K)
+def test_always_heating_behind_the_windowed_filter_stays_below_t_hard_where_saveable():
+    res = Resolution(n_ca=21, dT=2.0, dT_hot=10.0, n_actions=17)
+    task = TaskConfig(mode="eval", horizon=40, eval_disturbance_steps=(15, 25))
+    rng = np.random.default_rng(3)
+    sc = pinned_scenarios([0.6, 0.8, 0.7], [345.0, 350.0, 360.0], [15, 20, 25], rng.standard_normal((3, 41, 2)))
+    ok = safe_set.scenario_margins(sc, P, task, res) >= 0
+    f = FilteredController(ConstController(1.0), safe_set.make_safety_filter(P, task, resolution=res, horizon=10),
+                           name="heat+filter")
+    filt = rollout_python(f, sc, P, task)
+    heat = rollout_python(as_controller(ConstController(1.0), "heat"), sc, P, task)
+    assert ok.sum() >= 2
+    assert np.all(heat["T"][ok].max(axis=1) > task.hard_limit)
+    assert np.all(filt["T"][ok].max(axis=1) <= task.hard_limit), filt["T"].max(axis=1)
