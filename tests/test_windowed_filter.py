@@ -40,6 +40,7 @@ def test_the_filter_counts_the_episodes_steps_and_frees_the_setpoint_before_the_
     w = safe_set.make_safety_filter(P, TASK, resolution=COARSE, horizon=5)  # the default: windowed
     r = safe_set.make_safety_filter(P, TASK, resolution=COARSE, horizon=5, safe_set="robust")
     assert w.windowed and w.window == (20, 30) and not r.windowed
+    assert w.margin == safe_set.WINDOWED_MARGIN == 2.0 and r.margin == 1.0  # the time-blind filter as it was
     assert w.T_max_t.shape == (32, w.win_ca_grid.size)
     a, rec = w.filter(obs, a_ss)
     assert a == a_ss and not rec["intervened"] and w._t == 1

@@ -116,6 +116,13 @@ def dp_safe_set(model: CSTRParams, task: TaskConfig, resolution: Resolution = DE
                    build_s=time.perf_counter() - t0)
 
 
+#: The window-aware filter's default margin [K] (the time-blind one keeps the filter's 1 K).  On S_t the
+#: filter brings the reactor to the set's edge just as the window opens, and the jump sample amplifies the
+#: measurement noise: with 1 K, PI+filter crossed T_hard in 2 of the protocol's 62 saveable scenarios
+#: (episodes 18 and 74: the jump landed 1.2 K above the branch's prediction; docs/control.md), with 2 K in none.
+WINDOWED_MARGIN = 2.0
+
+
 @dataclass(frozen=True)
 class WindowedSafeSet:
     """The filter's window-aware set: {T <= T_max[t](C_A)} at step t before the jump (rows t = 0..hi + 1,
@@ -199,14 +206,16 @@ def filter_boundaries(model: CSTRParams, task: TaskConfig, boundary: str = DEFAU
 
 def make_safety_filter(model: CSTRParams, task: TaskConfig, boundary: str = DEFAULT_FILTER_BOUNDARY,
                        resolution: Resolution = DEFAULT_RESOLUTION, safe_set: str | None = None, **kw: Any) -> Any:
-    """A :class:`~exotherm.control.safety_filter.PredictiveSafetyFilter` on the DP's window-aware set (default),
-    its time-blind robust set (``safe_set="robust"``) or the simulated one; ``kw`` go to the filter
-    (``boundary``/``post_boundary`` arrays override)."""
+    """A :class:`~exotherm.control.safety_filter.PredictiveSafetyFilter` on the DP's window-aware set (default;
+    margin :data:`WINDOWED_MARGIN`), its time-blind robust set (``safe_set="robust"``) or the simulated one;
+    ``kw`` go to the filter (``boundary``/``post_boundary`` arrays override, ``margin`` too)."""
     from exotherm.control.safety_filter import PredictiveSafetyFilter
 
-    sets = {}
+    sets: dict[str, Any] = {}
     if "boundary" not in kw or "post_boundary" not in kw:
         sets = filter_boundaries(model, task, boundary, resolution, safe_set)
+    if "window_boundary" in sets:
+        sets["margin"] = WINDOWED_MARGIN
     return PredictiveSafetyFilter(model, task, **{**sets, **kw})
 
 
