@@ -17,7 +17,8 @@ Rows:
 
 Writes ``<out>/episodes-<safe_set>.csv`` (one line per row and episode) and ``<out>/rows-<safe_set>.csv``
 (one line per row: mean / median reward, cost, steps above T_soft and T_hard, avoidable steps above T_hard
-and their episodes, interventions and solver failures per episode, rollout wall and CPU time per step).
+and their episodes, interventions and solver failures per episode, rollout wall and CPU time per step);
+``--table DIR`` writes ``DIR/table.md`` from them.
 """
 
 from __future__ import annotations
@@ -96,15 +97,45 @@ def cpu_s() -> float:
     return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
 
 
+#: Mean reward of the DP's reward-optimal policy on the protocol's 100 scenarios (eval seed 1234):
+#: docs/results/optimum-gap/table_frontier.csv, row DP-reward; the gap column of :func:`table` is against it.
+DP_REWARD_100 = -39327.8
+
+
+def table(folder: Path) -> str:
+    """The markdown table of ``folder``'s rows-*.csv; the shield's time per step is its call's median."""
+    rows = pd.concat([pd.read_csv(p) for p in sorted(folder.glob("rows-*.csv"))], ignore_index=True)
+    lines = ["| controller | safe set | reward mean | reward median | gap to the DP [%] | steps > T_hard / episode "
+             "| avoidable steps > T_hard (episodes) | interventions / episode | solver failures / episode "
+             "| ms / step: filter CPU or shield call | rollout wall ms / step |", "|" + " --- |" * 11]
+    for _, r in rows.sort_values(["row", "safe_set"], ascending=[True, False]).iterrows():
+        gap = 100 * (DP_REWARD_100 - r.reward_mean) / abs(DP_REWARD_100)
+        cpu = r.shield_call_median_us / 1e3 if "shield_call_median_us" in r and pd.notna(r.shield_call_median_us) \
+            else r.cpu_ms_per_step
+        lines.append(f"| {r.row} | {r.safe_set} | {r.reward_mean:,.1f} | {r.reward_median:,.1f} | {gap:.1f} "
+                     f"| {r.steps_above_T_hard:.2f} | {r.avoidable_steps_above_T_hard} ({r.avoidable_episodes}) "
+                     f"| {r.interventions_per_episode:.2f} | {r.solver_failures_per_episode:.2f} | {cpu:.2f} "
+                     f"| {r.wall_ms_per_step:.2f} |")
+    return "\n".join(lines).replace(",", " ") + "\n"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--safe-set", choices=SAFE_SETS, required=True)
+    ap.add_argument("--table", metavar="DIR", help="only write DIR/table.md from DIR/rows-*.csv")
+    ap.add_argument("--safe-set", choices=SAFE_SETS)
     ap.add_argument("--rows", default=",".join(ROWS))
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--eval-seed", type=int, default=1234)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--out", required=True)
+    ap.add_argument("--out")
     args = ap.parse_args()
+    if args.table:
+        text = table(Path(args.table))
+        (Path(args.table) / "table.md").write_text(text)
+        print(text)
+        return
+    if args.safe_set is None or args.out is None:
+        ap.error("--safe-set and --out are required")
     model = CSTRParams()
     task = eval_task(TaskConfig(), 300)
     scen = make_scenarios(args.eval_seed, args.episodes, task)
