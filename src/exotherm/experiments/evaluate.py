@@ -333,7 +333,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     eval seed, episode count, horizon and policy are skipped unless ``force``.  ``oracle``: an
     eval-mode ``exotherm oracle`` folder whose DP policies are evaluated too (``<out>/DP-*/``).
     ``shield``: every run's policy is also evaluated behind the JAX shield (``<run>/shield/eval/``,
-    algorithm ``<ALGO>+shield``; the margin of the run's ``shield_cfgs``), never skipped.
+    algorithm ``<ALGO>+shield``; the margin of the run's ``shield_cfgs``, the table of ``safe_set``), never skipped.
     ``safety_filter``: also the first ``filter_seeds`` seeds of every algorithm (all if None), the
     PI baseline and (with ``nmpc``) the NMPC behind the predictive safety filter on the
     ``filter_boundary`` set (``"dp"``: the DP's sets on ``filter_resolution``, default the oracle's grid;
