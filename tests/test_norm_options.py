@@ -222,7 +222,7 @@ def test_override_keys_are_to_dicts_keys_plus_the_additions():
 
     for algo in ALGORITHMS:
         extra = {"algo_cfgs.reward_normalize_mode", "algo_cfgs.cost_normalize_mode",
-                 *(f"shield_cfgs.{k}" for k in ("enabled", "margin", "noise_sigmas", "penalty"))}
+                 *(f"shield_cfgs.{k}" for k in ("enabled", "margin", "noise_sigmas", "penalty", "safe_set"))}
         if algo in ("PCPO", "CPO"):
             extra.add("algo_cfgs.line_search_mode")
         assert override_keys(algo) == flat(to_dict(load_config(algo))) | extra
