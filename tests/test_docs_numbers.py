@@ -70,8 +70,14 @@ def prose_numbers(text: str) -> list[Number]:
     return [_number(m["mant"], m["exp"], bool(m["k"]), m.group(0)) for m in PROSE_NUMBER.finditer(text)]
 
 
+# a result file's prose may group thousands with a space (-39 327.8), as the docs' prose does
+SPACED_NUMBER = re.compile(r"(?<![\w.,])(\d{1,3}(?:[\u2009\u202f ]\d{3})+(?:\.\d+)?)(?![\w.,]?\d)")
+
+
 def table_numbers(text: str) -> list[Number]:
-    return [_number(m.group(1).replace(",", ""), m.group(2), False, m.group(0)) for m in TABLE_NUMBER.finditer(text)]
+    """Every number a result file prints; a space-grouped one also counts as the whole (and as its parts)."""
+    plain = [_number(m.group(1).replace(",", ""), m.group(2), False, m.group(0)) for m in TABLE_NUMBER.finditer(text)]
+    return plain + [_number(m.group(1), None, False, m.group(0)) for m in SPACED_NUMBER.finditer(text)]
 
 
 def matches(quoted: Number, printed: Number) -> bool:
@@ -186,6 +192,12 @@ def _toy(tmp_path: Path, prose: str) -> list[str]:
     doc = tmp_path / "docs" / "page.md"
     doc.write_text(prose)
     return [msg for u in units(doc) for msg in check_unit(u, tmp_path)]
+
+
+def test_a_space_grouped_number_in_a_result_file_is_one_number():
+    printed = [n.value for n in table_numbers("R_DP = -39 327.8, mean -42 470.4 | 3 x 100 |")]
+    assert 39327.8 in printed and 42470.4 in printed
+    assert 3100 not in printed  # '3 x 100' is two numbers
 
 
 def test_checker_accepts_the_printed_digits(tmp_path):
