@@ -32,11 +32,17 @@ MARGIN = 1.0  # [K], the shield's default (shield_cfgs.margin)
 
 @pytest.fixture(scope="module")
 def table():
-    return build_shield(MODEL, EVAL, MARGIN, SMALL)
+    return build_shield(MODEL, EVAL, MARGIN, SMALL)  # the default: the window-aware set S_t
 
 
-def test_the_shields_safe_sets_are_intervals_from_full_cooling(table):
+@pytest.fixture(scope="module")
+def robust_table():
+    return build_shield(MODEL, EVAL, MARGIN, SMALL, safe_set="robust")
+
+
+def test_the_shields_safe_sets_are_intervals_from_full_cooling(robust_table):
     # every grid state's safe action levels are [-1, a_max] (or none), before and after the jump
+    table = robust_table
     assert table.not_interval == (0, 0)
     n = table.ca.size * table.T.size
     assert table.a_max.shape == (2, n) and table.level_step == pytest.approx(0.2)
@@ -44,6 +50,22 @@ def test_the_shields_safe_sets_are_intervals_from_full_cooling(table):
     assert (table.safe_any[0] <= table.safe_any[1]).all()
     assert 0.2 * n < table.safe_any[0].sum() < table.safe_any[1].sum() < n
     # outside the viable set the shield applies full cooling
+    assert (table.a_max[~table.safe_any] == -1.0).all()
+
+
+def test_the_window_aware_shields_sets_are_intervals_and_the_robust_set_inside_the_window(table, robust_table):
+    lo, hi = EVAL.eval_disturbance_steps
+    n = table.ca.size * table.T.size
+    assert table.not_interval == (0, 0)
+    assert table.a_max.shape == (hi + 3, n)  # a row per step t = 0..hi, one past the window, one after the jump
+    before, after = robust_table.safe_any
+    rows = table.safe_any
+    for t in range(lo, hi + 1):  # inside the window the jump may come at any step: the time-blind set
+        assert (rows[t] == before).all(), t
+    for t in range(lo):  # before the window no jump can come: it contains the time-blind set, strictly at 0
+        assert (before <= rows[t]).all(), t
+    assert rows[0].sum() > before.sum()
+    assert (rows[-1] == after).all() and (rows <= after).all()  # after the jump: the no-jump viable set
     assert (table.a_max[~table.safe_any] == -1.0).all()
 
 
