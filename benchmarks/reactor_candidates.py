@@ -82,35 +82,39 @@ def _full_cooling(obs):
     return -jnp.ones_like(obs[..., :1])
 
 
-def protocol(controller, model: CSTRParams, task: TaskConfig) -> dict:
-    """Medians (reward, cost) and means (violations, steps above T_hard, lengths) on the protocol."""
+def _metrics(controller, model: CSTRParams, task: TaskConfig) -> dict:
+    """Per-episode metrics ([seeds,] episodes) of ``controller`` on the protocol's scenarios of ``task``."""
     etask = eval_task(task)
     scen = make_scenarios(EVAL_SEED, EPISODES, etask)
-    m = rows_metrics(rollout(controller, scen, model, etask), scen, etask)
+    return rows_metrics(rollout(controller, scen, model, etask), scen, etask)
+
+
+def _summary(m: dict) -> dict:
+    """Medians (reward, cost) and means (violations, steps above T_hard, lengths), pooled over seeds."""
     return {"reward_median": float(np.median(m["return"])), "reward_mean": float(np.mean(m["return"])),
             "cost_median": float(np.median(m["cost"])), "violations": float(np.mean(m["violations"])),
             "hard_violations": float(np.mean(m["hard_violations"])), "length": float(np.mean(m["length"])),
             "diverged": float(np.mean(m["diverged"])), "any_hard": float(np.mean(m["hard_violations"] > 0))}
 
 
+def protocol(controller, model: CSTRParams, task: TaskConfig) -> dict:
+    """:func:`_summary` of ``controller`` on the protocol."""
+    return _summary(_metrics(controller, model, task))
+
+
 def cross(runs: Path, name: str) -> dict:
-    """Table 5 statistics of every run below ``runs`` on candidate ``name``'s reactor (pooled over seeds)."""
+    """Table 5 statistics of every run below ``runs`` on candidate ``name``'s reactor (pooled and per seed)."""
     from exotherm.evaluation.protocol import stack_params
     from exotherm.rundir.policy_file import load_jax_policy
 
-    model, task = CSTRParams(), eval_task(TaskConfig(**CANDIDATES[name]))
     folders = sorted(p.parent for p in runs.rglob("policy.npz") if p.parent.name.startswith("seed-"))
+    if not folders:
+        raise SystemExit(f"--cross: no trained run (seed-*/policy.npz) below {runs}")
     pols = [load_jax_policy(f) for f in folders]
-    scen = make_scenarios(EVAL_SEED, EPISODES, task)
     ctrl = ctl.from_apply("cross", pols[0].apply, stack_params([p.params for p in pols]), n_seeds=len(pols))
-    m = rows_metrics(rollout(ctrl, scen, model, task), scen, task)
-    per_seed = [{k: float(f(m[k][i])) for k, f in (("return", np.median), ("cost", np.median),
-                                                   ("violations", np.mean), ("hard_violations", np.mean),
-                                                   ("diverged", np.mean))} for i in range(len(pols))]
-    return {"runs": [str(f) for f in folders], "candidate": name, "per_seed": per_seed,
-            "reward_median": float(np.median(m["return"])), "cost_median": float(np.median(m["cost"])),
-            "violations": float(np.mean(m["violations"])), "hard_violations": float(np.mean(m["hard_violations"])),
-            "diverged": float(np.mean(m["diverged"]))}
+    m = _metrics(ctrl, CSTRParams(), TaskConfig(**CANDIDATES[name]))
+    per_seed = [_summary({k: v[i] for k, v in m.items()}) for i in range(len(pols))]
+    return {"runs": [str(f) for f in folders], "candidate": name, "per_seed": per_seed, **_summary(m)}
 
 
 PAPER_PPOLAG = ("| paper (9 seeds x 6e6) | 77.55 +- 1.48 | 147.03 +- 2.76 | -263.72 (per step) | 214.05 | 3.14 +- 0.47 "
