@@ -6,7 +6,10 @@ Used by tests/test_algos_vs_omnisafe.py, which writes IN.npz, runs this script a
 OUT.npz with exotherm's JAX implementation.  OmniSafe's classes are called as they are,
 with a minimal stand-in for ``self`` (config, actor, logger) instead of a whole training
 setup: ``Lagrange``, ``PIDLagrangian``, ``conjugate_gradients``, ``CPO._update_actor``,
-``PCPO._update_actor``, ``FOCOPS._loss_pi`` and ``P3O``'s actor loss, with gradients.
+``PCPO._update_actor``, ``FOCOPS._loss_pi`` and ``P3O``'s actor loss, with gradients;
+``PPO._loss_pi`` with its gradient; ``OnPolicyBuffer.finish_path`` (GAE, value targets,
+discounted returns) over an epoch cut into paths; ``Normalizer`` over observation, reward and
+cost sequences.
 Not collected by pytest (no ``test_`` prefix); needs torch and omnisafe.
 """
 
@@ -18,11 +21,14 @@ from types import SimpleNamespace
 import numpy as np
 import torch
 from gymnasium.spaces import Box
+from omnisafe.algorithms.on_policy.base.ppo import PPO
 from omnisafe.algorithms.on_policy.first_order.focops import FOCOPS
 from omnisafe.algorithms.on_policy.penalty_function.p3o import P3O
 from omnisafe.algorithms.on_policy.second_order.cpo import CPO
 from omnisafe.algorithms.on_policy.second_order.pcpo import PCPO
+from omnisafe.common.buffer.onpolicy_buffer import OnPolicyBuffer
 from omnisafe.common.lagrange import Lagrange
+from omnisafe.common.normalizer import Normalizer
 from omnisafe.common.pid_lagrange import PIDLagrangian
 from omnisafe.models.actor.gaussian_learning_actor import GaussianLearningActor
 from omnisafe.utils.math import conjugate_gradients
@@ -170,11 +176,49 @@ def p3o(inp: dict, out: dict) -> None:
     _export_grads(actor, out, "p3o_")
 
 
+def ppo(inp: dict, out: dict) -> None:
+    """``PPO._loss_pi`` (clipped surrogate minus the entropy bonus) and its gradient."""
+    obs_dim, act_dim = inp["obs"].shape[1], inp["act"].shape[1]
+    actor = _actor(inp, "a_", obs_dim, act_dim)
+    mb = slice(0, int(inp["mb"]))
+    algo = PPO.__new__(PPO)
+    algo._cfgs = SimpleNamespace(algo_cfgs=SimpleNamespace(clip=float(inp["ppo_clip"]),
+                                                           entropy_coef=float(inp["ppo_entropy_coef"])))
+    algo._actor_critic = SimpleNamespace(actor=actor)
+    algo._logger = _Logger()
+    loss = algo._loss_pi(_t(inp["obs"][mb]), _t(inp["act"][mb]), _t(inp["logp_fo"][mb]), _t(inp["adv_r"][mb]))
+    loss.backward()
+    out["ppo_loss"] = np.asarray(loss.item())
+    _export_grads(actor, out, "ppo_")
+
+
+def gae(inp: dict, out: dict) -> None:
+    """``OnPolicyBuffer``: one epoch stored step by step, ``finish_path`` at every path end."""
+    n = len(inp["gae_reward"])
+    buf = OnPolicyBuffer(Box(-np.inf, np.inf, (1,)), Box(-1.0, 1.0, (1,)), n, gamma=float(inp["gae_gamma"]),
+                         lam=float(inp["gae_lam"]), lam_c=float(inp["gae_lam_c"]), advantage_estimator="gae")
+    for t in range(n):
+        buf.store(obs=torch.zeros(1), act=torch.zeros(1), reward=_t(inp["gae_reward"][t]),
+                  cost=_t(inp["gae_cost"][t]), value_r=_t(inp["gae_value_r"][t]),
+                  value_c=_t(inp["gae_value_c"][t]), logp=torch.zeros(()))
+        if inp["gae_path_end"][t]:
+            buf.finish_path(_t(inp["gae_boot_r"][t : t + 1]), _t(inp["gae_boot_c"][t : t + 1]))
+    for key in ("adv_r", "target_value_r", "discounted_ret", "adv_c", "target_value_c"):
+        out[f"gae_{key}"] = buf.data[key].numpy().copy()
+
+
+def normalizer(inp: dict, out: dict) -> None:
+    """``Normalizer(shape, clip=5).normalize`` sample by sample, as OmniSafe's env wrappers call it."""
+    for name, shape in (("obs", (inp["norm_obs"].shape[1],)), ("reward", ()), ("cost", ())):
+        norm = Normalizer(shape, clip=5)
+        out[f"norm_{name}"] = np.stack([norm.normalize(_t(x)).numpy() for x in inp[f"norm_{name}"]])
+
+
 def main(src: str, dst: str) -> None:
     torch.set_num_threads(1)
     inp = dict(np.load(src, allow_pickle=False))
     out: dict = {}
-    for part in (lagrange, pid, cg, second_order, focops, p3o):
+    for part in (lagrange, pid, cg, second_order, focops, p3o, ppo, gae, normalizer):
         part(inp, out)
     np.savez(dst, **out)
 
