@@ -125,8 +125,8 @@ def main() -> None:
     ap.add_argument("--evaluate", type=int, default=0, metavar="N", help="also evaluate, N episodes per seed")
     args = ap.parse_args()
 
-    from exotherm.algos.config import load_config
     from exotherm.experiments.train import parse_seeds
+    from exotherm.runconfig import load_config
 
     seeds = parse_seeds(args.seeds)
     root, out = Path(args.root), Path(args.out)

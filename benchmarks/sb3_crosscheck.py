@@ -138,8 +138,8 @@ def train_exotherm(steps: int, seed: int, mode: str) -> tuple[Callable, dict]:
     import jax
     from exotherm.policy import Policy, policy_arrays
 
-    from exotherm.algos.config import load_config
     from exotherm.algos.engine import Engine
+    from exotherm.runconfig import load_config
 
     cfg = load_config("PPO", {"train_cfgs.total_steps": steps, "algo_cfgs.reward_normalize_mode": mode})
     eng = Engine(cfg)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from exotherm.algos import lagrange as lg
-from exotherm.algos.config import load_config
+from exotherm.runconfig import load_config
 
 
 def _lc(**kw):

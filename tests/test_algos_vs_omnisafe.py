@@ -24,7 +24,7 @@ from exotherm.algos import common, focops, p3o
 from exotherm.algos import lagrange as lg
 from exotherm.algos import networks as nets
 from exotherm.algos import trust_region as tr
-from exotherm.algos.config import load_config
+from exotherm.runconfig import load_config
 
 REPO = Path(__file__).resolve().parent.parent
 OMNI_PY = REPO / ".venv-omnisafe" / "bin" / "python"

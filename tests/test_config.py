@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from exotherm.algos.config import (
+from exotherm.runconfig import (
     ALGORITHMS,
     config_dir,
     dump_yaml,
@@ -275,3 +275,12 @@ def test_defaults_equal_omnisafe_yaml(algo):
             mine = list(mine)
         assert mine == value and type(mine) is type(value) or (isinstance(value, int) and mine == value), (
             key, value, mine)
+
+
+def test_default_cost_limit_is_the_yaml_files():
+    """The algorithms' YAML files (OmniSafe's format) write d themselves; they agree with the one constant."""
+    from exotherm.runconfig import DEFAULT_COST_LIMIT
+
+    limits = {algo: load_config(algo).cost_limit for algo in ALGORITHMS}
+    assert {v for v in limits.values() if v is not None} == {DEFAULT_COST_LIMIT}
+    assert limits["PPO"] is None

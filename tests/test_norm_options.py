@@ -17,13 +17,13 @@ import numpy as np
 import pytest
 
 from exotherm.algos import trust_region as tr
-from exotherm.algos.config import ALGORITHMS, load_config, to_dict
 from exotherm.algos.normalize import (
     ReturnNormState,
     scalar_norm_init,
     scalar_push_apply,
     scale_init,
 )
+from exotherm.runconfig import ALGORITHMS, load_config, to_dict
 
 
 def _feed(mode, xs, dones, gamma):
@@ -211,7 +211,7 @@ def test_non_default_values_round_trip(tmp_path):
 
 
 def test_override_keys_are_to_dicts_keys_plus_the_additions():
-    from exotherm.algos.config import override_keys
+    from exotherm.runconfig import override_keys
 
     def flat(d, prefix=""):
         out = set()

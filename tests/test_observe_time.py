@@ -220,7 +220,7 @@ def test_model_based_consumers_ignore_a_trailing_clock():
 
 
 def test_set_on_the_command_line_and_the_engine_input_size():
-    from exotherm.algos.config import load_config, to_dict
+    from exotherm.runconfig import load_config, to_dict
 
     cfg = load_config("PPO", ["env_cfgs.task.observe_time=true"])
     assert cfg.env_cfgs.task.observe_time is True and cfg.env_cfgs.env_params().task.obs_dim == 4

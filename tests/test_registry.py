@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from exotherm.algos import registry
-from exotherm.algos.config import ALGORITHMS, config_dir, cost_limit_key, load_config, resolve_alias
+from exotherm.runconfig import ALGORITHMS, config_dir, cost_limit_key, load_config, resolve_alias
 
 
 def test_every_spec_has_its_module_and_config_file():
@@ -61,6 +61,6 @@ def test_unknown_names_and_bad_specs_are_refused():
 
 def test_the_cli_parser_and_config_load_without_jax():
     code = ("import sys; from exotherm import cli; cli.build_parser(); "
-            "from exotherm.algos.config import load_config; load_config('PPOLag'); "
+            "from exotherm.runconfig import load_config; load_config('PPOLag'); "
             "assert 'jax' not in sys.modules, 'jax imported'")
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -86,7 +86,7 @@ def test_shield_evaluations_take_their_training_runs_label(tmp_path):
 
     import yaml
 
-    from exotherm.algos import config as algo_config
+    from exotherm import runconfig
     from exotherm.reports.study import load_study
     from exotherm.rundir import layout
     from fake_runs import make_run
@@ -94,7 +94,7 @@ def test_shield_evaluations_take_their_training_runs_label(tmp_path):
     for sub, enabled in (("plain", False), ("shielded", True)):
         run = make_run(tmp_path / sub, "PPO", 0, 0.3, cost_limit=None)
         # a complete config as `exotherm train` writes it; the unshielded one without the (optional) section
-        cfg = algo_config.to_dict(algo_config.load_config("PPO", {"shield_cfgs.enabled": True} if enabled else {}))
+        cfg = runconfig.to_dict(runconfig.load_config("PPO", {"shield_cfgs.enabled": True} if enabled else {}))
         assert ("shield_cfgs" in cfg) == enabled
         (run / layout.CONFIG_FILE).write_text(yaml.safe_dump(cfg))
         ev = run / "shield" / layout.EVAL_DIR
@@ -114,7 +114,7 @@ def test_filtered_evaluations_take_the_label_of_the_run_their_meta_names(tmp_pat
 
     import yaml
 
-    from exotherm.algos import config as algo_config
+    from exotherm import runconfig
     from exotherm.reports.study import load_study
     from exotherm.rundir import layout
     from fake_runs import make_run
@@ -122,7 +122,7 @@ def test_filtered_evaluations_take_the_label_of_the_run_their_meta_names(tmp_pat
     study = tmp_path / "study"
     for mode in ("omnisafe", "scale"):
         run = make_run(tmp_path / "runs" / mode, "PPO", 0, 0.3, cost_limit=None)
-        cfg = algo_config.to_dict(algo_config.load_config("PPO", {"algo_cfgs.reward_normalize_mode": mode}))
+        cfg = runconfig.to_dict(runconfig.load_config("PPO", {"algo_cfgs.reward_normalize_mode": mode}))
         (run / layout.CONFIG_FILE).write_text(yaml.safe_dump(cfg))
         ev = study / mode / "PPO+filter" / "seed-0" / layout.EVAL_DIR
         ev.mkdir(parents=True)

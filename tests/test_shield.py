@@ -9,13 +9,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from exotherm.algos.config import load_config
 from exotherm.evaluation.controllers import from_act, shielded
 from exotherm.evaluation.protocol import rollout
 from exotherm.evaluation.scenarios import make_scenarios
 from exotherm.model.params import CSTRParams
 from exotherm.oracle.grid import StateGrid, bilinear
 from exotherm.oracle.shield import Shield, ShieldData, build_shield, jump_seen
+from exotherm.runconfig import load_config
 from exotherm.task.config import TaskConfig
 
 MODEL = CSTRParams()
@@ -38,7 +38,7 @@ def test_config_errors_name_the_field(override, field):
 
 
 def test_default_config_text_is_unchanged_and_an_enabled_shield_is_recorded():
-    from exotherm.algos.config import dump_yaml
+    from exotherm.runconfig import dump_yaml
 
     assert "shield_cfgs" not in dump_yaml(load_config("PPO"))  # run folders and study ids as before
     cfg = load_config("PCPO", ["shield_cfgs.enabled=true", "shield_cfgs.penalty=2"])

@@ -208,7 +208,10 @@ def _add_oracle(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mode", choices=["train", "eval"], default="train")
     p.add_argument("--lambdas", default=None, metavar="L1,L2,...",
                    help="Lagrange multipliers (default: 0 and 24 values from 0.01 to 1e4, log-spaced)")
-    p.add_argument("--cost-limit", type=float, default=80.0, help="d of the frontier's best reward (default: 80)")
+    from exotherm.runconfig import DEFAULT_COST_LIMIT
+
+    p.add_argument("--cost-limit", type=float, default=DEFAULT_COST_LIMIT,
+                   help="d of the frontier's best reward (default: %(default)s)")
     p.add_argument("--set", action="append", default=[], metavar="task.FIELD=VALUE",
                    help="override a task or model field, e.g. --set task.termination_cost_rate=45 (repeatable)")
     p.add_argument("--n-ca", type=int, default=61, help="C_A grid points (default: %(default)s)")

@@ -21,11 +21,11 @@ import yaml
 
 import exotherm
 import exotherm.omnisafe  # registers UnstableCSTR-v0 with OmniSafe
-from exotherm.algos.config import ALGORITHMS, dump_yaml, load_config, to_dict
 from exotherm.envs.cstr_env import UnstableCSTREnv
 from exotherm.omnisafe.config import check_against_omnisafe, omnisafe_defaults, to_omnisafe
 from exotherm.omnisafe.env import OMNISAFE_ENV_ID, CSTROmniSafeEnv, set_default_env
 from exotherm.omnisafe.train import train_run
+from exotherm.runconfig import ALGORITHMS, dump_yaml, load_config, to_dict
 from exotherm.task.config import TaskConfig
 
 PAPER_FIVE = ("PPO", "PPOLag", "PCPO", "FOCOPS", "P3O")

@@ -1,6 +1,6 @@
 """The training engine: one epoch = rollout + GAE + ``buffer.get()`` + update, one jitted function.
 
-    eng = Engine(cfg)                     # cfg: exotherm.algos.config.Config (static)
+    eng = Engine(cfg)                     # cfg: exotherm.runconfig.Config (static)
     carry = eng.init(seeds)               # stacked over seeds (leading axis)
     carry, metrics = eng.epoch(carry)     # jit(vmap(one epoch)); metrics: dict of (n_seeds,)
 

@@ -7,7 +7,7 @@
 # (commit acf201a3022b66e27d1ed6b9c3657190b84a1768, PKU-Alignment/omnisafe).
 # Left out of OmniSafe's file: train_cfgs.torch_threads and train_cfgs.parallel (torch/MPI),
 # logger_cfgs.use_wandb and wandb_project (no wandb). Added by exotherm: train_cfgs.seeds and
-# env_cfgs. Validated on load by exotherm.algos.config.load_config.
+# env_cfgs. Validated on load by exotherm.runconfig.load_config.
 
 algo: CPPOPID
 # seed of a single run (a run folder's resolved config holds its own seed)

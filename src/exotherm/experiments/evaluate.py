@@ -480,7 +480,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
 
 def shield_settings(info: RunInfo) -> tuple[float, float]:
     """(margin [K], noise sigmas) of a run's ``shield_cfgs`` (the defaults for a run trained without a shield)."""
-    from exotherm.algos.config import ShieldCfgs
+    from exotherm.runconfig import ShieldCfgs
 
     cfg, default = info.config.get("shield_cfgs") or {}, ShieldCfgs()
     return float(cfg.get("margin", default.margin)), float(cfg.get("noise_sigmas", default.noise_sigmas))

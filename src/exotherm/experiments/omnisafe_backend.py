@@ -69,8 +69,8 @@ def resolve_config(algo: str, seeds: list[int], total_steps: Any = None,
 
 
 def _prepare(cfg: Any, seeds: list[int], out: Path) -> tuple[list[tuple[int, Path]], list[Path]]:
-    from exotherm.algos.config import dump_yaml
     from exotherm.experiments import train
+    from exotherm.runconfig import dump_yaml
 
     todo, finished = [], []
     for s in seeds:

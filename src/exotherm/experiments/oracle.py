@@ -25,11 +25,11 @@ from exotherm.model.params import CSTRParams
 from exotherm.oracle import dp, frontier
 from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution, make_grid
 from exotherm.oracle.tables import Tables, build_tables, check_memory, n_candidates
+from exotherm.runconfig import DEFAULT_COST_LIMIT
 from exotherm.rundir.atomic import atomic_write_bytes, atomic_write_json, check_writable_dir
 from exotherm.rundir.oracle_file import FRONTIER_FILE, SUMMARY_FILE, policy_file, policy_npz
 from exotherm.task.config import TaskConfig
 
-DEFAULT_COST_LIMIT = 80.0  # the paper's d
 DEFAULT_ROLLOUTS = 200
 ROLLOUT_SEED = 0
 

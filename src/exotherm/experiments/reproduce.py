@@ -60,7 +60,7 @@ from pathlib import Path
 from typing import Any
 
 from exotherm.algos import registry
-from exotherm.algos.config import COST_LIMIT_ALIAS
+from exotherm.runconfig import COST_LIMIT_ALIAS
 from exotherm.rundir.layout import REPORT_DIR, REPRODUCE_FILE, RUNS_DIR
 
 
@@ -165,7 +165,7 @@ def _check_int(value: Any, key: str, lo: int, none_ok: bool = False) -> int | No
 def resolve_preset(name: str, sets: Sequence[str] | Mapping[str, Any] = (), algos: str | Sequence[str] | None = None,
                    seeds: Any = None, total_steps: Any = None) -> Preset:
     """The preset ``name`` with the user's overrides, validated (ValueError naming the bad input)."""
-    from exotherm.algos.config import parse_value
+    from exotherm.runconfig import parse_value
 
     if name not in PRESETS:
         raise _err(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
@@ -435,7 +435,7 @@ _SPE: dict[str, int] = {}
 def _spe(u: Any) -> int:
     """Steps per epoch of a unit's config."""
     if u.uid not in _SPE:
-        from exotherm.algos.config import load_config
+        from exotherm.runconfig import load_config
 
         _SPE[u.uid] = int(load_config(u.algo, dict(u.overrides)).algo_cfgs.steps_per_epoch)
     return _SPE[u.uid]

@@ -98,15 +98,10 @@ def resolve_config(algo: str, seeds: list[int], total_steps: Any = None,
     settings it supports), for a config that another backend (OmniSafe) runs.
     """
     from exotherm.algos import registry
-    from exotherm.algos.config import COST_LIMIT_ALIAS, load_config, parse_overrides, resolve_alias
+    from exotherm.runconfig import load_config, parse_sets
 
     registry.check_name(algo)
-    ov = parse_overrides(overrides)
-    if COST_LIMIT_ALIAS in ov:  # the vocabulary of `reproduce --set` and sweeps
-        key = resolve_alias(algo, COST_LIMIT_ALIAS)
-        if key is None:
-            raise ValueError(f"{COST_LIMIT_ALIAS}: {algo} has no cost limit (it is unconstrained)")
-        ov[key] = ov.pop(COST_LIMIT_ALIAS)
+    ov = parse_sets(overrides)
     if total_steps is not None:
         ov["train_cfgs.total_steps"] = parse_steps(total_steps)
     cfg = load_config(algo, ov)
@@ -131,7 +126,7 @@ class _Run:
 
 def _prepare(cfg: Any, seeds: list[int], out: Path) -> tuple[list[_Run], list[Path]]:
     """Check every run folder; return the runs to train and the finished ones."""
-    from exotherm.algos.config import dump_yaml
+    from exotherm.runconfig import dump_yaml
 
     todo, finished = [], []
     for s in seeds:
@@ -286,8 +281,8 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
 
     import jax
 
-    from exotherm.algos.config import dump_yaml
     from exotherm.algos.engine import Engine
+    from exotherm.runconfig import dump_yaml
 
     action_filter = filter_data = None
     if cfg.shield_cfgs.enabled:

@@ -47,7 +47,7 @@ def _run_train(args: argparse.Namespace) -> int:
     if args.total_steps is not None:
         parse_steps(args.total_steps)
     if args.seeds is None:
-        from exotherm.algos.config import load_config
+        from exotherm.runconfig import load_config
 
         registry.check_name(args.algo)
         seeds = list(load_config(args.algo, args.set).train_cfgs.seeds)
@@ -64,7 +64,7 @@ def _run_train_omnisafe(args: argparse.Namespace) -> int:
     from exotherm.experiments.omnisafe_backend import DEFAULT_OUT, train_omnisafe
 
     if args.seeds is None:
-        from exotherm.algos.config import load_config
+        from exotherm.runconfig import load_config
 
         registry.check_name(args.algo)
         seeds = list(load_config(args.algo, args.set).train_cfgs.seeds)

@@ -54,7 +54,7 @@ def _drop_none(d: Any) -> Any:
 
 
 def to_omnisafe(cfg: Mapping[str, Any], log_dir: str, torch_threads: int = 1) -> dict[str, Any]:
-    """OmniSafe ``custom_cfgs`` from an exotherm config as plain data (``exotherm.algos.config.to_dict``)."""
+    """OmniSafe ``custom_cfgs`` from an exotherm config as plain data (``exotherm.runconfig.to_dict``)."""
     if not isinstance(torch_threads, int) or isinstance(torch_threads, bool) or torch_threads < 1:
         raise ValueError(f"torch_threads must be an integer >= 1, got {torch_threads!r}")
     data = copy.deepcopy(dict(cfg))

@@ -5,7 +5,7 @@
 Started by ``exotherm train --backend omnisafe`` (one process per seed), which writes the
 run folder's resolved ``config.yaml`` first.  This process:
 
-1. validates ``config.yaml`` (:func:`exotherm.algos.config.from_dict`) and translates it to
+1. validates ``config.yaml`` (:func:`exotherm.runconfig.from_dict`) and translates it to
    OmniSafe's ``custom_cfgs`` (:mod:`exotherm.omnisafe.config`);
 2. writes ``meta.json`` (backend, this interpreter's package versions, git revision, the
    OmniSafe config);
@@ -80,8 +80,8 @@ def train_run(run: str | Path, torch_threads: int = 1, progress: bool = True) ->
     """Train the run folder ``run`` (holding its ``config.yaml``) with OmniSafe; return it."""
     import yaml
 
-    from exotherm.algos.config import from_dict, to_dict
     from exotherm.omnisafe.config import check_against_omnisafe, to_omnisafe
+    from exotherm.runconfig import from_dict, to_dict
 
     run = Path(run).resolve()
     cfg_file = run / layout.CONFIG_FILE

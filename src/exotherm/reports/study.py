@@ -18,6 +18,7 @@ import pandas as pd
 
 from exotherm.algos import registry
 from exotherm.evaluation.controllers import BASELINE_ALGO, FILTER_SUFFIX, SHIELD_SUFFIX
+from exotherm.runconfig import DEFAULT_COST_LIMIT
 from exotherm.rundir import layout
 
 #: The paper's algorithms first (Table 4 order), then the extra ones, then the baseline.
@@ -26,7 +27,6 @@ DISPLAY = {**{s.name: s.display for s in registry.SPECS}, BASELINE_ALGO: "PI (ba
            "DP-reward": "DP max E[R] (true state)", "DP-cost": "DP min E[C] (true state)",
            "DP-reward-obs": "DP max E[R] (noisy obs.)", "NMPC": "NMPC (noisy obs.)",
            "NMPC-oracle": "NMPC (true state, knows the jump)"}
-DEFAULT_COST_LIMIT = 80.0  # Section 2.6.5
 
 EP_RET, EP_COST, EP_LEN, STEPS = "Metrics/EpRet", "Metrics/EpCost", "Metrics/EpLen", "TotalEnvSteps"
 
@@ -172,10 +172,10 @@ def _file_id(path: Path) -> tuple[int, int]:
 def _complete_config(algo: str, cfg: dict) -> dict:
     """``cfg`` with every key at its value or default (keys added since a run was trained, optional
     sections), so that runs compare key by key; ``cfg`` itself where it is not a valid config of ``algo``."""
-    from exotherm.algos import config as algo_config
+    from exotherm import runconfig
 
     try:
-        return algo_config.to_dict(algo_config.from_dict(algo, cfg), complete=True)
+        return runconfig.to_dict(runconfig.from_dict(algo, cfg), complete=True)
     except (ValueError, TypeError, KeyError):
         return cfg
 

@@ -239,7 +239,7 @@ def env_of(cfg: dict, where: str) -> tuple[TaskConfig, CSTRParams]:
 
 def read_run(run: str | Path) -> RunInfo:
     """Algorithm, seed, task, model and cost limit of a run folder (``config.yaml``, else its path)."""
-    from exotherm.algos.config import cost_limit_in  # here: algos.config needs PyYAML, the light modules not
+    from exotherm.runconfig import cost_limit_in  # here: runconfig needs PyYAML, the light modules not
 
     run = Path(run)
     cfg = read_config(run)

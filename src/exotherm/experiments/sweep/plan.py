@@ -46,7 +46,7 @@ def _plain(v: Any) -> Any:
 
 def config_dict_without_seeds(cfg: Any) -> dict[str, Any]:
     """The resolved config as plain data, without ``seed`` and ``train_cfgs.seeds``."""
-    from exotherm.algos.config import to_dict
+    from exotherm.runconfig import to_dict
 
     d = to_dict(cfg)
     d.pop("seed", None)

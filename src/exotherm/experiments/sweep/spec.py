@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from exotherm.algos import registry
-from exotherm.algos.config import COST_LIMIT_ALIAS, override_keys, resolve_alias
+from exotherm.runconfig import COST_LIMIT_ALIAS, override_keys, resolve_alias
 from exotherm.rundir import layout
 
 SPEC_KEYS = ("name", "algorithms", "seeds", "seeds_per_unit", "total_steps", "set", "grid", "env", "evaluate",
@@ -244,7 +244,7 @@ def _typed_env_value(dotted: str, value: Any) -> Any:
 
 
 def _parsed(value: Any) -> Any:
-    from exotherm.algos.config import parse_value
+    from exotherm.runconfig import parse_value
 
     return parse_value(value) if isinstance(value, str) else value
 
