@@ -157,7 +157,7 @@ def candidate(name: str, overrides: dict, out: Path, res: Resolution) -> dict:
     rec["seconds"]["full_cooling"] = time.perf_counter() - t0
     for mode in ("train", "eval"):
         t0 = time.perf_counter()
-        r = run_oracle("lagrangian", mode, out / name / f"oracle-{mode}", lambdas=(), overrides=overrides,
+        r = run_oracle("lagrangian", mode, out / name / f"oracle-{mode}", lambdas=(), task=task,
                        resolution=res, rollouts=200)
         s = r.summary
         rec[f"dp_{mode}"] = {"min_cost": s["solutions"]["cost"]["expected_cost"],

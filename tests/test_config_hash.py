@@ -19,11 +19,12 @@ DEFAULT = {"PPO": "74499dcd3667", "PPOLag": "7abb51f29e85", "PCPO": "bffe5af6020
 #: The quick preset's units (80 epochs of 5000 steps, checkpoints every 10 epochs).
 QUICK = ["CPO-2aa710459e6b", "CPPOPID-3825c1992f4d", "FOCOPS-27d4bbf4ab25", "P3O-4e994fa75ff7",
          "PCPO-c23a06bc1528", "PPO-068505d29252", "PPOLag-297c2dc8b5d4"]
-#: Overrides of the studies in docs/findings.md.
+#: Overrides of the studies in docs/findings.md, in each spelling the grammar accepts.
 STUDIES = [
     ({"env_cfgs.task.termination_cost_rate": 45, "train_cfgs.total_steps": 2_000_000}, "PPO", "dab7fc0750ce"),
+    (["task.termination_cost_rate=45", "train_cfgs.total_steps=2e6"], "PPO", "dab7fc0750ce"),
     ({"algo_cfgs.reward_normalize_mode": "scale", "train_cfgs.total_steps": 2_000_000}, "PPOLag", "f6ff10173a4d"),
-    (["env_cfgs.task.termination_penalty=720000", "train_cfgs.total_steps=2000000"], "FOCOPS", "5491043ac8c4"),
+    (["task.termination_penalty=720000", "train_cfgs.total_steps=2000000"], "FOCOPS", "5491043ac8c4"),
 ]
 
 

@@ -178,10 +178,10 @@ def test_interrupted_run_resumes_from_checkpoints(tmp_path, monkeypatch):
     ("quick", {"seeds": "3-1"}, "is reversed"),
     ("quick", {"total_steps": "-5"}, "total steps must be a positive"),
     ("quick", {"sets": ["episodes=0"]}, "episodes must be an integer >= 1"),
-    ("quick", {"sets": ["steps_per_epok=10"]}, "--set steps_per_epok: not a preset field"),
-    ("quick", {"sets": ["algo_cfgs.clipp=0.2"]}, "--set algo_cfgs.clipp is not a config key"),
+    ("quick", {"sets": ["steps_per_epok=10"]}, "set.steps_per_epok: not a preset field"),
+    ("quick", {"sets": ["algo_cfgs.clipp=0.2"]}, "set.algo_cfgs.clipp is not a config key"),
     ("quick", {"sets": ["algo_cfgs.steps_per_epoch=10"]}, "give it as the preset field steps_per_epoch"),
-    ("quick", {"sets": ["noequals"]}, "--set must look like"),
+    ("quick", {"sets": ["noequals"]}, "must look like KEY=VALUE"),
     ("quick", {"address": "auto"}, "give --ray too"),
 ])
 def test_bad_input_names_it_and_writes_nothing(tmp_path, preset, kw, needle):

@@ -17,19 +17,18 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--integral-time", type=float, default=2.0, help="integral time [min] of the PI controller")
     p.add_argument("--seed", type=int, default=0, help="episode seed")
     p.add_argument("--mode", choices=["train", "eval"], default="eval")
-    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="override a model or task field, e.g. --set termination_penalty=100 (repeatable)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="set a task or model field, e.g. --set task.termination_penalty=100 (repeatable)")
     p.add_argument("--out", default="runs/simulate", help="output folder for the figure and the trajectory")
     p.set_defaults(func=_run_simulate)
 
 
 def _run_simulate(args: argparse.Namespace) -> int:
-    from exotherm.experiments.simulate import parse_overrides, simulate_episode
+    from exotherm.experiments.simulate import simulate_episode
 
-    overrides = parse_overrides(args.set)
     result = simulate_episode(controller=args.controller, coolant=args.coolant, gain=args.gain,
                               integral_time=args.integral_time, seed=args.seed, mode=args.mode,
-                              out_dir=args.out, **overrides)
+                              out_dir=args.out, sets=args.set)
     print(result.summary())
     return 0
 
@@ -212,8 +211,8 @@ def _add_oracle(sub: argparse._SubParsersAction) -> None:
 
     p.add_argument("--cost-limit", type=float, default=DEFAULT_COST_LIMIT,
                    help="d of the frontier's best reward (default: %(default)s)")
-    p.add_argument("--set", action="append", default=[], metavar="task.FIELD=VALUE",
-                   help="override a task or model field, e.g. --set task.termination_cost_rate=45 (repeatable)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="set a task or model field, e.g. --set task.termination_cost_rate=45 (repeatable)")
     p.add_argument("--n-ca", type=int, default=61, help="C_A grid points (default: %(default)s)")
     p.add_argument("--dT", type=float, default=0.5, help="T grid spacing up to T_hard [K] (default: %(default)s)")
     p.add_argument("--n-actions", type=int, default=41, help="uniform action levels (default: %(default)s)")
@@ -226,7 +225,6 @@ def _add_oracle(sub: argparse._SubParsersAction) -> None:
 
 def _run_oracle(args: argparse.Namespace) -> int:
     from exotherm.experiments.oracle import run_oracle
-    from exotherm.experiments.simulate import parse_overrides
     from exotherm.oracle.frontier import DEFAULT_LAMBDAS
     from exotherm.oracle.grid import Resolution
 
@@ -237,7 +235,7 @@ def _run_oracle(args: argparse.Namespace) -> int:
         except ValueError:
             raise ValueError(f"--lambdas must be comma-separated numbers, got {args.lambdas!r}") from None
     res = Resolution(n_ca=args.n_ca, dT=args.dT, dT_hot=3 * args.dT, n_actions=args.n_actions)
-    result = run_oracle(args.objective, args.mode, args.out, lambdas=lambdas, overrides=parse_overrides(args.set),
+    result = run_oracle(args.objective, args.mode, args.out, lambdas=lambdas, overrides=args.set,
                         resolution=res, cost_limit=args.cost_limit, rollouts=args.rollouts,
                         progress=lambda msg: print(f"oracle: {msg}", file=sys.stderr, flush=True))
     if len(result.points) > 1:
@@ -276,7 +274,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except ValueError as exc:  # bad input: a clear message, no traceback
-        print(f"exotherm {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        print(f"exotherm {args.command}: error: {_as_flag(_one_line(exc), parser, args.command)}", file=sys.stderr)
         return 2
     except OSError as exc:  # the filesystem refused (read-only, full, a file where a folder goes): one line
         where = " ".join(str(f) for f in (exc.filename, exc.filename2) if f)
@@ -296,6 +294,23 @@ RESUMABLE = ("train", "sweep", "reproduce", "evaluate", "robustness")
 
 def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split())
+
+
+def _flags(parser: argparse.ArgumentParser, command: str) -> dict[str, str]:
+    """dest -> flag of the options of subcommand ``command`` (``rollouts`` -> ``--rollouts``)."""
+    subs = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return {a.dest: a.option_strings[-1] for a in subs.choices[command]._actions if a.option_strings}
+
+
+def _as_flag(msg: str, parser: argparse.ArgumentParser, command: str) -> str:
+    """A library error naming a parameter first (``rollouts must be ...``) as the user's flag (``--rollouts``)."""
+    head, sep, rest = msg.partition(" ")
+    name = head.rstrip(":,")
+    first, dot, sub = name.partition(".")  # "set.algo_cfgs.clip: ..." -> "--set algo_cfgs.clip: ..."
+    flag = _flags(parser, command).get(first)
+    if not flag or name.startswith("-"):
+        return msg
+    return f"{flag}{' ' + sub if dot else ''}{head[len(name):]}{sep}{rest}"
 
 
 if __name__ == "__main__":

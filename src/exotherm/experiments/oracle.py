@@ -26,6 +26,7 @@ from exotherm.oracle import dp, frontier
 from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution, make_grid
 from exotherm.oracle.tables import Tables, build_tables, check_memory, n_candidates
 from exotherm.runconfig import DEFAULT_COST_LIMIT
+from exotherm.runconfig.overrides import env_configs, env_sets
 from exotherm.rundir.atomic import atomic_write_bytes, atomic_write_json, check_writable_dir
 from exotherm.rundir.oracle_file import FRONTIER_FILE, SUMMARY_FILE, policy_file, policy_npz
 from exotherm.task.config import TaskConfig
@@ -58,22 +59,6 @@ class OracleResult:
         return "\n".join(lines)
 
 
-def split_overrides(overrides: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
-    """``task.FIELD`` / ``model.FIELD`` (or a bare field of either) into (task, model) dicts."""
-    task_fields = set(TaskConfig.__dataclass_fields__)
-    model_fields = set(CSTRParams.__dataclass_fields__)
-    task, model = {}, {}
-    for key, value in overrides.items():
-        section, _, name = key.rpartition(".")
-        if section in ("task", "") and name in task_fields:
-            task[name] = value
-        elif section in ("model", "") and name in model_fields:
-            model[name] = value
-        else:
-            raise ValueError(f"--set {key}: not a field of the task or the model")
-    return task, model
-
-
 def _frontier_csv(points: Sequence[frontier.FrontierPoint]) -> bytes:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -92,6 +77,9 @@ def run_oracle(objective: str, mode: str, out: str | Path, lambdas: Sequence[flo
                model: CSTRParams | None = None) -> OracleResult:
     """Solve ``objective`` ("cost", "reward" or "lagrangian": the lambda sweep and the frontier).
 
+    ``overrides``: settings of the task and model in the ``--set`` grammar (``{"task.dt": 0.2}``,
+    :func:`exotherm.runconfig.overrides.env_sets`).
+
     ``rollouts``: episodes (true state, noise off) of the cost- and reward-optimal policies whose
     realised sums, lengths and terminations go into ``summary["rollouts"]`` (0: none).
     ``task``/``model``: start from these instead of the defaults (``overrides`` apply on top).
@@ -101,14 +89,13 @@ def run_oracle(objective: str, mode: str, out: str | Path, lambdas: Sequence[flo
     # the frontier always includes its two ends: lambda = 0 (max E[R]) and the cost objective
     lambdas = frontier.check_lambdas([0.0, *lambdas]) if objective == "lagrangian" else ()
     if isinstance(rollouts, bool) or not isinstance(rollouts, (int, np.integer)) or rollouts < 0:
-        raise ValueError(f"--rollouts must be an integer >= 0, got {rollouts!r}")
+        raise ValueError(f"rollouts must be an integer >= 0, got {rollouts!r}")
     if isinstance(cost_limit, bool) or not np.isfinite(cost_limit) or cost_limit < 0:
-        raise ValueError(f"--cost-limit must be a finite number >= 0, got {cost_limit!r}")
-    task_over, model_over = split_overrides(dict(overrides or {}))
-    if "mode" in task_over:
-        raise ValueError("give the mode with --mode, not --set mode=...")
-    task = (task or TaskConfig()).replace(**{**task_over, "mode": mode})
-    model = (model or CSTRParams()).replace(**model_over)
+        raise ValueError(f"cost_limit must be a finite number >= 0, got {cost_limit!r}")
+    if "mode" in env_sets(overrides)["task"]:
+        raise ValueError("task.mode: the oracle's mode is its own argument (mode), not a setting")
+    task, model = env_configs(overrides, task, model)
+    task = task.replace(mode=mode)
     check_memory(make_grid(model, task, resolution), n_candidates(resolution, task), task.horizon)
     out = check_writable_dir(out)
 

@@ -60,7 +60,7 @@ from pathlib import Path
 from typing import Any
 
 from exotherm.algos import registry
-from exotherm.runconfig import COST_LIMIT_ALIAS
+from exotherm.runconfig import COST_LIMIT_ALIAS, parse_sets
 from exotherm.rundir.layout import REPORT_DIR, REPRODUCE_FILE, RUNS_DIR
 
 
@@ -165,31 +165,20 @@ def _check_int(value: Any, key: str, lo: int, none_ok: bool = False) -> int | No
 def resolve_preset(name: str, sets: Sequence[str] | Mapping[str, Any] = (), algos: str | Sequence[str] | None = None,
                    seeds: Any = None, total_steps: Any = None) -> Preset:
     """The preset ``name`` with the user's overrides, validated (ValueError naming the bad input)."""
-    from exotherm.runconfig import parse_value
-
     if name not in PRESETS:
         raise _err(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
     base = PRESETS[name]
     fields: dict[str, Any] = {}
     config_set: dict[str, Any] = dict(base.set)
-    if isinstance(sets, Mapping):
-        items = [(str(k), parse_value(v) if isinstance(v, str) else v) for k, v in sets.items()]
-    else:
-        items = []
-        for item in sets:
-            key, sep, value = str(item).partition("=")
-            if not sep or not key.strip():
-                raise _err(f"--set must look like FIELD=VALUE or section.key=VALUE, got {item!r}")
-            items.append((key.strip(), parse_value(value)))
-    for key, value in items:
+    for key, value in parse_sets(sets).items():
         key = _ALIASES.get(key, key)
         if "." in key or key == COST_LIMIT_ALIAS:
             config_set[key] = value
         elif key in PRESET_FIELDS:
             fields[key] = value
         else:
-            raise _err(f"--set {key}: not a preset field ({', '.join(PRESET_FIELDS)}) nor a dotted config key "
-                       "such as algo_cfgs.update_iters")
+            raise _err(f"set.{key}: not a preset field ({', '.join(PRESET_FIELDS)}) nor a dotted config key "
+                       "such as algo_cfgs.update_iters or task.termination_penalty")
     if algos is not None:
         fields["algorithms"] = algos
     if seeds is not None:
@@ -258,7 +247,7 @@ def validate_preset(p: Mapping[str, Any] | Preset) -> Preset:
         if key in config_set:
             short = {"algo_cfgs.steps_per_epoch": "steps_per_epoch", "logger_cfgs.save_model_freq": "save_model_freq",
                      "train_cfgs.total_steps": "total_steps"}.get(key, "seeds" if "seed" in key else "algorithms")
-            raise _err(f"--set {key}: give it as the preset field {short} (--set {short}=...)")
+            raise _err(f"set.{key}: give it as the preset field {short} ({short}=...)")
     p["set"] = config_set
     return Preset(**p)
 
@@ -285,7 +274,7 @@ def plan(preset: Preset, ray: bool = False) -> tuple[Any, list[Any]]:
         spec = sweep.load_spec(sweep_spec_dict(preset, ray))
     except ValueError as e:
         msg = str(e).removeprefix("sweep spec: ").replace("of the sweep", "of this reproduction")
-        raise _err(msg.replace("set.", "--set ", 1) if msg.startswith("set.") else msg) from None
+        raise _err(msg) from None
     return spec, sweep.plan_units(spec)
 
 
@@ -656,7 +645,7 @@ def reproduce(preset: str | Preset = "quick", out: str | os.PathLike | None = No
         p = resolve_preset(str(preset), sets, algos, seeds, total_steps)
     from exotherm.rundir.atomic import check_writable_dir
 
-    root = check_writable_dir(out if out is not None else f"runs/{p.name}", "--out")
+    root = check_writable_dir(out if out is not None else f"runs/{p.name}", "out")
     spec, units = plan(p, ray=ray)
     ident = identity(p, units)
     old = None
@@ -725,8 +714,9 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seeds", default=None, help="seeds, e.g. 0-8 or 0,3,5 (default: the preset's)")
     p.add_argument("--total-steps", default=None, help="env steps per seed, e.g. 6e6 (default: the preset's)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help=f"override a preset field ({', '.join(PRESET_FIELDS)}) or a config key of every "
-                        "algorithm that has it (algo_cfgs.update_iters=10, cost_limit=40); repeatable")
+                   help=f"a preset field ({', '.join(PRESET_FIELDS)}) or a config key of every algorithm "
+                        "that has it (algo_cfgs.update_iters=10, task.termination_penalty=100, cost_limit=40); "
+                        "repeatable")
     p.add_argument("--ray", action="store_true", help="run training + evaluation as Ray units (exotherm sweep's "
                    "machinery) on a local Ray instance or --address")
     p.add_argument("--address", default=None, help="a running Ray cluster (auto, HEAD:6379, ray://HEAD:10001)")

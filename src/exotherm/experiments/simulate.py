@@ -4,28 +4,18 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from exotherm.control import PIController
 from exotherm.envs.cstr_env import UnstableCSTREnv
 from exotherm.model.dynamics import action_from_coolant, steady_state
+from exotherm.runconfig.overrides import env_configs, env_sets, parse_sets
 from exotherm.rundir.atomic import atomic_write_bytes
-
-
-def parse_overrides(items: list[str]) -> dict[str, Any]:
-    """``["field=value", ...]`` to a dict, values parsed as YAML scalars/lists."""
-    out: dict[str, Any] = {}
-    for item in items:
-        if "=" not in item:
-            raise ValueError(f"--set expects FIELD=VALUE, got {item!r}")
-        key, value = item.split("=", 1)
-        out[key.strip()] = yaml.safe_load(value)
-    return out
 
 
 @dataclass(frozen=True)
@@ -68,22 +58,32 @@ class EpisodeResult:
 
 def simulate_episode(controller: str = "pi", coolant: float | None = None, gain: float = 5.0,
                      integral_time: float = 2.0, seed: int = 0, mode: str = "eval",
-                     out_dir: str | os.PathLike | None = "runs/simulate", **overrides: Any) -> EpisodeResult:
-    """Run one episode; write ``episode.png``, ``episode.pdf`` and ``trajectory.json`` to ``out_dir``."""
-    if out_dir is not None:  # before the episode: a bad --out is one line, nothing written
+                     out_dir: str | os.PathLike | None = "runs/simulate",
+                     sets: Mapping[str, Any] | Sequence[str] | None = None) -> EpisodeResult:
+    """Run one episode; write ``episode.png``, ``episode.pdf`` and ``trajectory.json`` to ``out_dir``.
+
+    ``sets``: task and model settings in the ``--set`` grammar (``["task.termination_penalty=100"]``,
+    :func:`exotherm.runconfig.overrides.env_sets`); ``coolant`` [K], ``gain`` [K coolant per K],
+    ``integral_time`` [min].
+    """
+    if out_dir is not None:  # before the episode: a bad out_dir is one line, nothing written
         from exotherm.rundir.atomic import check_writable_dir
 
-        check_writable_dir(out_dir, "--out")
+        check_writable_dir(out_dir, "out")
     if controller not in ("pi", "p", "open-loop"):
         raise ValueError(f"controller must be 'pi', 'p' or 'open-loop', got {controller!r}")
-    env = UnstableCSTREnv(mode=mode, **overrides)
+    overrides = parse_sets(sets)
+    if "mode" in env_sets(overrides)["task"]:
+        raise ValueError("task.mode: the episode's mode is its own argument (mode), not a setting")
+    task, model = env_configs(overrides)
+    env = UnstableCSTREnv(params=model, task=task.replace(mode=mode))
     p, task = env.params, env.task
     pi = PIController.tuned(p, task.setpoint_T, task.dt, coolant_gain=gain,
                             integral_time=integral_time if controller == "pi" else 0.0)
     if controller == "open-loop":
         Tc_fixed = steady_state(task.setpoint_T, p)[1] if coolant is None else coolant
         if not (p.Tc_min <= Tc_fixed <= p.Tc_max):
-            raise ValueError(f"--coolant must lie in [{p.Tc_min}, {p.Tc_max}] K, got {Tc_fixed}")
+            raise ValueError(f"coolant must lie in [{p.Tc_min}, {p.Tc_max}] K, got {Tc_fixed}")
         a_fixed = float(action_from_coolant(Tc_fixed, p))
     obs, info = env.reset(seed=seed)
     states = [info["state"]]

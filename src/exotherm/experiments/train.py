@@ -271,7 +271,7 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
     """
     seeds = parse_seeds(seeds)
     cfg = resolve_config(algo, seeds, total_steps, overrides)
-    out = atomic.check_writable_dir(out, "--out")
+    out = atomic.check_writable_dir(out, "out")
     todo, finished = _prepare(cfg, seeds, out)
     if progress and finished:
         print(f"{algo}: {len(finished)} finished run(s) skipped: {', '.join(p.name for p in finished)}")

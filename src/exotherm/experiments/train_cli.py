@@ -20,8 +20,9 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
                    help="seeds, e.g. 0-8 or 0,3,5 (default: the config's train_cfgs.seeds)")
     p.add_argument("--total-steps", default=None,
                    help="environment steps per seed, e.g. 6e6 (default: the config's train_cfgs.total_steps)")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override a config key, e.g. --set algo_cfgs.clip=0.2 (repeatable)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="set a config key, e.g. --set algo_cfgs.clip=0.2, --set task.observe_time=true or "
+                        "--set cost_limit=40 (repeatable)")
     p.add_argument("--out", default=None,
                    help="root of the run folders (<out>/<algo>/seed-<s>); default runs (jax), runs/omnisafe (omnisafe)")
     p.add_argument("--backend", choices=["jax", "omnisafe"], default="jax",

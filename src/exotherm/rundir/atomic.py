@@ -9,11 +9,11 @@ from pathlib import Path
 from typing import Any
 
 
-def check_writable_dir(path: str | os.PathLike, what: str = "--out") -> Path:
+def check_writable_dir(path: str | os.PathLike, what: str = "out") -> Path:
     """Check, before any work, that ``path`` is (or can become) a folder we can write into.
 
     Creates nothing (a probe file in the nearest existing ancestor is made and removed);
-    raises ValueError in one line naming ``what`` and the path.
+    raises ValueError in one line naming ``what`` (the parameter: the CLI says its flag) and the path.
     """
     p = Path(path)
     if p.exists() and not p.is_dir():

@@ -12,7 +12,8 @@ from pathlib import Path
 from typing import Any
 
 from exotherm.algos import registry
-from exotherm.runconfig import COST_LIMIT_ALIAS, override_keys, resolve_alias
+from exotherm.runconfig import COST_LIMIT_ALIAS, expand, override_keys, resolve_alias
+from exotherm.runconfig.overrides import check_env_key
 from exotherm.rundir import layout
 
 SPEC_KEYS = ("name", "algorithms", "seeds", "seeds_per_unit", "total_steps", "set", "grid", "env", "evaluate",
@@ -195,9 +196,9 @@ def valid_keys(algo: str) -> frozenset[str]:
 
 
 def resolve_key(key: str, algo: str) -> str | None:
-    """The dotted key ``key`` (or the alias ``cost_limit``) stands for in ``algo``'s config, or None where
-    ``algo`` has no such key."""
-    dotted = resolve_alias(algo, key)
+    """The full dotted key ``key`` of the ``--set`` grammar (``task.dt``, ``algo_cfgs.clip``, ``cost_limit``)
+    stands for in ``algo``'s config, or None where ``algo`` has no such key."""
+    dotted = resolve_alias(algo, expand(key))
     return dotted if dotted in valid_keys(algo) else None
 
 
@@ -208,9 +209,14 @@ def _check_override_key(key: Any, algos: Sequence[str], where: str) -> None:
         raise _err(f"{where}.{key}: seeds are given by the spec's 'seeds' key")
     if key == "algo":
         raise _err(f"{where}.{key}: algorithms are given by the spec's 'algorithms' key")
+    if expand(key).startswith("env_cfgs."):
+        try:
+            check_env_key(expand(key))
+        except ValueError as e:
+            raise _err(f"{where}.{key}: {e}") from None
     if not any(resolve_key(key, a) is not None for a in algos):
         raise _err(f"{where}.{key} is not a config key of any algorithm of the sweep ({', '.join(algos)}); "
-                   "keys look like algo_cfgs.clip, lagrange_cfgs.cost_limit, env_cfgs.task.termination_penalty "
+                   "keys look like algo_cfgs.clip, lagrange_cfgs.cost_limit, task.termination_penalty "
                    f"(or the alias {COST_LIMIT_ALIAS})")
 
 
