@@ -63,13 +63,13 @@ def test_the_omnisafe_backend_refuses_a_shield():
 def test_train_cli_flag_switches_the_shield_on(monkeypatch):
     import argparse
 
+    from exotherm.cli import train as train_cli
     from exotherm.experiments import train as train_mod
-    from exotherm.experiments.train_cli import add_train_parser
 
     seen = {}
     monkeypatch.setattr(train_mod, "train", lambda algo, **kw: seen.update(kw) or [])
     parser = argparse.ArgumentParser()
-    add_train_parser(parser.add_subparsers())
+    train_cli.add_parser(parser.add_subparsers())
     args = parser.parse_args(["train", "--algo", "PPO", "--seeds", "0", "--safety-filter"])
     assert args.func(args) == 0
     assert "shield_cfgs.enabled=true" in seen["overrides"]

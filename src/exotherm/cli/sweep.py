@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 
 
-def add_sweep_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sweep", help="run a grid of training jobs + evaluations on Ray (resumable)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("spec", metavar="SPEC.yaml", help="the sweep spec (see docs/scaling.md)")
@@ -27,10 +27,10 @@ def add_sweep_parser(sub: argparse._SubParsersAction) -> None:
                    help="CPUs of the local Ray instance (default: all cores); not with --address")
     p.add_argument("--dry-run", action="store_true", help="validate the spec and list its units; run nothing")
     p.add_argument("--no-progress", action="store_true", help="no progress bar or status lines")
-    p.set_defaults(func=_run_sweep)
+    p.set_defaults(func=run)
 
 
-def _run_sweep(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     from exotherm.experiments.sweep import describe, load_spec, plan_units, run_grid
 
     if args.num_cpus is not None and args.num_cpus < 1:

@@ -12,7 +12,7 @@ import argparse
 from exotherm.algos import registry  # no JAX: the names and specs only
 
 
-def add_train_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train a safe RL algorithm over seeds (vmapped), resumable",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--algo", required=True, help=f"algorithm, as OmniSafe spells it: {', '.join(registry.names())}")
@@ -33,10 +33,10 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
                    help="train with the JAX shield of the DP's robust viability set in the loop "
                         "(= --set shield_cfgs.enabled=true; docs/control.md, 'Shielded training')")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=_run_train)
+    p.set_defaults(func=run)
 
 
-def _run_train(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     if args.safety_filter:
         args.set = [*args.set, "shield_cfgs.enabled=true"]
     if args.backend == "omnisafe":

@@ -1,0 +1,59 @@
+"""``exotherm claims``: the paper's claims tested on one study, or several side by side."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("claims", help="test the paper's claims on one study, or several side by side")
+    p.add_argument("runs_dirs", nargs="+", metavar="RUNS_DIR",
+                   help="folder of run folders with their evaluations (one study each); NAME=RUNS_DIR names it")
+    p.add_argument("--alpha", type=float, default=0.05, help="significance level (default: %(default)s)")
+    p.add_argument("-o", "--out", default=None, metavar="DIR",
+                   help="also write the tables (md, csv, tex) and a figure of the claims' metrics there")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+    from pathlib import Path
+
+    from exotherm.reports.claims import table_claims, table_claims_side_by_side
+    from exotherm.reports.study import load_study
+
+    if not 0.0 < args.alpha < 1.0:
+        raise ValueError(f"--alpha must lie in (0, 1), got {args.alpha}")
+    studies = {}
+    for item in args.runs_dirs:
+        name, sep, path = item.partition("=")
+        name, path = (name, path) if sep else (Path(item).name or item, item)
+        if not Path(path).is_dir():
+            raise ValueError(f"{path}: not a folder")
+        if name in studies:
+            raise ValueError(f"two studies are named {name!r}; name them NAME=RUNS_DIR")
+        studies[name] = load_study(path)
+    per = {}
+    for name, study in studies.items():
+        t = table_claims(study, alpha=args.alpha)
+        if t is None:
+            raise ValueError(f"{name}: no claim of the paper can be tested there (its five algorithms need training "
+                             "runs and evaluations, one variant of each)")
+        per[name] = dataclasses.replace(t, name=f"table_claims_{name}") if len(studies) > 1 else t
+    out = list(per.values())
+    if len(studies) > 1:
+        out.append(table_claims_side_by_side(per))
+    for t in out:
+        print(t.to_markdown())
+        if args.out:
+            t.write(args.out)
+    if args.out:
+        from exotherm.reports.figures import figure_compare, save_figure
+
+        fig = figure_compare(studies)
+        for path in save_figure(fig, args.out, "figure_claims_compare"):
+            print(f"wrote {path}")
+        import matplotlib.pyplot as plt  # after figure_compare chose the Agg backend
+
+        plt.close(fig)
+    return 0

@@ -1,0 +1,55 @@
+"""``exotherm evaluate``: trained policies (and the PI baseline, DP, NMPC, safety wrappers) by the protocol."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    DEFAULT_EPISODES, DEFAULT_EVAL_SEED = 100, 1234  # = exotherm.experiments.evaluate's (not imported: heavy)
+    p = sub.add_parser("evaluate", help="evaluate trained policies with the paper's protocol (and the PI baseline)")
+    p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR",
+                   help="a run folder or a folder of run folders (every folder with progress.csv below it)")
+    p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per seed (default: %(default)s)")
+    p.add_argument("--eval-seed", type=int, default=DEFAULT_EVAL_SEED,
+                   help="seed of the common scenario set (default: %(default)s)")
+    p.add_argument("--out", default=None, help="folder that receives PI-baseline/, the PI controller's evaluation "
+                   "(default: the first RUN_DIR, or its parent if it is a run folder itself)")
+    p.add_argument("--force", action="store_true", help="re-evaluate runs already evaluated with these settings")
+    p.add_argument("--oracle", default=None, metavar="ORACLE_DIR",
+                   help="also evaluate the DP policies of an eval-mode `exotherm oracle` folder (rows DP-*)")
+    p.add_argument("--shield", action="store_true",
+                   help="also evaluate every run's policy behind the JAX shield of shielded training "
+                        "(rows <ALGO>+shield, in <run>/shield/eval/; docs/control.md, 'Shielded training')")
+    p.add_argument("--nmpc", action="store_true",
+                   help="also evaluate the NMPC (noisy measurement) and its oracle variant (rows NMPC, NMPC-oracle)")
+    p.add_argument("--safety-filter", action="store_true",
+                   help="also evaluate each algorithm's policies, the PI baseline and (with --nmpc) the NMPC behind "
+                   "the predictive safety filter (rows <ALGO>+filter, PI+filter, NMPC+filter, in --out), with the "
+                   "filter's interventions and the avoidable violations (docs/control.md)")
+    p.add_argument("--filter-seeds", type=int, default=None, metavar="N",
+                   help="with --safety-filter: filter only the first N seeds of each algorithm (the filter costs "
+                   "~1-10 ms per step; default: all seeds)")
+    p.add_argument("--filter-boundary", default="dp", choices=("dp", "simulated"),
+                   help="the filter's safe set: the DP's robust viability set (default) or the sufficient "
+                   "jump-then-full-cooling set")
+    p.add_argument("--safe-set", default=None, choices=("windowed", "robust"),
+                   help="the DP's set the filter and the shield guard: 'windowed' (S_t of the task's disturbance "
+                   "window, the step counted; default with the dp boundary) or 'robust' (time-blind, the jump at "
+                   "any step: the earlier results)")
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="processes for the rollouts of the Python controllers (NMPC, filters; results identical "
+                   "for every N; default: %(default)s, the machine is often shared with training)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from exotherm.experiments.evaluate import evaluate_runs
+
+    if not args.safety_filter and (args.filter_seeds is not None or args.filter_boundary != "dp"):
+        raise ValueError("--filter-seeds and --filter-boundary need --safety-filter")
+    print(evaluate_runs(args.run_dirs, episodes=args.episodes, eval_seed=args.eval_seed, out=args.out,
+                        force=args.force, oracle=args.oracle, nmpc=args.nmpc, shield=args.shield,
+                        safety_filter=args.safety_filter, filter_seeds=args.filter_seeds,
+                        filter_boundary=args.filter_boundary, workers=args.workers, safe_set=args.safe_set).summary())
+    return 0
