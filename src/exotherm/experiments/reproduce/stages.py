@@ -1,0 +1,178 @@
+"""The stages of ``exotherm reproduce``: train, the DP oracle, evaluate (locally), or train + evaluate on Ray.
+
+Each stage skips what a previous invocation finished and adds its wall time to the
+:class:`~exotherm.experiments.reproduce.record.Record`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from exotherm.experiments.reproduce.presets import ORACLE_LEVELS, Preset
+from exotherm.experiments.reproduce.record import Record, fmt_s
+from exotherm.rundir.layout import RUNS_DIR
+
+_SPE: dict[str, int] = {}
+
+
+def _spe(u: Any) -> int:
+    """Steps per epoch of a unit's config."""
+    if u.uid not in _SPE:
+        from exotherm.runconfig import load_config
+
+        _SPE[u.uid] = int(load_config(u.algo, dict(u.overrides)).algo_cfgs.steps_per_epoch)
+    return _SPE[u.uid]
+
+
+def _steps_done(u: Any, root: Path) -> int:
+    """Env steps of the unit's seeds already trained (finished runs, else the latest checkpoint)."""
+    from exotherm.experiments.checkpoint import list_checkpoints
+    from exotherm.rundir import layout
+
+    epochs = 0
+    for run in u.run_dirs(root):
+        if layout.is_finished(run):
+            epochs += u.epochs
+            continue
+        ck = list_checkpoints(run)
+        if ck:
+            epochs += ck[-1][0]
+    return epochs * _spe(u)
+
+
+def _unit_steps(u: Any) -> int:
+    return u.epochs * _spe(u) * len(u.seeds)
+
+
+def train_stage(units: Sequence[Any], root: Path, rec: Record, say: Callable[[str], None],
+                 progress: bool) -> None:
+    from exotherm.experiments import sweep
+    from exotherm.rundir import layout
+
+    total = sum(_unit_steps(u) for u in units)
+    t0 = time.time()
+    trained_steps = 0
+    for i, u in enumerate(units, 1):
+        runs = u.run_dirs(root)
+        done = sum(_steps_done(v, root) for v in units)
+        pct = 100.0 * done / total if total else 100.0
+        if all(layout.is_finished(r) for r in runs):
+            say(f"[reproduce] train {i}/{len(units)}: {u.algo} seeds {seeds_text(u.seeds)}: finished before, skipped "
+                f"(overall {pct:.0f}% of {total:,} env steps)")
+            rec.inv["skipped_training"].append(u.algo)
+            continue
+        elapsed = time.time() - t0
+        eta = ""
+        if trained_steps > 0:
+            eta = f", about {fmt_s(elapsed / trained_steps * (total - done))} left"
+        say(f"[reproduce] train {i}/{len(units)}: {u.algo} seeds {seeds_text(u.seeds)} ({u.epochs} epochs) -- "
+            f"overall {done:,} of {total:,} env steps done ({pct:.0f}%), stage time {fmt_s(elapsed)}{eta}")
+        before = _steps_done(u, root)
+        with rec.timed("train", "train_s", u.algo):
+            sweep.train_unit(u, root, progress=progress)
+        trained_steps += _steps_done(u, root) - before
+        rec.inv["trained"].append(u.algo)
+        rec.write()
+
+
+def seeds_text(seeds: Sequence[int]) -> str:
+    """Seeds as ``0-8`` (a range) or ``0,3,5``."""
+    s = list(seeds)
+    if len(s) > 2 and s == list(range(s[0], s[-1] + 1)):
+        return f"{s[0]}-{s[-1]}"
+    return ",".join(str(x) for x in s)
+
+
+def eval_stage(units: Sequence[Any], root: Path, rec: Record, preset: Preset, say: Callable[[str], None],
+                progress: bool) -> None:
+    from exotherm.evaluation.controllers import BASELINE_ALGO
+    from exotherm.experiments import sweep
+
+    baselines = sweep.baseline_jobs(units)
+    n = len(units) + len(baselines)
+    for i, u in enumerate(units, 1):
+        if sweep.unit_finished(u, root):
+            say(f"[reproduce] evaluate {i}/{n}: {u.algo}: evaluated before, skipped")
+            rec.inv["skipped_evaluation"].append(u.algo)
+            continue
+        say(f"[reproduce] evaluate {i}/{n}: {u.algo} seeds {seeds_text(u.seeds)} x {preset.episodes} episodes")
+        with rec.timed("evaluate", "evaluate_s", u.algo):
+            sweep.evaluate_unit(u, root, progress=progress)
+        rec.inv["evaluated"].append(u.algo)
+        rec.write()
+    for j, b in enumerate(baselines, len(units) + 1):
+        if sweep.job_finished(b, root):
+            say(f"[reproduce] evaluate {j}/{n}: PI baseline: evaluated before, skipped")
+            rec.inv["skipped_evaluation"].append(BASELINE_ALGO)
+            continue
+        say(f"[reproduce] evaluate {j}/{n}: PI baseline on the same {preset.episodes} scenarios")
+        with rec.timed("evaluate", "evaluate_s", BASELINE_ALGO):
+            sweep.run_baseline(b, root)
+        rec.inv["evaluated"].append(BASELINE_ALGO)
+        rec.write()
+    dp_eval(root, rec, preset, say, progress)
+
+
+def dp_eval(root: Path, rec: Record, preset: Preset, say: Callable[[str], None], progress: bool) -> None:
+    """The DP policies of the eval-mode oracle on the same scenarios (``runs/DP-*``), if it was solved."""
+    from exotherm.experiments import evaluate as ev
+
+    oracle = root / RUNS_DIR / "oracle" / "eval"
+    if ORACLE_LEVELS[preset.oracle] is None or not oracle.is_dir():
+        return
+    if ev.oracle_evaluated(oracle, root / RUNS_DIR, preset.episodes, preset.eval_seed, preset.horizon):
+        say("[reproduce] evaluate DP policies: evaluated before, skipped")
+        return
+    say(f"[reproduce] evaluate DP policies (true state and noisy observation) on the same {preset.episodes} scenarios")
+    with rec.timed("evaluate", "evaluate_s", "DP"):
+        ev.evaluate_oracle(oracle, root / RUNS_DIR, episodes=preset.episodes, eval_seed=preset.eval_seed,
+                           horizon=preset.horizon, progress=progress)
+    rec.write()
+
+
+def oracle_stage(units: Sequence[Any], root: Path, rec: Record, preset: Preset, say: Callable[[str], None]) -> None:
+    """The DP frontier of the runs' task, train and eval mode, into ``runs/oracle/{train,eval}`` (resumable)."""
+    level = ORACLE_LEVELS[preset.oracle]
+    if level is None:
+        return
+    from exotherm.experiments.oracle import run_oracle, same_oracle
+    from exotherm.oracle.frontier import DEFAULT_LAMBDAS
+    from exotherm.oracle.grid import Resolution
+    from exotherm.rundir.layout import read_run
+
+    n_ca, dT, n_a, lambdas = level
+    res = Resolution(n_ca=n_ca, dT=dT, dT_hot=3 * dT, n_actions=n_a)
+    info = read_run(units[0].run_dirs(root)[0])
+    for mode in ("train", "eval"):
+        task = info.task.replace(mode=mode, horizon=preset.horizon) if mode == "eval" else info.task
+        out = root / RUNS_DIR / "oracle" / mode
+        if same_oracle(out, task, info.model, res, lambdas or DEFAULT_LAMBDAS):
+            say(f"[reproduce] oracle {mode} mode: solved before, skipped")
+            continue
+        say(f"[reproduce] oracle {mode} mode: DP frontier on a {n_ca}-point C_A x {dT:g} K grid, "
+            f"{n_a} actions, {len(lambdas or DEFAULT_LAMBDAS)} lambdas")
+        with rec.timed("oracle", "oracle_s", mode):
+            run_oracle("lagrangian", mode, out, lambdas=lambdas or DEFAULT_LAMBDAS, task=task, model=info.model,
+                       resolution=res, progress=lambda m, mode=mode: say(f"[reproduce] oracle {mode}: {m}"))
+        rec.write()
+
+
+def ray_stage(spec: Any, units: Sequence[Any], root: Path, rec: Record, address: str | None,
+               say: Callable[[str], None], progress: bool) -> None:
+    from exotherm.experiments import sweep
+
+    say(f"[reproduce] train + evaluate on Ray: {len(units)} unit(s) "
+        f"({'cluster at ' + address if address else 'a local Ray instance'})")
+    with rec.timed("train+evaluate (Ray)"):
+        result = sweep.run_grid(units, root, address=address, storage=spec.storage, max_retries=spec.max_retries,
+                                progress=progress, spec=spec, echo=say if progress else None)
+    rec.inv["trained"] = list(result.completed)
+    rec.inv["skipped_training"] = list(result.skipped)
+    rec.write()
+    say(result.summary())
+    if result.failed:
+        raise RuntimeError(f"{len(result.failed)} unit(s) failed: " + "; ".join(
+            f"{k}: {v}" for k, v in result.failed.items()) + " -- rerun the same command to retry them")
