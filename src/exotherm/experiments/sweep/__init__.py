@@ -71,15 +71,11 @@ resumes the others from their checkpoints.
 from __future__ import annotations
 
 from exotherm.experiments.sweep.plan import (  # noqa: F401
-    _canonical,
-    _plain,
-    _short_keys,
-    _unit_entry,
-    _write_if_changed,
     baseline_jobs,
     config_dict_without_seeds,
     config_hash,
     describe,
+    load_spec,
     plan_units,
     variant_name,
     write_manifest,
@@ -89,14 +85,6 @@ from exotherm.experiments.sweep.ray_driver import (  # noqa: F401
     Job,
     JobsResult,
     SweepResult,
-    _Board,
-    _connect,
-    _final_text,
-    _job_task,
-    _node_tmp,
-    _unit_files,
-    _unit_task,
-    _use_compile_cache,
     run_grid,
     run_jobs,
     scratch_root,
@@ -105,7 +93,6 @@ from exotherm.experiments.sweep.ray_driver import (  # noqa: F401
     write_unit_files,
 )
 from exotherm.experiments.sweep.spec import (  # noqa: F401
-    _VALID_KEYS,
     COST_LIMIT_ALIAS,
     EVAL_KEYS,
     MANIFEST,
@@ -115,25 +102,17 @@ from exotherm.experiments.sweep.spec import (  # noqa: F401
     TOKEN_FILE,
     UNIT_FILE,
     UNITS_DIR,
-    BaselineSpec,
     SweepSpec,
-    UnitSpec,
-    _check_override_key,
-    _env_key,
-    _err,
-    _eval_kwargs,
-    _num,
-    _parsed,
-    _typed_env_value,
-    load_spec,
+    parse_spec,
     read_spec_file,
     resolve_key,
     valid_keys,
 )
 from exotherm.experiments.sweep.unit import (  # noqa: F401
-    _count_rows,
-    _EpochWatcher,
-    _evaluated,
+    BaselineSpec,
+    FolderJob,
+    UnitSpec,
+    eval_kwargs,
     evaluate_unit,
     job_finished,
     run_baseline,
@@ -143,7 +122,5 @@ from exotherm.experiments.sweep.unit import (  # noqa: F401
 )
 from exotherm.experiments.sweep.views import (  # noqa: F401
     VIEWS_DIR,
-    _link,
     write_views,
 )
-

@@ -7,20 +7,13 @@ import dataclasses
 import hashlib
 import itertools
 import json
+import os
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from exotherm.experiments.sweep.spec import (
-    MANIFEST,
-    UNIT_FILE,
-    BaselineSpec,
-    SweepSpec,
-    UnitSpec,
-    _err,
-    _eval_kwargs,
-    resolve_key,
-)
+from exotherm.experiments.sweep.spec import MANIFEST, UNIT_FILE, SweepSpec, parse_spec, resolve_key
+from exotherm.experiments.sweep.unit import BaselineSpec, UnitSpec, eval_kwargs
 from exotherm.rundir import atomic
 
 
@@ -103,7 +96,7 @@ def plan_units(spec: SweepSpec) -> list[UnitSpec]:
                 cfg = resolve_config(algo, list(spec.seeds), None, overrides)
             except ValueError as e:
                 where = ", ".join(f"{k}={v!r}" for k, v in labels.items())
-                raise _err(f"{algo}{' with ' + where if where else ''}: {e}") from None
+                raise ValueError(f"sweep spec: {algo}{' with ' + where if where else ''}: {e}") from None
             h = config_hash(cfg)
             if h in configs:  # e.g. PPO under every cost limit: one config, one unit, in every variant
                 configs[h]["variants"].append(variant)
@@ -128,7 +121,7 @@ def baseline_jobs(units: Sequence[UnitSpec]) -> list[BaselineSpec]:
     for u in units:
         if u.evaluate is None or u.env is None:
             continue
-        kw = _eval_kwargs(u)
+        kw = eval_kwargs(u)
         h = hashlib.sha256(json.dumps(_canonical({"env": u.env, "eval": kw}), sort_keys=True).encode()
                            ).hexdigest()[:12]
         entry = out.setdefault(h, {"env": u.env, "evaluate": kw, "variants": [], "num_cpus": u.num_cpus,
@@ -187,3 +180,13 @@ def _write_if_changed(path: Path, obj: Any) -> None:
 def describe(units: Iterable[UnitSpec]) -> str:
     """One line per unit (for ``exotherm sweep --dry-run``)."""
     return "\n".join(f"{u.label()}  ({u.epochs} epochs, {u.num_cpus:g} CPU)" for u in units)
+
+
+def load_spec(source: str | os.PathLike | Mapping[str, Any]) -> SweepSpec:
+    """Read and validate a sweep spec (a YAML file or a mapping): its keys, then every unit's config.
+
+    ValueError naming the bad key; bad values fail here, before anything starts.
+    """
+    spec = parse_spec(source)
+    plan_units(spec)
+    return spec

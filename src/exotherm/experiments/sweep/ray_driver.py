@@ -20,8 +20,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from exotherm.experiments.sweep.plan import baseline_jobs, plan_units, write_manifest
-from exotherm.experiments.sweep.spec import STORAGE, TOKEN_FILE, SweepSpec, UnitSpec, load_spec
+from exotherm.experiments.sweep.plan import baseline_jobs, load_spec, plan_units, write_manifest
+from exotherm.experiments.sweep.spec import STORAGE, TOKEN_FILE, SweepSpec
+from exotherm.experiments.sweep.unit import UnitSpec
 from exotherm.experiments.sweep.views import VIEWS_DIR, write_views
 from exotherm.rundir import atomic
 

@@ -1,11 +1,11 @@
-"""The sweep spec: its keys, validation (:func:`load_spec`) and the unit and baseline specs it plans into."""
+"""The sweep spec: its keys and their checks (:func:`parse_spec`); the units it plans into are
+:mod:`exotherm.experiments.sweep.unit`'s."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
 import os
-import socket
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,118 +46,6 @@ class SweepSpec:
     niceness: int | None = None
     name: str = "sweep"
     raw: Mapping[str, Any] = dataclasses.field(default_factory=dict)
-
-
-class _Job:
-    """A unit of a sweep's plan with its own config folder below the output root's ``runs/``.
-
-    A subclass names the folder (``name``); ``uid`` (the key of the unit's record in the
-    manifest) is that name unless the subclass refines it.
-    """
-
-    name: str
-
-    @property
-    def dirname(self) -> str:
-        """The config folder relative to the output root: ``runs/<name>``."""
-        return f"{RUNS_DIR}/{self.name}"
-
-    @property
-    def uid(self) -> str:
-        return self.name
-
-    def done_text(self, root: str | os.PathLike) -> str:
-        """What the driver's "finished" line adds (the unit's final returns): empty by default."""
-        return ""
-
-
-@dataclass(frozen=True)
-class UnitSpec(_Job):
-    """One unit of work: one algorithm and config, a chunk of seeds, then its evaluation.
-
-    ``overrides`` (dotted key -> value, ``train_cfgs.total_steps`` included) reproduce the
-    config with :func:`exotherm.experiments.train.train`; ``labels`` are the grid values of
-    this unit (for display and reports).  Picklable: it travels to the Ray workers.
-    """
-
-    algo: str
-    seeds: tuple[int, ...]
-    overrides: Mapping[str, Any]
-    config_hash: str
-    labels: Mapping[str, Any] = dataclasses.field(default_factory=dict)
-    epochs: int = 0
-    evaluate: Mapping[str, Any] | None = None
-    num_cpus: float = 1.0
-    num_gpus: float | str = "auto"
-    compile_cache: bool = True
-    variants: tuple[str, ...] = ()  # the grid points (variant_name) this config stands for
-    env: Mapping[str, Any] | None = None  # {"task": TaskConfig fields, "model": CSTRParams fields}
-
-    @property
-    def name(self) -> str:
-        """The unit's config folder: ``<algo>-<hash>``."""
-        return f"{self.algo}-{self.config_hash}"
-
-    @property
-    def chunk(self) -> str:
-        return "seeds-" + "_".join(str(s) for s in self.seeds)
-
-    @property
-    def uid(self) -> str:
-        return f"{self.name}/{self.chunk}"
-
-    def label(self) -> str:
-        lab = " ".join(f"{k}={v}" for k, v in self.labels.items())
-        return f"{self.uid}" + (f" [{lab}]" if lab else "")
-
-    def run_dirs(self, root: str | os.PathLike) -> list[Path]:
-        return [layout.run_path(Path(root) / self.dirname, self.algo, s) for s in self.seeds]
-
-    def record_path(self, root: str | os.PathLike) -> Path:
-        return Path(root) / self.dirname / UNITS_DIR / f"{self.chunk}.json"
-
-    # the job interface of the Ray runner (exotherm.experiments.sweep.ray_driver.run_jobs)
-
-    def finished(self, root: str | os.PathLike) -> bool:
-        from exotherm.experiments.sweep.unit import unit_finished
-
-        return unit_finished(self, root)
-
-    def run(self, work: Path, report: Any = None) -> None:
-        """Train and evaluate under ``work`` (:func:`~exotherm.experiments.sweep.unit.run_unit`)."""
-        from exotherm.experiments.sweep.unit import run_unit
-
-        run_unit(self, work, report=report)
-
-    def files(self, work: Path) -> dict[str, bytes]:
-        """The unit's files under ``work`` (its run folders and records) as ``{relative path: bytes}``."""
-        out: dict[str, bytes] = {}
-        for base in self.run_dirs(work):
-            for p in sorted(base.rglob("*")):
-                if p.is_file() and not p.name.endswith(".tmp"):
-                    out[p.relative_to(work).as_posix()] = p.read_bytes()
-        units = work / self.dirname / UNITS_DIR
-        if units.is_dir():
-            for p in sorted(units.glob(f"{self.chunk}*")):
-                if p.is_file():
-                    out[p.relative_to(work).as_posix()] = p.read_bytes()
-        return out
-
-    def done_text(self, root: str | os.PathLike) -> str:
-        """``: EpRet .., EpCost ..`` of the unit's record (the mean over its seeds), or empty."""
-        try:
-            rec = json.loads(self.record_path(root).read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError):
-            return ""
-        vals = [v for v in rec.get("final", {}).values() if v]
-        if not vals:
-            return ""
-
-        def mean(k: str) -> float:
-            xs = [v[k] for v in vals if isinstance(v.get(k), (int, float))]
-            return sum(xs) / len(xs) if xs else float("nan")
-
-        return f": EpRet {mean('Metrics/EpRet'):.1f}, EpCost {mean('Metrics/EpCost'):.1f}"
 
 
 def _err(msg: str) -> ValueError:
@@ -266,8 +154,11 @@ def _num(value: Any, key: str, lo: float, integer: bool = False) -> Any:
     return v
 
 
-def load_spec(source: str | os.PathLike | Mapping[str, Any]) -> SweepSpec:
-    """Read and validate a sweep spec (a YAML file or a mapping); ValueError naming the bad key."""
+def parse_spec(source: str | os.PathLike | Mapping[str, Any]) -> SweepSpec:
+    """Read and check a sweep spec (a YAML file or a mapping); ValueError naming the bad key.
+
+    The units' configs are resolved by :func:`exotherm.experiments.sweep.plan.load_spec`.
+    """
     from exotherm.experiments.train import parse_seeds, parse_steps
 
     data = read_spec_file(source)
@@ -383,58 +274,4 @@ def load_spec(source: str | os.PathLike | Mapping[str, Any]) -> SweepSpec:
                      set={k: _parsed(v) for k, v in fixed.items()}, grid=tuple(axes), evaluate=evaluate,
                      num_cpus=num_cpus, num_gpus=num_gpus, max_retries=int(max_retries), storage=storage,
                      compile_cache=compile_cache, niceness=niceness, name=name, raw=data)
-    from exotherm.experiments.sweep.plan import plan_units  # plan builds on this module
-
-    plan_units(spec)  # every unit's config resolves: bad values fail here, before anything starts
     return spec
-
-
-def _eval_kwargs(spec: UnitSpec) -> dict[str, Any]:
-    from exotherm.evaluation import scenarios
-
-    opts = dict(spec.evaluate or {})
-    return {"episodes": int(opts.get("episodes", scenarios.DEFAULT_EPISODES)),
-            "eval_seed": int(opts.get("eval_seed", scenarios.DEFAULT_EVAL_SEED)),
-            "horizon": int(opts.get("horizon", scenarios.DEFAULT_HORIZON))}
-
-
-@dataclass(frozen=True)
-class BaselineSpec(_Job):
-    """The PI baseline on one env variant's evaluation scenarios (one per distinct env and eval settings)."""
-
-    env: Mapping[str, Any]
-    evaluate: Mapping[str, Any]
-    env_hash: str
-    variants: tuple[str, ...] = ()
-    num_cpus: float = 1.0
-    compile_cache: bool = True
-    num_gpus: float = 0.0
-    epochs: int = 0
-    labels: Mapping[str, Any] = dataclasses.field(default_factory=dict)
-
-    algo = "PI"
-    seeds: tuple[int, ...] = ()
-
-    @property
-    def name(self) -> str:
-        """The baseline's folder: ``PI-baseline-<env hash>``."""
-        return f"{layout.BASELINE_DIR}-{self.env_hash}"
-
-    def label(self) -> str:
-        return f"{self.name} (PI baseline on {', '.join(self.variants) or 'the default env'})"
-
-    def finished(self, root: str | os.PathLike) -> bool:
-        from exotherm.experiments.sweep.unit import job_finished
-
-        return job_finished(self, root)
-
-    def run(self, work: Path, report: Any = None) -> None:
-        from exotherm.experiments.sweep.unit import run_baseline
-
-        if report is not None:
-            report({"kind": "start", "host": socket.gethostname(), "attempt": 1})
-        run_baseline(self, work)
-
-    def files(self, work: Path) -> dict[str, bytes]:
-        folder = work / self.dirname
-        return {p.relative_to(work).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}

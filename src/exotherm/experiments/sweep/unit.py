@@ -1,20 +1,182 @@
-"""One unit on a worker: train (or resume) its seeds, then evaluate them; the PI baseline; whether a job is done.
+"""The jobs of a sweep's plan (:class:`UnitSpec`, :class:`BaselineSpec`) and how a worker runs them: train (or
+resume) a unit's seeds, then evaluate them; the PI baseline; whether a job is done.
 
 The one place where train-then-evaluate lives for a sweep (local or on Ray)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import socket
 import threading
 import time
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from exotherm.experiments.sweep.spec import BaselineSpec, UnitSpec, _eval_kwargs
 from exotherm.rundir import atomic, layout
+
+RUNS_DIR = layout.RUNS_DIR
+UNITS_DIR = layout.UNITS_DIR
+
+
+class FolderJob:
+    """A unit of a sweep's plan with its own config folder below the output root's ``runs/``.
+
+    A subclass names the folder (``name``); ``uid`` (the key of the unit's record in the
+    manifest) is that name unless the subclass refines it.
+    """
+
+    name: str
+
+    @property
+    def dirname(self) -> str:
+        """The config folder relative to the output root: ``runs/<name>``."""
+        return f"{RUNS_DIR}/{self.name}"
+
+    @property
+    def uid(self) -> str:
+        return self.name
+
+    def done_text(self, root: str | os.PathLike) -> str:
+        """What the driver's "finished" line adds (the unit's final returns): empty by default."""
+        return ""
+
+
+@dataclass(frozen=True)
+class UnitSpec(FolderJob):
+    """One unit of work: one algorithm and config, a chunk of seeds, then its evaluation.
+
+    ``overrides`` (dotted key -> value, ``train_cfgs.total_steps`` included) reproduce the
+    config with :func:`exotherm.experiments.train.train`; ``labels`` are the grid values of
+    this unit (for display and reports).  Picklable: it travels to the Ray workers.
+    """
+
+    algo: str
+    seeds: tuple[int, ...]
+    overrides: Mapping[str, Any]
+    config_hash: str
+    labels: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    epochs: int = 0
+    evaluate: Mapping[str, Any] | None = None
+    num_cpus: float = 1.0
+    num_gpus: float | str = "auto"
+    compile_cache: bool = True
+    variants: tuple[str, ...] = ()  # the grid points (variant_name) this config stands for
+    env: Mapping[str, Any] | None = None  # {"task": TaskConfig fields, "model": CSTRParams fields}
+
+    @property
+    def name(self) -> str:
+        """The unit's config folder: ``<algo>-<hash>``."""
+        return f"{self.algo}-{self.config_hash}"
+
+    @property
+    def chunk(self) -> str:
+        return "seeds-" + "_".join(str(s) for s in self.seeds)
+
+    @property
+    def uid(self) -> str:
+        return f"{self.name}/{self.chunk}"
+
+    def label(self) -> str:
+        lab = " ".join(f"{k}={v}" for k, v in self.labels.items())
+        return f"{self.uid}" + (f" [{lab}]" if lab else "")
+
+    def run_dirs(self, root: str | os.PathLike) -> list[Path]:
+        return [layout.run_path(Path(root) / self.dirname, self.algo, s) for s in self.seeds]
+
+    def record_path(self, root: str | os.PathLike) -> Path:
+        return Path(root) / self.dirname / UNITS_DIR / f"{self.chunk}.json"
+
+    # the job interface of the Ray runner (exotherm.experiments.sweep.ray_driver.run_jobs)
+
+    def finished(self, root: str | os.PathLike) -> bool:
+        return unit_finished(self, root)
+
+    def run(self, work: Path, report: Any = None) -> None:
+        """Train and evaluate under ``work`` (:func:`~exotherm.experiments.sweep.unit.run_unit`)."""
+        run_unit(self, work, report=report)
+
+    def files(self, work: Path) -> dict[str, bytes]:
+        """The unit's files under ``work`` (its run folders and records) as ``{relative path: bytes}``."""
+        out: dict[str, bytes] = {}
+        for base in self.run_dirs(work):
+            for p in sorted(base.rglob("*")):
+                if p.is_file() and not p.name.endswith(".tmp"):
+                    out[p.relative_to(work).as_posix()] = p.read_bytes()
+        units = work / self.dirname / UNITS_DIR
+        if units.is_dir():
+            for p in sorted(units.glob(f"{self.chunk}*")):
+                if p.is_file():
+                    out[p.relative_to(work).as_posix()] = p.read_bytes()
+        return out
+
+    def done_text(self, root: str | os.PathLike) -> str:
+        """``: EpRet .., EpCost ..`` of the unit's record (the mean over its seeds), or empty."""
+        try:
+            rec = json.loads(self.record_path(root).read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError):
+            return ""
+        vals = [v for v in rec.get("final", {}).values() if v]
+        if not vals:
+            return ""
+
+        def mean(k: str) -> float:
+            xs = [v[k] for v in vals if isinstance(v.get(k), (int, float))]
+            return sum(xs) / len(xs) if xs else float("nan")
+
+        return f": EpRet {mean('Metrics/EpRet'):.1f}, EpCost {mean('Metrics/EpCost'):.1f}"
+
+
+@dataclass(frozen=True)
+class BaselineSpec(FolderJob):
+    """The PI baseline on one env variant's evaluation scenarios (one per distinct env and eval settings)."""
+
+    env: Mapping[str, Any]
+    evaluate: Mapping[str, Any]
+    env_hash: str
+    variants: tuple[str, ...] = ()
+    num_cpus: float = 1.0
+    compile_cache: bool = True
+    num_gpus: float = 0.0
+    epochs: int = 0
+    labels: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    algo = "PI"
+    seeds: tuple[int, ...] = ()
+
+    @property
+    def name(self) -> str:
+        """The baseline's folder: ``PI-baseline-<env hash>``."""
+        return f"{layout.BASELINE_DIR}-{self.env_hash}"
+
+    def label(self) -> str:
+        return f"{self.name} (PI baseline on {', '.join(self.variants) or 'the default env'})"
+
+    def finished(self, root: str | os.PathLike) -> bool:
+        return job_finished(self, root)
+
+    def run(self, work: Path, report: Any = None) -> None:
+        if report is not None:
+            report({"kind": "start", "host": socket.gethostname(), "attempt": 1})
+        run_baseline(self, work)
+
+    def files(self, work: Path) -> dict[str, bytes]:
+        folder = work / self.dirname
+        return {p.relative_to(work).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def eval_kwargs(spec: UnitSpec) -> dict[str, Any]:
+    """The evaluation settings of a unit (episodes, eval_seed, horizon), the protocol's defaults filled in."""
+    from exotherm.evaluation import scenarios
+
+    opts = dict(spec.evaluate or {})
+    return {"episodes": int(opts.get("episodes", scenarios.DEFAULT_EPISODES)),
+            "eval_seed": int(opts.get("eval_seed", scenarios.DEFAULT_EVAL_SEED)),
+            "horizon": int(opts.get("horizon", scenarios.DEFAULT_HORIZON))}
+
 
 #: A test hook, None in production: ``before_training(spec, unit_root)`` is called in the worker
 #: before a unit trains.  tests/test_sweep.py installs one in its Ray workers (a
@@ -34,7 +196,7 @@ def unit_finished(spec: UnitSpec, root: str | os.PathLike) -> bool:
         return False
     if spec.evaluate is None:
         return True
-    kw = _eval_kwargs(spec)
+    kw = eval_kwargs(spec)
     return all(_evaluated(r, kw) for r in runs)
 
 
@@ -79,7 +241,7 @@ def evaluate_unit(spec: UnitSpec, out_root: str | os.PathLike, progress: bool = 
     from exotherm.experiments.evaluate import evaluate_runs
 
     return evaluate_runs(spec.run_dirs(out_root), out=Path(out_root) / spec.dirname, baseline=False,
-                         progress=progress, **_eval_kwargs(spec))
+                         progress=progress, **eval_kwargs(spec))
 
 
 def run_unit(spec: UnitSpec, out_root: str | os.PathLike,
@@ -128,7 +290,7 @@ def run_unit(spec: UnitSpec, out_root: str | os.PathLike,
         "labels": dict(spec.labels), "host": host, "pid": os.getpid(), "attempts": attempts,
         "train_wall_s": t_train, "wall_s": time.time() - t0, "cpu_s": time.process_time() - cpu0,
         "evaluated": evaluated,
-        "evaluate": _eval_kwargs(spec) if evaluated else None, "final": final, "finished_at": time.time(),
+        "evaluate": eval_kwargs(spec) if evaluated else None, "final": final, "finished_at": time.time(),
     })
     return unit_root
 

@@ -6,7 +6,7 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
-from exotherm.experiments.sweep.spec import BaselineSpec, UnitSpec
+from exotherm.experiments.sweep.unit import BaselineSpec, UnitSpec
 from exotherm.rundir import layout
 
 VIEWS_DIR = layout.SWEEP_VIEWS_DIR
