@@ -40,8 +40,9 @@ if importlib.util.find_spec("exotherm") is None:  # a checkout without an instal
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from exotherm.model.dynamics import coolant_temperature, jacobian, rhs, steady_state
-from exotherm.model.integrators import RODAS3, adaptive_sample, rk4_sample
+from exotherm.model.integrators import adaptive_sample
 from exotherm.model.params import CSTRParams
+from exotherm.model.step_kernels import RODAS3, rk4_sample
 
 DT = 0.05
 STEPS = 300

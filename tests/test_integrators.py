@@ -21,17 +21,16 @@ import pytest
 import scipy  # noqa: F401  (the Radau reference; a hard dependency: missing is an error, never a skip)
 
 from exotherm.model.dynamics import coolant_temperature, rhs, steady_state
-from exotherm.model.integrators import (
+from exotherm.model.integrators import adaptive_sample, make
+from exotherm.model.params import CSTRParams
+from exotherm.model.step_kernels import (
     MAX_ATTEMPTS,
     RODAS3,
     RODAS4,
-    adaptive_sample,
     effective_tolerances,
-    make,
     rk4_sample,
     rosenbrock_step,
 )
-from exotherm.model.params import CSTRParams
 from exotherm.task.config import TaskConfig
 
 # The bounds.

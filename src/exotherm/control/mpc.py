@@ -12,7 +12,7 @@ Formulation (``docs/control.md``): multiple shooting over N samples of ``dt`` wi
 temperature held over each sample (zero-order hold, equation 13); the sample map is either
 Radau IIA collocation whose stage equations are lifted into the NLP (default, implicit and
 L-stable: it stays finite through an ignition) or ``substeps`` fixed RODAS4 steps built from
-:func:`exotherm.model.integrators.rosenbrock_step` (explicit shooting).  Both evaluate the
+:func:`exotherm.model.step_kernels.rosenbrock_step` (explicit shooting).  Both evaluate the
 model's own right-hand side :func:`exotherm.model.dynamics.rhs` on CasADi symbols through a
 thin array-module shim (:data:`CASADI_XP`): the equations are written once.  The stage cost is
 equations 14-15 divided by ``weight_T * T_SCALE**2``; T <= T_soft and T <= T_hard are soft
@@ -35,8 +35,9 @@ import casadi as cs
 import numpy as np
 
 from exotherm.model.dynamics import action_from_coolant, coolant_temperature, rhs, steady_state
-from exotherm.model.integrators import RODAS4, adaptive_sample_scalar, rosenbrock_step
+from exotherm.model.integrators import adaptive_sample_scalar
 from exotherm.model.params import CSTRParams
+from exotherm.model.step_kernels import RODAS4, rosenbrock_step
 from exotherm.task.config import TaskConfig
 
 

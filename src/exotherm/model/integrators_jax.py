@@ -1,9 +1,9 @@
 """JAX drivers of the CSTR integrators (jit- and vmap-able, float32 or float64).
 
-The arithmetic is that of :mod:`exotherm.model.integrators` called with
-``xp=jax.numpy``: the Rosenbrock kernel :func:`~exotherm.model.integrators.rosenbrock_step`,
-the step-size controller :func:`~exotherm.model.integrators.control_step` and
-:func:`~exotherm.model.integrators.effective_tolerances`.  Only the loop is
+The arithmetic is that of :mod:`exotherm.model.step_kernels` called with
+``xp=jax.numpy``: the Rosenbrock kernel :func:`~exotherm.model.step_kernels.rosenbrock_step`,
+the step-size controller :func:`~exotherm.model.step_kernels.control_step` and
+:func:`~exotherm.model.step_kernels.effective_tolerances`.  Only the loop is
 written here, as a ``lax.while_loop`` over attempted steps, with finished
 reactors masked.  Under ``vmap`` (or on arrays of reactors) the loop runs until
 the slowest reactor is done, so the cost of a batch is that of its most
@@ -25,7 +25,8 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 from jax import lax
 
-from exotherm.model.integrators import (
+from exotherm.model.params import CSTRParams
+from exotherm.model.step_kernels import (
     DEFAULT_TABLEAU,
     LAST_STRETCH,
     MAX_ATTEMPTS,
@@ -37,7 +38,6 @@ from exotherm.model.integrators import (
     rk4_sample,
     rosenbrock_step,
 )
-from exotherm.model.params import CSTRParams
 
 Array = Any
 
