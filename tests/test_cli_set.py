@@ -85,3 +85,19 @@ def test_simulate_takes_the_short_env_keys(tmp_path):
                  "--out", str(tmp_path)]) == 0
     traj = json.loads((tmp_path / "trajectory.json").read_text())
     assert traj["overrides"] == {"env_cfgs.task.termination_penalty": 100, "env_cfgs.model.V": 100}
+
+
+def test_train_reads_its_config_once(monkeypatch, capsys):
+    """Without --seeds the config's seeds are used, resolved by train itself (the CLI loads no config)."""
+    import exotherm.experiments.train as tr
+
+    seen = {}
+
+    def fake_train(algo, seeds, out, total_steps, overrides, progress):
+        seen["seeds"] = seeds
+        seen["cfg"] = tr.resolve_config(algo, seeds, total_steps, overrides)
+        return []
+
+    monkeypatch.setattr(tr, "train", fake_train)
+    assert main(["train", "--algo", "PPO", "--set", "train_cfgs.seeds=[4, 2]", "--no-progress"]) == 0
+    assert seen["seeds"] is None and seen["cfg"].train_cfgs.seeds == (4, 2) and seen["cfg"].seed == 4

@@ -47,13 +47,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.total_steps is not None:
         parse_steps(args.total_steps)
-    if args.seeds is None:
-        from exotherm.runconfig import load_config
-
-        registry.check_name(args.algo)
-        seeds = list(load_config(args.algo, args.set).train_cfgs.seeds)
-    else:
-        seeds = parse_seeds(args.seeds)
+    seeds = None if args.seeds is None else parse_seeds(args.seeds)  # None: the config's
     runs = train(args.algo, seeds=seeds, out=args.out, total_steps=args.total_steps, overrides=args.set,
                  progress=not args.no_progress)
     for r in runs:
@@ -64,15 +58,8 @@ def run(args: argparse.Namespace) -> int:
 def _run_train_omnisafe(args: argparse.Namespace) -> int:
     from exotherm.experiments.omnisafe_backend import DEFAULT_OUT, train_omnisafe
 
-    if args.seeds is None:
-        from exotherm.runconfig import load_config
-
-        registry.check_name(args.algo)
-        seeds = list(load_config(args.algo, args.set).train_cfgs.seeds)
-    else:
-        seeds = args.seeds
     try:
-        runs = train_omnisafe(args.algo, seeds=seeds, out=args.out or DEFAULT_OUT, total_steps=args.total_steps,
+        runs = train_omnisafe(args.algo, seeds=args.seeds, out=args.out or DEFAULT_OUT, total_steps=args.total_steps,
                               overrides=args.set, progress=not args.no_progress, torch_threads=args.torch_threads)
     except RuntimeError as exc:  # a seed's OmniSafe process failed: its log tail is in the message
         import sys

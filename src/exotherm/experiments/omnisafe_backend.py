@@ -100,15 +100,16 @@ def _tail(path: Path, n: int = 25) -> str:
 def train_omnisafe(algo: str, seeds: Any = (0,), out: str | Path = DEFAULT_OUT, total_steps: Any = None,
                    overrides: Mapping[str, Any] | list[str] | None = None, progress: bool = True,
                    torch_threads: int = 1, jobs: int = 1, python: str | Path | None = None) -> list[Path]:
-    """Train ``algo`` with OmniSafe 0.5.0 for each seed; return the run folders."""
+    """Train ``algo`` with OmniSafe 0.5.0 for each seed (None: the config's); return the run folders."""
     from exotherm.experiments.train import parse_seeds
 
-    seeds = parse_seeds(seeds)
+    seeds = None if seeds is None else parse_seeds(seeds)
     if not isinstance(torch_threads, int) or isinstance(torch_threads, bool) or torch_threads < 1:
         raise ValueError(f"torch_threads must be an integer >= 1, got {torch_threads!r}")
     if not isinstance(jobs, int) or isinstance(jobs, bool) or jobs < 1:
         raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
     cfg = resolve_config(algo, seeds, total_steps, overrides)
+    seeds = list(cfg.train_cfgs.seeds)
     py = Path(python) if python is not None else omnisafe_python()
     out = Path(out)
     todo, finished = _prepare(cfg, seeds, out)

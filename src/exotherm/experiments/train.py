@@ -90,9 +90,9 @@ def parse_steps(value: Any) -> int:
     return int(f)
 
 
-def resolve_config(algo: str, seeds: list[int], total_steps: Any = None,
+def resolve_config(algo: str, seeds: list[int] | None, total_steps: Any = None,
                    overrides: Mapping[str, Any] | list[str] | None = None, engine: bool = True) -> Any:
-    """The validated job config (raises ValueError naming the bad input).
+    """The validated job config (raises ValueError naming the bad input); ``seeds`` None: the config's.
 
     ``engine=False`` skips the JAX engine's own checks (the algorithm module and the
     settings it supports), for a config that another backend (OmniSafe) runs.
@@ -111,6 +111,7 @@ def resolve_config(algo: str, seeds: list[int], total_steps: Any = None,
         from exotherm.algos.engine import check_supported
 
         check_supported(cfg)
+    seeds = list(cfg.train_cfgs.seeds) if seeds is None else seeds
     return dataclasses.replace(cfg, seed=int(seeds[0]),
                                train_cfgs=dataclasses.replace(cfg.train_cfgs, seeds=tuple(seeds)))
 
@@ -264,13 +265,13 @@ def _write_checkpoint(run: _Run, epoch: int, carry_one: Any, cfg: Any) -> None:
 def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: Any = None,
           overrides: Mapping[str, Any] | list[str] | None = None, progress: bool = True,
           stop_after_epochs: int | None = None, csv_every_s: float = 2.0) -> list[Path]:
-    """Train (or resume) ``algo`` for ``seeds``; return the run folders.
+    """Train (or resume) ``algo`` for ``seeds`` (None: the config's ``train_cfgs.seeds``); return the run folders.
 
     ``stop_after_epochs`` stops this call after that many epochs as if the job had been
     killed (for tests of resumption): no final checkpoint, no done.json.
     """
-    seeds = parse_seeds(seeds)
-    cfg = resolve_config(algo, seeds, total_steps, overrides)
+    cfg = resolve_config(algo, None if seeds is None else parse_seeds(seeds), total_steps, overrides)
+    seeds = list(cfg.train_cfgs.seeds)
     out = atomic.check_writable_dir(out, "out")
     todo, finished = _prepare(cfg, seeds, out)
     if progress and finished:
