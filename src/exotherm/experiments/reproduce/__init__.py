@@ -32,10 +32,11 @@ Layout, shared with ``exotherm sweep`` (deterministic, never a timestamp)::
     OUT/runs/PI-baseline-<hash>/eval/          the PI baseline on the same scenarios
     OUT/report/                                tables, figures, report.html
 
-Presets are data (:class:`Preset`, :data:`PRESETS`); ``--set FIELD=VALUE`` overrides a preset
-field (``--set steps_per_epoch=1000``, ``--set episodes=20``) and ``--set SECTION.KEY=VALUE`` a
-config key of every algorithm that has it (``--set algo_cfgs.update_iters=10``,
-``--set cost_limit=40``); ``--algos``, ``--seeds`` and ``--total-steps`` are shorthands.
+Presets are data (:class:`Preset`, :data:`PRESETS`); ``--set KEY=VALUE`` sets a preset field
+by its bare name (``--set steps_per_epoch=1000``, ``--set episodes=20``) or, in the one grammar of
+every command (:mod:`exotherm.runconfig.overrides`), a config key of every algorithm that has it
+(``--set algo_cfgs.update_iters=10``, ``--set task.termination_penalty=100``, ``--set cost_limit=40``);
+``--algos``, ``--seeds`` and ``--total-steps`` are shorthands.
 Everything is validated before anything is written.  A reproduction folder holds one
 preset: rerunning into it with a different resolved preset is an error (use another
 ``--out``).
