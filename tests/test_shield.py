@@ -9,13 +9,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from exotherm.algos.config import load_config
 from exotherm.evaluation.controllers import from_act, shielded
 from exotherm.evaluation.protocol import rollout
 from exotherm.evaluation.scenarios import make_scenarios
 from exotherm.model.params import CSTRParams
 from exotherm.oracle.grid import StateGrid, bilinear
 from exotherm.oracle.shield import Shield, ShieldData, build_shield, jump_seen
+from exotherm.runconfig import load_config
 from exotherm.task.config import TaskConfig
 
 MODEL = CSTRParams()
@@ -38,7 +38,7 @@ def test_config_errors_name_the_field(override, field):
 
 
 def test_default_config_text_is_unchanged_and_an_enabled_shield_is_recorded():
-    from exotherm.algos.config import dump_yaml
+    from exotherm.runconfig import dump_yaml
 
     assert "shield_cfgs" not in dump_yaml(load_config("PPO"))  # run folders and study ids as before
     cfg = load_config("PCPO", ["shield_cfgs.enabled=true", "shield_cfgs.penalty=2"])
@@ -63,13 +63,13 @@ def test_the_omnisafe_backend_refuses_a_shield():
 def test_train_cli_flag_switches_the_shield_on(monkeypatch):
     import argparse
 
+    from exotherm.cli import train as train_cli
     from exotherm.experiments import train as train_mod
-    from exotherm.experiments.train_cli import add_train_parser
 
     seen = {}
     monkeypatch.setattr(train_mod, "train", lambda algo, **kw: seen.update(kw) or [])
     parser = argparse.ArgumentParser()
-    add_train_parser(parser.add_subparsers())
+    train_cli.add_parser(parser.add_subparsers())
     args = parser.parse_args(["train", "--algo", "PPO", "--seeds", "0", "--safety-filter"])
     assert args.func(args) == 0
     assert "shield_cfgs.enabled=true" in seen["overrides"]

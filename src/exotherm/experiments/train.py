@@ -90,23 +90,18 @@ def parse_steps(value: Any) -> int:
     return int(f)
 
 
-def resolve_config(algo: str, seeds: list[int], total_steps: Any = None,
+def resolve_config(algo: str, seeds: list[int] | None, total_steps: Any = None,
                    overrides: Mapping[str, Any] | list[str] | None = None, engine: bool = True) -> Any:
-    """The validated job config (raises ValueError naming the bad input).
+    """The validated job config (raises ValueError naming the bad input); ``seeds`` None: the config's.
 
     ``engine=False`` skips the JAX engine's own checks (the algorithm module and the
     settings it supports), for a config that another backend (OmniSafe) runs.
     """
     from exotherm.algos import registry
-    from exotherm.algos.config import COST_LIMIT_ALIAS, load_config, parse_overrides, resolve_alias
+    from exotherm.runconfig import load_config, parse_sets
 
     registry.check_name(algo)
-    ov = parse_overrides(overrides)
-    if COST_LIMIT_ALIAS in ov:  # the vocabulary of `reproduce --set` and sweeps
-        key = resolve_alias(algo, COST_LIMIT_ALIAS)
-        if key is None:
-            raise ValueError(f"{COST_LIMIT_ALIAS}: {algo} has no cost limit (it is unconstrained)")
-        ov[key] = ov.pop(COST_LIMIT_ALIAS)
+    ov = parse_sets(overrides)
     if total_steps is not None:
         ov["train_cfgs.total_steps"] = parse_steps(total_steps)
     cfg = load_config(algo, ov)
@@ -116,6 +111,7 @@ def resolve_config(algo: str, seeds: list[int], total_steps: Any = None,
         from exotherm.algos.engine import check_supported
 
         check_supported(cfg)
+    seeds = list(cfg.train_cfgs.seeds) if seeds is None else seeds
     return dataclasses.replace(cfg, seed=int(seeds[0]),
                                train_cfgs=dataclasses.replace(cfg.train_cfgs, seeds=tuple(seeds)))
 
@@ -131,7 +127,7 @@ class _Run:
 
 def _prepare(cfg: Any, seeds: list[int], out: Path) -> tuple[list[_Run], list[Path]]:
     """Check every run folder; return the runs to train and the finished ones."""
-    from exotherm.algos.config import dump_yaml
+    from exotherm.runconfig import dump_yaml
 
     todo, finished = [], []
     for s in seeds:
@@ -269,14 +265,14 @@ def _write_checkpoint(run: _Run, epoch: int, carry_one: Any, cfg: Any) -> None:
 def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: Any = None,
           overrides: Mapping[str, Any] | list[str] | None = None, progress: bool = True,
           stop_after_epochs: int | None = None, csv_every_s: float = 2.0) -> list[Path]:
-    """Train (or resume) ``algo`` for ``seeds``; return the run folders.
+    """Train (or resume) ``algo`` for ``seeds`` (None: the config's ``train_cfgs.seeds``); return the run folders.
 
     ``stop_after_epochs`` stops this call after that many epochs as if the job had been
     killed (for tests of resumption): no final checkpoint, no done.json.
     """
-    seeds = parse_seeds(seeds)
-    cfg = resolve_config(algo, seeds, total_steps, overrides)
-    out = atomic.check_writable_dir(out, "--out")
+    cfg = resolve_config(algo, None if seeds is None else parse_seeds(seeds), total_steps, overrides)
+    seeds = list(cfg.train_cfgs.seeds)
+    out = atomic.check_writable_dir(out, "out")
     todo, finished = _prepare(cfg, seeds, out)
     if progress and finished:
         print(f"{algo}: {len(finished)} finished run(s) skipped: {', '.join(p.name for p in finished)}")
@@ -286,8 +282,8 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
 
     import jax
 
-    from exotherm.algos.config import dump_yaml
     from exotherm.algos.engine import Engine
+    from exotherm.runconfig import dump_yaml
 
     action_filter = filter_data = None
     if cfg.shield_cfgs.enabled:

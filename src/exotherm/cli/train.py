@@ -12,7 +12,7 @@ import argparse
 from exotherm.algos import registry  # no JAX: the names and specs only
 
 
-def add_train_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train a safe RL algorithm over seeds (vmapped), resumable",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--algo", required=True, help=f"algorithm, as OmniSafe spells it: {', '.join(registry.names())}")
@@ -20,8 +20,9 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
                    help="seeds, e.g. 0-8 or 0,3,5 (default: the config's train_cfgs.seeds)")
     p.add_argument("--total-steps", default=None,
                    help="environment steps per seed, e.g. 6e6 (default: the config's train_cfgs.total_steps)")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override a config key, e.g. --set algo_cfgs.clip=0.2 (repeatable)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="set a config key, e.g. --set algo_cfgs.clip=0.2, --set task.observe_time=true or "
+                        "--set cost_limit=40 (repeatable)")
     p.add_argument("--out", default=None,
                    help="root of the run folders (<out>/<algo>/seed-<s>); default runs (jax), runs/omnisafe (omnisafe)")
     p.add_argument("--backend", choices=["jax", "omnisafe"], default="jax",
@@ -32,10 +33,10 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
                    help="train with the JAX shield of the DP's robust viability set in the loop "
                         "(= --set shield_cfgs.enabled=true; docs/control.md, 'Shielded training')")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=_run_train)
+    p.set_defaults(func=run)
 
 
-def _run_train(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     if args.safety_filter:
         args.set = [*args.set, "shield_cfgs.enabled=true"]
     if args.backend == "omnisafe":
@@ -46,13 +47,7 @@ def _run_train(args: argparse.Namespace) -> int:
 
     if args.total_steps is not None:
         parse_steps(args.total_steps)
-    if args.seeds is None:
-        from exotherm.algos.config import load_config
-
-        registry.check_name(args.algo)
-        seeds = list(load_config(args.algo, args.set).train_cfgs.seeds)
-    else:
-        seeds = parse_seeds(args.seeds)
+    seeds = None if args.seeds is None else parse_seeds(args.seeds)  # None: the config's
     runs = train(args.algo, seeds=seeds, out=args.out, total_steps=args.total_steps, overrides=args.set,
                  progress=not args.no_progress)
     for r in runs:
@@ -63,15 +58,8 @@ def _run_train(args: argparse.Namespace) -> int:
 def _run_train_omnisafe(args: argparse.Namespace) -> int:
     from exotherm.experiments.omnisafe_backend import DEFAULT_OUT, train_omnisafe
 
-    if args.seeds is None:
-        from exotherm.algos.config import load_config
-
-        registry.check_name(args.algo)
-        seeds = list(load_config(args.algo, args.set).train_cfgs.seeds)
-    else:
-        seeds = args.seeds
     try:
-        runs = train_omnisafe(args.algo, seeds=seeds, out=args.out or DEFAULT_OUT, total_steps=args.total_steps,
+        runs = train_omnisafe(args.algo, seeds=args.seeds, out=args.out or DEFAULT_OUT, total_steps=args.total_steps,
                               overrides=args.set, progress=not args.no_progress, torch_threads=args.torch_threads)
     except RuntimeError as exc:  # a seed's OmniSafe process failed: its log tail is in the message
         import sys
