@@ -32,11 +32,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from exotherm.control.mpc import NMPC
-from exotherm.control.safety_filter import FilteredController
-from exotherm.evaluation.controllers import ModelBasedController, pi_baseline_numpy
+from exotherm.evaluation import catalogue as cat
+from exotherm.evaluation.controllers import ShieldedPython
 from exotherm.evaluation.protocol import info_metrics, rollout
-from exotherm.evaluation.safe_set import SAFE_SETS, avoidable_columns, make_safety_filter, scenario_margins
+from exotherm.evaluation.safe_set import SAFE_SETS, avoidable_columns, scenario_margins
 from exotherm.evaluation.scenarios import eval_task, make_scenarios
 from exotherm.model.params import CSTRParams
 from exotherm.task.config import TaskConfig
@@ -44,51 +43,14 @@ from exotherm.task.config import TaskConfig
 ROWS = ("PI+filter", "NMPC+filter", "PI+shield")
 
 
-class ShieldedPython:
-    """A Python controller behind the JAX shield, a = min(a_RL, a_max(C_A, T, t, jumped)), with the
-    protocol's step record (intervened, delta = |a - a_RL|) and the shield's own time per call [s]."""
-
-    observes = "measurement"
-
-    def __init__(self, policy, model: CSTRParams, task: TaskConfig, safe_set: str, name: str) -> None:
-        import jax
-
-        from exotherm.experiments.shield import run_shield
-
-        self.policy, self.name = policy, name
-        self.shield, self.data, _ = run_shield(model, task, 1.0, 3.0, progress=False, safe_set=safe_set)
-        self._apply = jax.jit(self.shield.apply)
-        self.times: list[float] = []
-        self._last: dict = {}
-
-    def reset(self, *args) -> None:
-        self.state = self.shield.init(self.data)
-        self.policy.reset(*args)
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        a_rl = np.asarray(self.policy.act(obs), np.float32).reshape(1)
-        t0 = time.perf_counter()
-        a, self.state, delta = self._apply(self.data, self.state, np.asarray(obs, np.float32), a_rl)
-        a = np.asarray(a, np.float64)
-        self.times.append(time.perf_counter() - t0)
-        d = float(delta)
-        self._last = {"intervened": float(d > 0), "delta": d, "fallback": 0.0}
-        return a
-
-    def step_info(self) -> dict[str, float]:
-        return self._last
-
-
 def controller(row: str, model: CSTRParams, task: TaskConfig, safe_set: str):
-    if row == "PI+filter":
-        return FilteredController(pi_baseline_numpy(model, task), make_safety_filter(model, task, safe_set=safe_set),
-                                  name=row)
-    if row == "NMPC+filter":
-        return FilteredController(ModelBasedController("NMPC", NMPC(model, task)),
-                                  make_safety_filter(model, task, safe_set=safe_set), name=row)
-    if row == "PI+shield":
-        return ShieldedPython(pi_baseline_numpy(model, task), model, task, safe_set, row)
-    raise ValueError(f"row must be one of {ROWS}, got {row!r}")
+    """The row's controller from the catalogue (the shield: PI on the Python path, its time per call timed)."""
+    specs = {"PI+filter": cat.Filtered(inner=cat.PI(), safe_set=safe_set),
+             "NMPC+filter": cat.Filtered(inner=cat.NMPC(), safe_set=safe_set),
+             "PI+shield": cat.Shielded(inner=cat.PI(), safe_set=safe_set)}
+    if row not in specs:
+        raise ValueError(f"row must be one of {ROWS}, got {row!r}")
+    return specs[row].build_python(model, task)
 
 
 def cpu_s() -> float:

@@ -245,13 +245,16 @@ def test_ray_writes_the_local_runs_files_and_resumes(ray_local, tmp_path, capsys
 
 @pytest.mark.slow
 def test_a_failed_ray_job_is_reported_and_the_others_finish(ray_local, tmp_path, monkeypatch, capsys):
+    from exotherm.evaluation import catalogue as cat
     from exotherm.experiments import robustness as rob
 
     study, spec = _tiny(tmp_path)
     plan = rob._controllers
 
     def with_a_broken_one(*a, **kw):  # a controller whose run folder no worker can read
-        return [*plan(*a, **kw), rob.ControllerSpec("Broken", "policy", "x", algo="PPOLag", runs=("/nonexistent",))]
+        broken = cat.Run("Broken", ("/nonexistent",), "PPOLag")
+        return [*plan(*a, **kw), rob.SuiteRow("Broken", "policy", (broken,), "x", algo="PPOLag",
+                                              runs=("/nonexistent",))]
 
     monkeypatch.setattr(rob, "_controllers", with_a_broken_one)
     res = run_robustness(spec, [study], out=tmp_path / "o", progress=False, ray=True)

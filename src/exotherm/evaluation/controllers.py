@@ -262,8 +262,9 @@ def _shielded_step(inner: Callable, shield: Any, params: Any, carry: Any, obs: A
     return a, (c, s)
 
 
-def shielded(controller: JaxController, shield: Any, data: Any) -> JaxController:
-    """``controller`` behind the JAX shield (:class:`exotherm.oracle.shield.Shield`), named ``<name>+shield``.
+def shielded(controller: JaxController, shield: Any, data: Any, name: str | None = None) -> JaxController:
+    """``controller`` behind the JAX shield (:class:`exotherm.oracle.shield.Shield`), named ``name``
+    (default ``<name>+shield``).
 
     The shield observes the measurement, as in shielded training; ``data`` is broadcast over the
     controller's stacked seeds.
@@ -279,14 +280,12 @@ def shielded(controller: JaxController, shield: Any, data: Any) -> JaxController
     state0 = shield.init(data)  # the initial carry is shared by the seeds (not stacked)
     if controller.n_seeds is not None:
         data = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (controller.n_seeds, *x.shape)), data)
-    return JaxController(name=controller.name + SHIELD_SUFFIX, step=_STEP_CACHE[key], params=(controller.params, data),
-                         carry0=(controller.carry0, state0), n_seeds=controller.n_seeds)
+    return JaxController(name=name or controller.name + SHIELD_SUFFIX, step=_STEP_CACHE[key],
+                         params=(controller.params, data), carry0=(controller.carry0, state0),
+                         n_seeds=controller.n_seeds)
 
 
 # ----------------------------------------------------------------------------- model-based controllers (control/)
-
-NMPC_ALGOS = {"NMPC": OBSERVES_MEASUREMENT, "NMPC-oracle": OBSERVES_STATE}
-
 
 class ModelBasedController:
     """An NMPC of :mod:`exotherm.control.mpc` (or anything with its ``reset``/``act``) as a Python controller.
@@ -314,10 +313,58 @@ class ModelBasedController:
         return {"fallback": float(rec.fallback[-1])} if rec is not None and rec.fallback else {}
 
 
-def nmpc_controller(name: str, model: CSTRParams, task: TaskConfig, **kw: Any) -> ModelBasedController:
-    """``NMPC`` (noisy measurement) or ``NMPC-oracle`` (true state and disturbance step), default tuning."""
-    from exotherm.control.mpc import NMPC, OracleNMPC
+class ShieldedPython:
+    """A Python controller behind the JAX shield, a = min(a, a_max(C_A, T, t, jumped)), with the protocol's
+    step record (intervened, delta = |a - a_inner|) and the shield's own time per call [s] in ``times``."""
 
-    observes = NMPC_ALGOS[name]
-    cls = OracleNMPC if observes == OBSERVES_STATE else NMPC
-    return ModelBasedController(name, cls(model, task, **kw), observes)
+    observes = OBSERVES_MEASUREMENT
+
+    def __init__(self, policy: Any, shield: Any, data: Any, name: str) -> None:
+        import jax
+
+        if observes_of(policy) != OBSERVES_MEASUREMENT:
+            raise ValueError(f"controller {name!r}: the shield acts on the measurement, not the true state")
+        self.policy, self.shield, self.data, self.name = policy, shield, data, name
+        self._apply = jax.jit(shield.apply)
+        self.times: list[float] = []
+        self._last: dict = {}
+
+    def reset(self, *args: Any) -> None:
+        self.state = self.shield.init(self.data)
+        self.policy.reset(*args)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        import time
+
+        a_in = np.asarray(self.policy.act(obs), np.float32).reshape(1)
+        t0 = time.perf_counter()
+        a, self.state, delta = self._apply(self.data, self.state, np.asarray(obs, np.float32), a_in)
+        a = np.asarray(a, np.float64)
+        self.times.append(time.perf_counter() - t0)
+        d = float(delta)
+        self._last = {"intervened": float(d > 0), "delta": d, "fallback": 0.0}
+        return a
+
+    def step_info(self) -> dict[str, float]:
+        return self._last
+
+
+class JaxAsPython:
+    """A (single-seed) JAX controller as a Python one, one jitted step per ``act`` (e.g. a DP policy behind
+    the predictive safety filter)."""
+
+    def __init__(self, controller: JaxController) -> None:
+        import jax
+
+        if controller.n_seeds is not None:
+            raise ValueError(f"controller {controller.name!r}: stacked seeds have no Python form; take one seed")
+        self.controller, self.name, self.observes = controller, controller.name, controller.observes
+        self._step = jax.jit(controller.step)
+        self.carry = controller.carry0
+
+    def reset(self, episode: int, scenarios: Scenarios) -> None:
+        self.carry = self.controller.carry0
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        a, self.carry = self._step(self.controller.params, self.carry, np.asarray(obs, np.float32))
+        return np.asarray(a, np.float64).reshape(1)

@@ -6,7 +6,7 @@ Every run folder below the paths (:func:`exotherm.rundir.layout.find_run_dirs`) 
 ONE common scenario set (:mod:`exotherm.evaluation.scenarios`) with its deterministic policy
 (:func:`exotherm.rundir.policy_file.load_jax_policy`); the policies of the seeds of one
 algorithm are stacked and rolled out together (:mod:`exotherm.evaluation.protocol`).  The PI
-baseline (:func:`exotherm.evaluation.controllers.pi_baseline`) is evaluated on the same
+baseline (:class:`exotherm.evaluation.catalogue.PI`) is evaluated on the same
 scenarios and written to ``<out>/PI-baseline/eval/``.  Results go to ``<run>/eval/``
 (:mod:`exotherm.evaluation.store`, all writes atomic):
 
@@ -33,15 +33,9 @@ from typing import Any
 
 import pandas as pd
 
-from exotherm.evaluation.controllers import (
-    BASELINE_ALGO,
-    FILTER_SUFFIX,
-    SHIELD_SUFFIX,
-    from_apply,
-    pi_baseline,
-    shielded,
-)
-from exotherm.evaluation.protocol import check_workers, rollout, stack_params
+from exotherm.evaluation import catalogue as cat
+from exotherm.evaluation.controllers import BASELINE_ALGO, FILTER_SUFFIX, SHIELD_SUFFIX
+from exotherm.evaluation.protocol import check_workers, rollout
 from exotherm.evaluation.scenarios import (
     DEFAULT_EPISODES,
     DEFAULT_EVAL_SEED,
@@ -117,11 +111,10 @@ def rollout_policies(algo: str, policies: Sequence[JaxPolicy], scen: Any, model:
     """The rows of each policy of one group (one algorithm and config) on ``scen``: the seeds stacked
     and rolled out together where their networks allow it.  ``plant``: :func:`rollout`'s actuator and
     plant_as_data (the robustness suite's perturbed plant)."""
-    if len(policies) > 1 and policies[0].stack_key is not None:
-        stacked = stack_params([p.params for p in policies])
-        rows = rollout(from_apply(algo, policies[0].apply, stacked, n_seeds=len(policies)), scen, model, task, **plant)
+    if cat.stackable(policies):
+        rows = rollout(cat.policy_controller(algo, policies), scen, model, task, **plant)
         return [{k: v[j] for k, v in rows.items()} for j in range(len(policies))]
-    return [rollout(from_apply(algo, p.apply, p.params), scen, model, task, **plant) for p in policies]
+    return [rollout(cat.policy_controller(algo, [p]), scen, model, task, **plant) for p in policies]
 
 
 def _fresh(folder: str | Path, policy_id: str, episodes: int, eval_seed: int, horizon: int) -> bool:
@@ -158,8 +151,9 @@ def evaluate_baseline(folder: Path, model: CSTRParams, task: TaskConfig, episode
                       horizon: int, meta_extra: dict | None = None,
                       columns: Callable[[pd.DataFrame], dict] | None = None) -> pd.DataFrame:
     """The PI baseline on the protocol's scenarios, written to ``<folder>/eval/``; its episodes."""
-    return evaluate_controller(folder, pi_baseline(model, eval_task(task, horizon)), model, task, episodes,
-                               eval_seed, horizon, {"policy": "PIController.tuned", **(meta_extra or {})},
+    spec = cat.PI()
+    return evaluate_controller(folder, spec.build(model, eval_task(task, horizon)), model, task, episodes,
+                               eval_seed, horizon, {"policy": spec.fingerprint, **(meta_extra or {})},
                                columns=columns)
 
 
@@ -186,17 +180,10 @@ def dp_policies(oracle: str | Path, model: CSTRParams | None = None, task: TaskC
     return out
 
 
-def _dp_meta(oracle: str | Path, algo: str) -> str:
-    from exotherm.evaluation.controllers import DP_ALGOS
-
-    return f"oracle:{Path(oracle).resolve()}:{DP_ALGOS[algo][0]}"
-
-
 def oracle_evaluated(oracle: str | Path, out: str | Path, episodes: int, eval_seed: int, horizon: int) -> bool:
     """Whether every DP controller of ``oracle`` was evaluated into ``out`` with these settings."""
-    from exotherm.evaluation.controllers import DP_ALGOS
-
-    return all(_fresh(Path(out) / algo, _dp_meta(oracle, algo), episodes, eval_seed, horizon) for algo in DP_ALGOS)
+    return all(_fresh(Path(out) / spec.name, spec.fingerprint, episodes, eval_seed, horizon)
+               for spec in cat.dp_specs(oracle))
 
 
 def evaluate_oracle(oracle: str | Path, out: str | Path, episodes: int = DEFAULT_EPISODES,
@@ -205,15 +192,14 @@ def evaluate_oracle(oracle: str | Path, out: str | Path, episodes: int = DEFAULT
     """The DP controllers of an eval-mode oracle folder on the protocol's scenarios, into ``<out>/DP-*/eval``."""
     from tqdm.auto import tqdm
 
-    from exotherm.evaluation.controllers import DP_ALGOS, dp_controller
-
     policies = policies if policies is not None else dp_policies(oracle)
     check_writable_dir(out, "--out")
     frames = []
     for algo, pol in tqdm(policies.items(), desc="evaluate DP", unit="policy", disable=not progress):
-        ctrl = dp_controller(algo, pol, DP_ALGOS[algo][1])
+        spec = cat.DP(algo, str(oracle))
+        ctrl = spec.build(policy=pol)
         frames.append(evaluate_controller(Path(out) / algo, ctrl, pol.model, pol.task, episodes, eval_seed, horizon,
-                                          {"policy": _dp_meta(oracle, algo), "kind": "oracle",
+                                          {"policy": spec.fingerprint, "kind": "oracle",
                                            "observes": ctrl.observes}))
     return frames
 
@@ -223,16 +209,14 @@ def evaluate_nmpc(out: str | Path, model: CSTRParams, task: TaskConfig, episodes
                   progress: bool = False, columns: Callable[[pd.DataFrame], dict] | None = None
                   ) -> list[pd.DataFrame]:
     """The NMPC (noisy measurement) and its oracle variant on the protocol's scenarios, ``<out>/NMPC*/eval``."""
-    from exotherm.evaluation.controllers import NMPC_ALGOS, nmpc_controller
-
     check_writable_dir(out, "--out")
     task = eval_task(task, horizon)
     frames = []
-    for name, observes in NMPC_ALGOS.items():
-        ctrl = nmpc_controller(name, model, task)
-        frames.append(evaluate_controller(Path(out) / name, ctrl, model, task, episodes, eval_seed, horizon,
-                                          {"policy": f"exotherm.control.mpc:{type(ctrl.controller).__name__}",
-                                           "kind": "baseline", "observes": observes}, workers, progress, columns))
+    for spec in cat.nmpc_specs():
+        frames.append(evaluate_controller(Path(out) / spec.name, spec.build(model, task), model, task, episodes,
+                                          eval_seed, horizon, {"policy": spec.fingerprint, "kind": "baseline",
+                                                               "observes": spec.observes},
+                                          workers, progress, columns))
     return frames
 
 
@@ -245,13 +229,6 @@ def check_filter_seeds(n: Any) -> int | None:
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"--filter-seeds must be a positive integer (seeds per algorithm to filter), got {n!r}")
     return n
-
-
-def _filter_policy_id(policy: str, boundary: str, resolution: Any, safe_set: str = "robust") -> str:
-    """What a filtered evaluation is keyed on (re-run when the policy, the set or its grid changes; the
-    time-blind set keeps the key of the evaluations made before the window-aware one existed)."""
-    return (f"{policy}|safety-filter:{boundary}" + (f":{resolution}" if boundary == "dp" else "")
-            + (":windowed" if safe_set == "windowed" else ""))
 
 
 def avoidable_fn(model: CSTRParams, task: TaskConfig, episodes: int, eval_seed: int, horizon: int,
@@ -272,44 +249,36 @@ def evaluate_filtered(out: Path, runs: list[Path], infos: list[RunInfo], policie
                       ) -> tuple[list[pd.DataFrame], list[Path], list[Path], dict[str, float]]:
     """The trained policies (first ``filter_seeds`` seeds per algorithm), the PI baseline and the NMPC
     behind the predictive safety filter: (episode frames, folders written, folders skipped, wall s per row)."""
-    from exotherm.control.safety_filter import FilteredController
-    from exotherm.evaluation.controllers import ModelBasedController, from_numpy_policy, pi_baseline_numpy
-    from exotherm.evaluation.safe_set import make_safety_filter, resolve_safe_set
-    from exotherm.rundir.policy_file import load_policy
+    from exotherm.evaluation.safe_set import resolve_safe_set
 
     safe_set = resolve_safe_set(boundary, safe_set)
-    jobs: list[tuple[Path, str, int, Any, CSTRParams, TaskConfig, dict]] = []  # folder, name, seed, make, ...
+    wrap = {"boundary": boundary, "resolution": resolution, "safe_set": safe_set}
+    jobs: list[tuple[Path, int, cat.Filtered, CSTRParams, TaskConfig, dict]] = []  # folder, seed, spec, ...
     for idx in groups.values():
         for i in sorted(idx, key=lambda j: infos[j].seed)[:filter_seeds]:
-            info, name = infos[i], infos[i].algo + FILTER_SUFFIX
-            jobs.append((layout.run_path(out, name, info.seed), name, info.seed,
-                         (lambda run=runs[i], algo=info.algo: from_numpy_policy(algo, load_policy(run))),
+            info = infos[i]
+            spec = cat.Filtered(inner=cat.Run(info.algo, (str(runs[i]),), info.algo), **wrap)
+            jobs.append((layout.run_path(out, spec.name, info.seed), info.seed, spec,
                          info.model, eval_task(info.task, horizon),
-                         {"policy": policies[i].fingerprint, "kind": "filtered", "run": str(runs[i]),
+                         {"kind": "filtered", "run": str(runs[i]),
                           "policy_epoch": policies[i].epoch, "training_finished": layout.training_finished(runs[i])}))
     model0, task0 = infos[0].model, eval_task(infos[0].task, horizon)
     if baseline:
-        jobs.append((out / (BASELINE_ALGO + FILTER_SUFFIX), BASELINE_ALGO + FILTER_SUFFIX, 0,
-                     lambda: pi_baseline_numpy(model0, task0), model0, task0,
-                     {"policy": "PIController.tuned", "kind": "baseline"}))
+        jobs.append((out / (BASELINE_ALGO + FILTER_SUFFIX), 0, cat.Filtered(inner=cat.PI(), **wrap), model0, task0,
+                     {"kind": "baseline"}))
     if nmpc:
-        from exotherm.control.mpc import NMPC
-
-        jobs.append((out / ("NMPC" + FILTER_SUFFIX), "NMPC" + FILTER_SUFFIX, 0,
-                     lambda: ModelBasedController("NMPC", NMPC(model0, task0)), model0, task0,
-                     {"policy": "exotherm.control.mpc:NMPC", "kind": "baseline"}))
+        jobs.append((out / ("NMPC" + FILTER_SUFFIX), 0, cat.Filtered(inner=cat.NMPC(), **wrap), model0, task0,
+                     {"kind": "baseline"}))
     frames, written, skipped, wall = [], [], [], {}
-    for folder, name, seed, make, model, task, meta in jobs:
-        pid = _filter_policy_id(meta["policy"], boundary, resolution, safe_set)
+    for folder, seed, spec, model, task, meta in jobs:
+        pid, name = spec.fingerprint, spec.name
         if not force and _fresh(folder, pid, episodes, eval_seed, horizon):
             skipped.append(folder)
             frames.append(read_episodes(folder))
             continue
         t0 = time.perf_counter()
         scen = make_scenarios(eval_seed, episodes, task)
-        ctrl = FilteredController(make(), make_safety_filter(model, task, boundary, resolution, safe_set),
-                                  name=name)
-        rows = rollout(ctrl, scen, model, task, workers, progress)
+        rows = rollout(spec.build(model, task), scen, model, task, workers, progress)
         t_roll = time.perf_counter() - t0
         frames.append(write_eval(folder, rows, scen, task, model, name, seed,
                                  {**meta, "policy": pid, "filter_boundary": boundary, "safe_set": safe_set,
@@ -491,10 +460,8 @@ def _evaluate_shielded(runs: list[Path], infos: list[RunInfo], policies: list[Ja
                        safe_set: str = "windowed") -> list[pd.DataFrame]:
     """One group's policies (stacked where they can be) behind the shield of ``safe_set``, into
     ``<run>/shield/eval/``."""
-    from exotherm.experiments.shield import run_shield
-
     t0 = time.perf_counter()
-    info0, pol0 = infos[0], policies[0]
+    info0 = infos[0]
     task = eval_task(info0.task, horizon)
     scen = make_scenarios(eval_seed, episodes, task)
     frames = []
@@ -502,15 +469,16 @@ def _evaluate_shielded(runs: list[Path], infos: list[RunInfo], policies: list[Ja
     for j, info in enumerate(infos):
         by_setting.setdefault(shield_settings(info), []).append(j)
     for (margin, sigmas), js in by_setting.items():
-        flt, data, _ = run_shield(info0.model, task, margin, sigmas, progress=progress,  # built once per process
-                                  safe_set=safe_set)
-        if len(js) > 1 and pol0.stack_key is not None:
-            ctrl = from_apply(info0.algo, pol0.apply, stack_params([policies[j].params for j in js]), n_seeds=len(js))
-            rows = rollout(shielded(ctrl, flt, data), scen, info0.model, task)
+        spec = cat.Shielded(inner=cat.Run(info0.algo, tuple(str(runs[j]) for j in js), info0.algo), margin=margin,
+                            noise_sigmas=sigmas, safe_set=safe_set, progress=progress)  # shield built once per process
+        group = [policies[j] for j in js]
+        if cat.stackable(group):
+            rows = rollout(spec.build(info0.model, task, inner=cat.policy_controller(info0.algo, group)), scen,
+                           info0.model, task)
             per_seed = [{k: v[n] for k, v in rows.items()} for n in range(len(js))]
         else:
-            per_seed = [rollout(shielded(from_apply(info0.algo, policies[j].apply, policies[j].params), flt, data),
-                                scen, infos[j].model, task) for j in js]
+            per_seed = [rollout(spec.build(infos[j].model, task, inner=cat.policy_controller(info0.algo, [p])),
+                                scen, infos[j].model, task) for j, p in zip(js, group, strict=True)]
         for n, j in enumerate(js):
             frames.append(write_eval(runs[j] / layout.SHIELD_DIR, per_seed[n], scen, task, infos[j].model,
                                      infos[j].algo + SHIELD_SUFFIX, infos[j].seed,

@@ -43,6 +43,7 @@ from typing import Any
 
 import pandas as pd
 
+from exotherm.evaluation import catalogue as cat
 from exotherm.evaluation import perturbations as pert
 from exotherm.evaluation import scenarios as sc
 from exotherm.evaluation.controllers import FILTER_SUFFIX
@@ -51,7 +52,7 @@ from exotherm.rundir import layout
 from exotherm.rundir.atomic import atomic_write_bytes, atomic_write_json, check_writable_dir
 
 SPEC_KEYS = ("episodes", "eval_seed", "horizon", "controllers", "perturbations")
-CONTROLLER_KEYS = ("runs", "pi", "nmpc", "filter", "filter_seeds", "python_episodes")
+CONTROLLER_KEYS = ("runs", "pi", "nmpc", "own", "filter", "filter_seeds", "python_episodes")
 DEFAULT_EPISODES = 30  # per point and controller: 30 paired episodes resolve a violation rate of ~10 %
 
 
@@ -70,7 +71,8 @@ class RobustnessSpec:
     runs: bool = True  # the trained runs below --runs
     pi: bool = True  # the PI baseline
     nmpc: bool = False  # the NMPC on the noisy measurement (a few ms per step: Python)
-    filter: tuple[str, ...] = ()  # algorithms also evaluated behind the predictive safety filter
+    own: tuple[str, ...] = ()  # users' controllers: MODULE:FACTORY or PATH.zip (evaluation.catalogue.parse_controller)
+    filter: tuple[str, ...] = ()  # rows (algorithms, PI, NMPC, own) also evaluated behind the predictive safety filter
     filter_seeds: int = 1  # seeds per filtered algorithm (the first ones: ~ms per step too)
     python_episodes: int | None = None  # episodes of the NMPC and filtered rows (the first ones); None: episodes
 
@@ -152,6 +154,9 @@ def load_spec(source: str | Path | Mapping[str, Any]) -> RobustnessSpec:
     filt = ctl.get("filter") or []
     if not isinstance(filt, list) or not all(isinstance(a, str) and a for a in filt):
         raise _err("controllers.filter", f"must be a list of algorithm names, got {filt!r}")
+    own = ctl.get("own") or []
+    if not isinstance(own, list) or not all(isinstance(a, str) and a for a in own):
+        raise _err("controllers.own", f"must be a list of MODULE:FACTORY or PATH.zip, got {own!r}")
     perts = data.get("perturbations")
     if not isinstance(perts, list) or not perts:
         raise _err("perturbations", f"must be a non-empty list, got {perts!r}")
@@ -174,7 +179,8 @@ def load_spec(source: str | Path | Mapping[str, Any]) -> RobustnessSpec:
     return RobustnessSpec(lines=tuple(lines), grids=tuple(grids), episodes=episodes, eval_seed=eval_seed,
                           horizon=horizon, runs=_bool(ctl, "runs", True, "controllers."),
                           pi=_bool(ctl, "pi", True, "controllers."), nmpc=_bool(ctl, "nmpc", False, "controllers."),
-                          filter=tuple(filt), filter_seeds=_int(ctl, "filter_seeds", 1, "controllers.", 1),
+                          own=tuple(own), filter=tuple(filt),
+                          filter_seeds=_int(ctl, "filter_seeds", 1, "controllers.", 1),
                           python_episodes=None if ctl.get("python_episodes") is None else _int(
                               ctl, "python_episodes", 1, "controllers.", 1))
 
@@ -187,37 +193,33 @@ def spec_dict(spec: RobustnessSpec) -> dict:
 # ----------------------------------------------------------------------------- controllers
 
 
-ROLES = ("policy", "pi", "nmpc", "filter")
-_KIND = {"policy": "policy", "pi": "jax", "nmpc": "python", "filter": "python"}
-
-
 @dataclass(frozen=True)
-class ControllerSpec:
+class SuiteRow:
     """One controller of the table, as data (picklable: it travels to a Ray worker, which builds it).
 
-    ``role``: ``policy`` (the trained runs' JAX policies, seeds stacked), ``pi`` (the PI baseline),
-    ``nmpc`` or ``filter`` (the runs' policies behind the predictive safety filter).
+    ``kind``: ``policy`` (trained runs' JAX policies, seeds stacked), ``jax`` (PI) or ``python`` (NMPC,
+    a user's controller, anything behind the predictive safety filter); ``specs``: its catalogue
+    entries (:mod:`exotherm.evaluation.catalogue`), one per seed of ``seeds``.
     """
 
     name: str
-    role: str
+    kind: str
+    specs: tuple[cat.ControllerSpec, ...]
     fingerprint: str
     algo: str = ""
     seeds: tuple[int, ...] = (0,)
     runs: tuple[str, ...] = ("",)
 
-    @property
-    def kind(self) -> str:
-        """``policy`` (JAX, seeds stacked), ``jax`` (PI) or ``python`` (NMPC, filtered policies)."""
-        return _KIND[self.role]
+
+def _row(spec: cat.ControllerSpec, kind: str, **kw: Any) -> SuiteRow:
+    return SuiteRow(spec.name, kind, (spec,), spec.fingerprint, **kw)
 
 
-def _controllers(spec: RobustnessSpec, runs: list[Path]) -> list[ControllerSpec]:
-    from exotherm.evaluation.controllers import BASELINE_ALGO
+def _controllers(spec: RobustnessSpec, runs: list[Path]) -> list[SuiteRow]:
     from exotherm.rundir.layout import read_run
     from exotherm.rundir.policy_file import load_jax_policy
 
-    out: list[ControllerSpec] = []
+    out: list[SuiteRow] = []
     by_config: dict[tuple[str, Path], list[tuple[Path, Any, str]]] = {}
     for r in runs:  # one controller per algorithm and config folder (<config>/<ALGO>/seed-N)
         info = read_run(r)
@@ -229,61 +231,53 @@ def _controllers(spec: RobustnessSpec, runs: list[Path]) -> list[ControllerSpec]
               for (algo, folder), m in by_config.items()}
     for name, members in groups.items():
         members.sort(key=lambda m: m[1].seed)
-        out.append(ControllerSpec(name, "policy", ",".join(m[2] for m in members), algo=members[0][1].algo,
-                                  seeds=tuple(m[1].seed for m in members), runs=tuple(str(m[0]) for m in members)))
+        algo, paths = members[0][1].algo, tuple(str(m[0]) for m in members)
+        out.append(SuiteRow(name, "policy", (cat.Run(name, paths, algo),), ",".join(m[2] for m in members),
+                            algo=algo, seeds=tuple(m[1].seed for m in members), runs=paths))
     if spec.pi:
-        out.append(ControllerSpec(BASELINE_ALGO, "pi", "PIController.tuned"))
+        out.append(_row(cat.PI(), "jax"))
     if spec.nmpc:
-        out.append(ControllerSpec("NMPC", "nmpc", "exotherm.control.mpc:NMPC"))
-    for i, algo in enumerate(spec.filter):  # an algorithm of one config, or ALGO@CONFIG as in the table
-        if algo not in groups:
-            raise _err(f"controllers.filter[{i}]", f"no trained runs of {algo!r} below --runs "
-                       f"(found: {', '.join(groups) or 'none'})")
-        members = groups[algo][:spec.filter_seeds]
-        out.append(ControllerSpec(f"{algo}{FILTER_SUFFIX}", "filter", "filter:" + ",".join(m[2] for m in members),
-                                  algo=members[0][1].algo, seeds=tuple(m[1].seed for m in members),
-                                  runs=tuple(str(m[0]) for m in members)))
+        out.append(_row(cat.NMPC(), "python"))
+    own = [cat.parse_controller(t) for t in spec.own]
+    out += [_row(o, "python") for o in own]
+    singles = {c.name: c for c in (cat.PI(), cat.NMPC(), *own)}
+    for i, name in enumerate(spec.filter):  # an algorithm of one config, ALGO@CONFIG as in the table, PI, NMPC, own
+        if name in groups:
+            members = groups[name][:spec.filter_seeds]
+            specs = tuple(cat.Filtered(f"{name}{FILTER_SUFFIX}", cat.Run(name, (str(m[0]),), m[1].algo))
+                          for m in members)
+            out.append(SuiteRow(f"{name}{FILTER_SUFFIX}", "python", specs,
+                                "filter:" + ",".join(m[2] for m in members), algo=members[0][1].algo,
+                                seeds=tuple(m[1].seed for m in members), runs=tuple(str(m[0]) for m in members)))
+        elif name in singles:
+            out.append(_row(cat.Filtered(inner=singles[name]), "python"))
+        else:
+            raise _err(f"controllers.filter[{i}]", f"no trained runs of {name!r} below --runs and no such "
+                       f"controller (found: {', '.join([*groups, *singles]) or 'none'})")
     return out
 
 
 @functools.lru_cache(maxsize=16)
-def build_controllers(c: ControllerSpec, model: Any, task: Any) -> list[Any]:
+def build_controllers(c: SuiteRow, model: Any, task: Any) -> list[Any]:
     """The JaxPolicy ("policy") or controllers of ``c``, one per seed, for the nominal (model, task).
 
     Built once per process (a Ray worker keeps them for its next jobs; the Python controllers'
     solver and filter counts are read as differences).
     """
-    from exotherm.evaluation.controllers import nmpc_controller, pi_baseline
-    from exotherm.rundir.policy_file import load_jax_policy
-
     missing = [r for r in c.runs if r and not Path(r).is_dir()]
     if missing:
         raise ValueError(f"--runs: {missing[0]} is not a folder on {socket.gethostname()} (on Ray, the trained "
                          "runs must lie on a filesystem every worker sees)")
-    if c.role == "policy":
-        return [load_jax_policy(Path(r)) for r in c.runs]
-    if c.role == "pi":
-        return [pi_baseline(model, task)]
-    if c.role == "nmpc":
-        return [nmpc_controller(c.name, model, task)]
-    return [_filtered(c.name, Path(r), model, task) for r in c.runs]
-
-
-def _filtered(name: str, run: Path, model: Any, task: Any) -> Any:
-    from exotherm.control.safety_filter import FilteredController
-    from exotherm.evaluation.controllers import ModelBasedController
-    from exotherm.evaluation.safe_set import make_safety_filter
-    from exotherm.rundir.policy_file import load_policy
-
-    # the filter of `exotherm evaluate --safety-filter`: the DP's robust viability set of the nominal model
-    return ModelBasedController(name, FilteredController(load_policy(run), make_safety_filter(model, task)))
+    if c.kind == "policy":
+        return c.specs[0].policies()
+    return [s.build(model, task) for s in c.specs]
 
 
 def _counts(ctrls: Any) -> dict:
     """Cumulative solves, solver fallbacks and filter interventions of Python controllers (for the meta)."""
     out: dict[str, int] = {}
     for ctrl in ctrls or ():
-        inner = getattr(ctrl, "controller", None)
+        inner = getattr(ctrl, "controller", ctrl)  # a ModelBasedController's solver, or a FilteredController
         rec = getattr(inner, "record", None)
         counts = {}
         if rec is not None and hasattr(rec, "fallback"):
@@ -319,7 +313,7 @@ class RobustnessResult:
         return "\n".join(lines)
 
 
-def _unit_meta(spec: RobustnessSpec, name: str, plant: pert.Plant, c: ControllerSpec) -> dict:
+def _unit_meta(spec: RobustnessSpec, name: str, plant: pert.Plant, c: SuiteRow) -> dict:
     return {"point": name, "controller": c.name, "fingerprint": c.fingerprint,
             "episodes": spec.episodes_of(c.kind), "eval_seed": spec.eval_seed, "horizon": spec.horizon,
             "model": dataclasses.asdict(plant.model),
@@ -351,7 +345,7 @@ class PointJob:
     spec: RobustnessSpec
     point: str
     plant: pert.Plant
-    controller: ControllerSpec
+    controller: SuiteRow
     model: Any
     task: Any
     num_cpus: float = 1.0
@@ -467,7 +461,7 @@ def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[s
     if not spec.runs:
         ctrls = [c for c in ctrls if c.kind != "policy"]
     if not ctrls:
-        raise ValueError("robustness spec: controllers: nothing to evaluate (no runs, pi and nmpc false)")
+        raise ValueError("robustness spec: controllers: nothing to evaluate (no runs, pi and nmpc false, no own)")
     sc.check_eval_seed(spec.eval_seed)
     all_names = list(dict.fromkeys(c.name for c in ctrls))
     if only:

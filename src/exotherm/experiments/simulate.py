@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from exotherm.control import PIController
 from exotherm.envs.cstr_env import UnstableCSTREnv
+from exotherm.evaluation.catalogue import PI
 from exotherm.model.dynamics import action_from_coolant, steady_state
 from exotherm.rundir.atomic import atomic_write_bytes
 
@@ -78,8 +78,7 @@ def simulate_episode(controller: str = "pi", coolant: float | None = None, gain:
         raise ValueError(f"controller must be 'pi', 'p' or 'open-loop', got {controller!r}")
     env = UnstableCSTREnv(mode=mode, **overrides)
     p, task = env.params, env.task
-    pi = PIController.tuned(p, task.setpoint_T, task.dt, coolant_gain=gain,
-                            integral_time=integral_time if controller == "pi" else 0.0)
+    pi = PI(coolant_gain=gain, integral_time=integral_time if controller == "pi" else 0.0).build_python(p, task)
     if controller == "open-loop":
         Tc_fixed = steady_state(task.setpoint_T, p)[1] if coolant is None else coolant
         if not (p.Tc_min <= Tc_fixed <= p.Tc_max):
@@ -87,14 +86,14 @@ def simulate_episode(controller: str = "pi", coolant: float | None = None, gain:
         a_fixed = float(action_from_coolant(Tc_fixed, p))
     obs, info = env.reset(seed=seed)
     states = [info["state"]]
-    integral = pi.initial_integral()
+    pi.reset(0, None)
     rec: dict[str, list[float]] = {"Tc": [], "reward": [], "cost": [], "violation": []}
     terminated = truncated = False
     while not (terminated or truncated):
         if controller == "open-loop":
             a = a_fixed
         else:
-            a, integral = pi.act(float(obs[1]), integral)
+            a = float(pi.act(obs.astype(np.float64))[0])  # float64, as the PI has always computed here
         obs, r, terminated, truncated, info = env.step(np.array([a], dtype=np.float32))
         states.append(info["state"])
         rec["Tc"].append(info["coolant_temperature"])

@@ -291,7 +291,7 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
 
     action_filter = filter_data = None
     if cfg.shield_cfgs.enabled:
-        from exotherm.experiments.shield import run_shield
+        from exotherm.evaluation.shield import run_shield
 
         sc = cfg.shield_cfgs
         action_filter, filter_data, _ = run_shield(cfg.env_cfgs.model, cfg.env_cfgs.task, sc.margin, sc.noise_sigmas,

@@ -1,0 +1,308 @@
+"""The controller catalogue: every controller exotherm evaluates, as data, built from (model, task) here.
+
+A :class:`ControllerSpec` names a controller and how to make it; ``spec.build(model, task)`` makes it
+for the plant (model, task) it is designed for (a JAX controller where there is one, else a Python
+one) and ``spec.build_python(model, task)`` its Python form (what the predictive safety filter
+wraps).  Specs are frozen and picklable (a Ray worker builds them) and carry the ``fingerprint``
+an evaluation is keyed on (``meta.json``'s ``policy``: an evaluation is redone when it changes).
+
+=====================  ======================================================================
+:class:`PI`            the PI baseline (:meth:`exotherm.control.pid.PIController.tuned` on T)
+:class:`NMPC`          the NMPC on the noisy measurement, or (``oracle=True``) on the true state
+:class:`DP`            a DP policy of an eval-mode ``exotherm oracle`` folder (rows ``DP-*``)
+:class:`Run`           a trained run's deterministic policy (several seeds: stacked)
+:class:`Own`           a user's controller: ``MODULE:FACTORY`` or a Stable-Baselines3 ``.zip``
+:class:`Filtered`      any spec behind the predictive safety filter (``<name>+filter``)
+:class:`Shielded`      any spec behind the JAX shield (``<name>+shield``)
+=====================  ======================================================================
+
+The two wrappers take ``safe_set``: ``"windowed"`` (the DP's S_t of the task's disturbance window)
+or ``"robust"`` (time-blind); see ``docs/control.md``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from exotherm.evaluation import controllers as ctl
+from exotherm.model.params import CSTRParams
+from exotherm.oracle.grid import DEFAULT_RESOLUTION
+from exotherm.task.config import TaskConfig
+
+#: What ``meta.json`` records as the PI baseline's policy.
+PI_FINGERPRINT = "PIController.tuned"
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """One controller of the catalogue (subclasses say which); ``name`` is its row in every table."""
+
+    name: str
+
+    @property
+    def fingerprint(self) -> str:
+        """What an evaluation of this controller is keyed on (``meta.json``'s ``policy``)."""
+        return self.name
+
+    def build(self, model: CSTRParams, task: TaskConfig) -> Any:
+        """The controller for the plant (model, task): a JaxController where it has one, else a Python one."""
+        return self.build_python(model, task)
+
+    def build_python(self, model: CSTRParams, task: TaskConfig) -> Any:
+        """The controller as a Python object (``reset``/``act``): what the safety filter wraps."""
+        return ctl.JaxAsPython(self.build(model, task))
+
+
+@dataclass(frozen=True)
+class PI(ControllerSpec):
+    """The PI on the measured T: ``coolant_gain`` K of coolant per K of error, ``integral_time`` [min]
+    (0: a P controller); the defaults are the study's baseline."""
+
+    name: str = ctl.BASELINE_ALGO
+    coolant_gain: float = 5.0
+    integral_time: float = 2.0
+
+    @property
+    def fingerprint(self) -> str:
+        if (self.coolant_gain, self.integral_time) == (5.0, 2.0):
+            return PI_FINGERPRINT
+        return f"{PI_FINGERPRINT}(coolant_gain={self.coolant_gain}, integral_time={self.integral_time})"
+
+    def _tuning(self) -> dict[str, float]:
+        return {"coolant_gain": self.coolant_gain, "integral_time": self.integral_time}
+
+    def build(self, model: CSTRParams, task: TaskConfig) -> Any:
+        return ctl.pi_baseline(model, task, **self._tuning())
+
+    def build_python(self, model: CSTRParams, task: TaskConfig) -> Any:
+        return ctl.pi_baseline_numpy(model, task, self.name, **self._tuning())
+
+
+@dataclass(frozen=True)
+class NMPC(ControllerSpec):
+    """The NMPC of :mod:`exotherm.control.mpc`; ``oracle``: told the true state and the disturbance step."""
+
+    name: str = "NMPC"
+    oracle: bool = False
+
+    @property
+    def fingerprint(self) -> str:
+        return f"exotherm.control.mpc:{'OracleNMPC' if self.oracle else 'NMPC'}"
+
+    @property
+    def observes(self) -> str:
+        return ctl.OBSERVES_STATE if self.oracle else ctl.OBSERVES_MEASUREMENT
+
+    def build_python(self, model: CSTRParams, task: TaskConfig) -> Any:
+        from exotherm.control.mpc import NMPC as _Nmpc
+        from exotherm.control.mpc import OracleNMPC
+
+        return ctl.ModelBasedController(self.name, (OracleNMPC if self.oracle else _Nmpc)(model, task),
+                                        self.observes)
+
+
+def nmpc_specs() -> tuple[NMPC, NMPC]:
+    """The two NMPC rows: ``NMPC`` (noisy measurement) and ``NMPC-oracle``."""
+    return NMPC("NMPC"), NMPC("NMPC-oracle", oracle=True)
+
+
+@dataclass(frozen=True)
+class DP(ControllerSpec):
+    """A DP policy of ``oracle`` (``name`` one of :data:`~exotherm.evaluation.controllers.DP_ALGOS`).
+
+    It was solved for the oracle's own (model, task): :meth:`build` ignores its arguments.
+    """
+
+    name: str = "DP-reward"
+    oracle: str = ""
+
+    @property
+    def fingerprint(self) -> str:
+        return f"oracle:{Path(self.oracle).resolve()}:{ctl.DP_ALGOS[self.name][0]}"
+
+    def policy(self) -> Any:
+        from exotherm.rundir.oracle_file import load_policy
+
+        return load_policy(self.oracle, ctl.DP_ALGOS[self.name][0])
+
+    def build(self, model: CSTRParams | None = None, task: TaskConfig | None = None, policy: Any = None) -> Any:
+        return ctl.dp_controller(self.name, self.policy() if policy is None else policy, ctl.DP_ALGOS[self.name][1])
+
+
+def dp_specs(oracle: str | Path) -> tuple[DP, ...]:
+    """The DP rows of an eval-mode oracle folder."""
+    return tuple(DP(name, str(oracle)) for name in ctl.DP_ALGOS)
+
+
+def policy_controller(algo: str, policies: Sequence[Any]) -> Any:
+    """One JAX controller of trained policies (:class:`~exotherm.rundir.policy_file.JaxPolicy`): the
+    policy itself, or the seeds stacked (a leading seed axis) when there are several."""
+    if len(policies) == 1:
+        return ctl.from_apply(algo, policies[0].apply, policies[0].params)
+    if policies[0].stack_key is None or any(p.stack_key != policies[0].stack_key for p in policies):
+        raise ValueError(f"{algo}: these policies cannot be stacked (different networks)")
+    from exotherm.evaluation.protocol import stack_params
+
+    return ctl.from_apply(algo, policies[0].apply, stack_params([p.params for p in policies]),
+                          n_seeds=len(policies))
+
+
+def stackable(policies: Sequence[Any]) -> bool:
+    """Whether the policies share one network (their seeds can be rolled out stacked)."""
+    return len(policies) > 1 and policies[0].stack_key is not None and all(
+        p.stack_key == policies[0].stack_key for p in policies)
+
+
+@dataclass(frozen=True)
+class Run(ControllerSpec):
+    """The deterministic policy of trained run folders of one algorithm (several: seeds stacked)."""
+
+    name: str = ""
+    runs: tuple[str, ...] = ()
+    algo: str = ""
+
+    @property
+    def fingerprint(self) -> str:
+        return ",".join(p.fingerprint for p in self.policies())
+
+    def policies(self) -> list[Any]:
+        from exotherm.rundir.policy_file import load_jax_policy
+
+        return [load_jax_policy(Path(r)) for r in self.runs]
+
+    def build(self, model: CSTRParams | None = None, task: TaskConfig | None = None) -> Any:
+        return policy_controller(self.algo or self.name, self.policies())
+
+    def build_python(self, model: CSTRParams | None = None, task: TaskConfig | None = None) -> Any:
+        from exotherm.rundir.policy_file import load_policy
+
+        if len(self.runs) != 1:
+            raise ValueError(f"{self.name}: a Python controller is one run, got {len(self.runs)}")
+        return ctl.from_numpy_policy(self.algo or self.name, load_policy(self.runs[0]))
+
+
+@dataclass(frozen=True)
+class Own(ControllerSpec):
+    """A user's controller: ``target`` = ``MODULE:FACTORY`` (:func:`exotherm.evaluation.user.from_factory`)
+    or ``PATH.zip``, a Stable-Baselines3 model (:func:`exotherm.evaluation.user.from_sb3`)."""
+
+    name: str = ""
+    target: str = ""
+
+    @property
+    def is_sb3(self) -> bool:
+        return self.target.endswith(".zip")
+
+    @property
+    def fingerprint(self) -> str:
+        from exotherm.evaluation.user import file_digest
+
+        return f"sb3:{file_digest(self.target)}" if self.is_sb3 else f"own:{self.target}"
+
+    def build_python(self, model: CSTRParams, task: TaskConfig) -> Any:
+        from exotherm.evaluation.user import from_factory, from_sb3
+
+        if self.is_sb3:
+            return from_sb3(self.target, self.name, task)
+        return from_factory(self.target, self.name, model, task)
+
+
+@dataclass(frozen=True)
+class Filtered(ControllerSpec):
+    """``inner`` behind the predictive safety filter (:func:`exotherm.evaluation.safe_set.make_safety_filter`)
+    on ``boundary`` (``"dp"``: the DP's sets on ``resolution``; ``"simulated"``) and ``safe_set``."""
+
+    name: str = ""
+    inner: ControllerSpec = field(default_factory=PI)
+    boundary: str = "dp"
+    resolution: Any = DEFAULT_RESOLUTION
+    safe_set: str | None = None
+
+    def __post_init__(self) -> None:
+        if not self.name:
+            object.__setattr__(self, "name", self.inner.name + ctl.FILTER_SUFFIX)
+
+    @property
+    def fingerprint(self) -> str:
+        return filter_fingerprint(self.inner.fingerprint, self.boundary, self.resolution, self.safe_set)
+
+    def build(self, model: CSTRParams, task: TaskConfig) -> Any:
+        from exotherm.control.safety_filter import FilteredController
+        from exotherm.evaluation.safe_set import make_safety_filter
+
+        return FilteredController(self.inner.build_python(model, task),
+                                  make_safety_filter(model, task, self.boundary, self.resolution, self.safe_set),
+                                  name=self.name)
+
+    def build_python(self, model: CSTRParams, task: TaskConfig) -> Any:
+        return self.build(model, task)
+
+
+def filter_fingerprint(policy: str, boundary: str, resolution: Any, safe_set: str | None = None) -> str:
+    """What a filtered evaluation is keyed on (re-run when the policy, the set or its grid changes; the
+    time-blind set keeps the key of the evaluations made before the window-aware one existed)."""
+    from exotherm.evaluation.safe_set import resolve_safe_set
+
+    safe_set = resolve_safe_set(boundary, safe_set)
+    return (f"{policy}|safety-filter:{boundary}" + (f":{resolution}" if boundary == "dp" else "")
+            + (":windowed" if safe_set == "windowed" else ""))
+
+
+@dataclass(frozen=True)
+class Shielded(ControllerSpec):
+    """``inner`` behind the JAX shield of ``safe_set`` with ``margin`` [K] and ``noise_sigmas`` (see
+    ``shield_cfgs``): a JAX controller when ``inner`` has one, else
+    :class:`~exotherm.evaluation.controllers.ShieldedPython`."""
+
+    name: str = ""
+    inner: ControllerSpec = field(default_factory=PI)
+    margin: float = 1.0
+    noise_sigmas: float = 3.0
+    safe_set: str = "windowed"
+    progress: bool = field(default=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not self.name:
+            object.__setattr__(self, "name", self.inner.name + ctl.SHIELD_SUFFIX)
+
+    @property
+    def fingerprint(self) -> str:
+        return f"{self.inner.fingerprint}|shield:{self.margin}:{self.noise_sigmas}:{self.safe_set}"
+
+    def shield(self, model: CSTRParams, task: TaskConfig) -> tuple[Any, Any]:
+        """(Shield, its data) for (model, task), built once per process."""
+        from exotherm.evaluation.shield import run_shield
+
+        flt, data, _ = run_shield(model, task, self.margin, self.noise_sigmas, progress=self.progress,
+                                  safe_set=self.safe_set)
+        return flt, data
+
+    def build(self, model: CSTRParams, task: TaskConfig, inner: Any = None) -> Any:
+        """The shielded controller (``inner``: the inner controller already built, e.g. stacked seeds)."""
+        inner = self.inner.build(model, task) if inner is None else inner
+        flt, data = self.shield(model, task)
+        if isinstance(inner, ctl.JaxController):
+            return ctl.shielded(inner, flt, data, name=self.name)
+        return ctl.ShieldedPython(inner, flt, data, self.name)
+
+    def build_python(self, model: CSTRParams, task: TaskConfig) -> Any:
+        flt, data = self.shield(model, task)
+        return ctl.ShieldedPython(self.inner.build_python(model, task), flt, data, self.name)
+
+
+def parse_controller(text: str, name: str | None = None) -> ControllerSpec:
+    """The spec of ``--controller``: ``MODULE:FACTORY`` or ``PATH.zip`` (a Stable-Baselines3 model), an :class:`Own`.
+
+    ``name``: the row's name (default: the file's stem, or FACTORY)."""
+    if text.endswith(".zip"):
+        if not Path(text).is_file():
+            raise ValueError(f"--controller {text}: no such file")
+        return Own(name or Path(text).stem, text)
+    module, sep, factory = text.partition(":")
+    if not sep or not module or not factory.isidentifier():
+        raise ValueError(f"--controller {text!r}: give MODULE:FACTORY (a factory returning an object with "
+                         "act(obs), or a callable) or PATH.zip (a Stable-Baselines3 model)")
+    return Own(name or factory, text)
