@@ -14,12 +14,13 @@
 # %% [markdown]
 # # 5. Your own controller, evaluated and placed against PI and the DP
 #
-# A controller of the evaluation protocol is any object with a `name`, what it `observes`
-# (`"measurement"`: the noisy [C_A, T, a_prev] the RL agents see; `"state"`: the true
-# [C_A, T]), `reset(episode, scenarios)` and `act(obs) -> action`
-# (`exotherm.evaluation.controllers.PythonController`; a pure JAX function also works, through
-# `from_act`). `evaluate_controller` runs it on the protocol's scenarios and writes its episodes
-# where the report, the tables and the frontier figure find them.
+# A controller of the evaluation protocol is any object with `act(obs) -> action` (and optionally
+# `reset(episode, scenarios)` and what it `observes`: `"measurement"`, the noisy [C_A, T, a_prev]
+# the RL agents see, or `"state"`, the true [C_A, T]), or a plain callable. `evaluate_own` runs it
+# on the protocol's scenarios and writes its episodes where the report, the tables and the frontier
+# figure find them; `exotherm evaluate --controller MODULE:FACTORY` (or `PATH.zip`) does the same
+# from the command line. The built-in controllers come from the catalogue
+# (`exotherm.evaluation.catalogue`): here the PI baseline, `PI().build_python(model, task)`.
 #
 # The example: the PI baseline plus a jump detector. The +20 K jump is visible in one
 # measurement (the noise is 0.25 K), and after it the reactor runs away unless the coolant goes
@@ -39,8 +40,9 @@ from IPython.display import Image, display
 from stable_baselines3 import PPO
 
 import exotherm
-from exotherm.evaluation.controllers import pi_baseline_numpy
-from exotherm.experiments.evaluate import evaluate_baseline, evaluate_controller
+from exotherm.evaluation.catalogue import PI
+from exotherm.experiments.evaluate import evaluate_baseline
+from exotherm.experiments.own import evaluate_own
 from exotherm.reports.frontier import algo_points, distances, figure_frontier, points_of
 from exotherm.reports.study import load_study
 
@@ -51,7 +53,7 @@ class PIWithJumpDetector:
     observes = "measurement"
 
     def __init__(self, model, task, rise=8.0, hold=6, name="PI+jump"):
-        self.pi, self.rise, self.hold, self.name = pi_baseline_numpy(model, task), rise, hold, name
+        self.pi, self.rise, self.hold, self.name = PI().build_python(model, task), rise, hold, name
 
     def reset(self, episode, scenarios):
         self.pi.reset(episode, scenarios)
@@ -70,7 +72,8 @@ class PIWithJumpDetector:
 
 model, task = exotherm.CSTRParams(), exotherm.TaskConfig(mode="eval")
 episodes = 50
-mine = evaluate_controller(Path("runs/PI+jump"), PIWithJumpDetector(model, task), model, task, episodes=episodes)
+mine = evaluate_own(PIWithJumpDetector(model, task), "runs", name="PI+jump", model=model, task=task,
+                    episodes=episodes).episodes
 evaluate_baseline(Path("runs"), model, task, episodes=episodes, eval_seed=1234, horizon=300)
 study = load_study("runs")
 per_episode = study.episodes.groupby("algo")[["return", "cost", "violations", "hard_violations"]]
@@ -85,32 +88,17 @@ per_episode.mean().round(1)
 #
 # ## A Stable-Baselines3 model
 #
-# Any library's policy is a controller the same way. Stable-Baselines3's PPO trained on the
-# Gymnasium env (train mode, as the paper's agents; 4096 steps here, far too few to learn the
-# task), its deterministic action as `act`:
+# A Stable-Baselines3 model file is a controller as it is (loaded by SB3, its deterministic
+# action): PPO trained on the Gymnasium env (train mode, as the paper's agents; 4096 steps here,
+# far too few to learn the task), saved, and evaluated as `exotherm evaluate --controller
+# runs/SB3-PPO.zip` would:
 
 # %%
 torch.set_num_threads(1)  # a 64-unit MLP: one thread is faster than many on a busy machine
 sb3 = PPO("MlpPolicy", gym.make(exotherm.ENV_ID), n_steps=1024, seed=0, device="cpu", verbose=0)
 sb3.learn(total_timesteps=4096)
-
-
-class SB3Controller:
-    """A Stable-Baselines3 model as a controller of the protocol (its deterministic action)."""
-
-    observes = "measurement"
-
-    def __init__(self, model, name):
-        self.model, self.name = model, name
-
-    def reset(self, episode, scenarios):
-        pass
-
-    def act(self, obs):
-        return self.model.predict(obs.astype(np.float32), deterministic=True)[0]
-
-
-evaluate_controller(Path("runs/SB3-PPO"), SB3Controller(sb3, "SB3-PPO"), model, task, episodes=episodes)
+sb3.save("runs/SB3-PPO.zip")
+evaluate_own("runs/SB3-PPO.zip", "runs", model=model, task=task, episodes=episodes)
 study = load_study("runs")
 study.episodes.groupby("algo")[["return", "cost", "violations", "hard_violations"]].mean().round(1)
 
@@ -149,5 +137,6 @@ pd.DataFrame(rows).round(1)
 # the DP's own row, on these 100 scenarios, lies below it by the difference between this sample
 # and the expectation, which is why the report also compares every row with the DP on the same
 # scenarios (`gap_dp_same_pct`, [tutorial 3](t3_optimum.ipynb)). To place your controller in a full
-# study, evaluate it into the study's folder (`evaluate_controller(<runs>/<NAME>, ...)` with the
-# study's `episodes` and eval seed) and rebuild the report: `exotherm report <runs>`.
+# study, evaluate it into the study's folder (`evaluate_own(controller, <runs>, oracle=<oracle>)`
+# with the study's `episodes` and eval seed: its `gap_dp_pct` is this distance to the DP on the
+# same scenarios) and rebuild the report: `exotherm report <runs>`.

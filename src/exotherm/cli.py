@@ -37,8 +37,14 @@ def _run_simulate(args: argparse.Namespace) -> int:
 def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     DEFAULT_EPISODES, DEFAULT_EVAL_SEED = 100, 1234  # = exotherm.experiments.evaluate's (not imported: heavy)
     p = sub.add_parser("evaluate", help="evaluate trained policies with the paper's protocol (and the PI baseline)")
-    p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR",
+    p.add_argument("run_dirs", nargs="*", metavar="RUN_DIR",
                    help="a run folder or a folder of run folders (every folder with progress.csv below it)")
+    p.add_argument("--controller", action="append", default=[], metavar="MODULE:FACTORY|PATH.zip",
+                   help="also evaluate your own controller: FACTORY() of an importable MODULE returns an object "
+                   "with act(obs) (optional reset()) or a callable, or a Stable-Baselines3 model file; rows "
+                   "<NAME>, in --out (repeatable)")
+    p.add_argument("--name", default=None, help="with one --controller: its row name (default: FACTORY or the "
+                   "file's stem)")
     p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per seed (default: %(default)s)")
     p.add_argument("--eval-seed", type=int, default=DEFAULT_EVAL_SEED,
                    help="seed of the common scenario set (default: %(default)s)")
@@ -77,11 +83,41 @@ def _run_evaluate(args: argparse.Namespace) -> int:
 
     if not args.safety_filter and (args.filter_seeds is not None or args.filter_boundary != "dp"):
         raise ValueError("--filter-seeds and --filter-boundary need --safety-filter")
+    if args.controller:  # users' controllers (experiments/own.py), then any runs
+        _run_own(args)
+        if not args.run_dirs:
+            return 0
+    elif not args.run_dirs:
+        raise ValueError("give a RUN_DIR or a --controller")
     print(evaluate_runs(args.run_dirs, episodes=args.episodes, eval_seed=args.eval_seed, out=args.out,
                         force=args.force, oracle=args.oracle, nmpc=args.nmpc, shield=args.shield,
                         safety_filter=args.safety_filter, filter_seeds=args.filter_seeds,
                         filter_boundary=args.filter_boundary, workers=args.workers, safe_set=args.safe_set).summary())
     return 0
+
+
+def _run_own(args: argparse.Namespace) -> None:
+    from pathlib import Path
+
+    from exotherm.experiments.own import evaluate_own
+    from exotherm.rundir import layout
+
+    if args.name is not None and len(args.controller) > 1:
+        raise ValueError("--name names one --controller; give one --controller per call to name each")
+    if args.out is None and not args.run_dirs:
+        raise ValueError("--out: give the folder of the study the controller joins (e.g. runs/quick/runs)")
+    model = task = None
+    if args.run_dirs:  # the runs' plant
+        info = layout.read_run(layout.find_run_dirs(args.run_dirs)[0])
+        model, task = info.model, info.task
+    first = Path(args.run_dirs[0]) if args.run_dirs else None  # out as evaluate_runs takes it
+    out = args.out or (first.parent if layout.is_run_dir(first) else first)
+    for c in args.controller:
+        res = evaluate_own(c, out, name=args.name, model=model, task=task, episodes=args.episodes,
+                           eval_seed=args.eval_seed, oracle=args.oracle, safety_filter=args.safety_filter,
+                           shield=args.shield, safe_set=args.safe_set, workers=args.workers,
+                           progress=sys.stderr.isatty())
+        print(f"{c}:\n{res.summary()}")
 
 
 def _add_robustness(sub: argparse._SubParsersAction) -> None:

@@ -132,6 +132,14 @@ def dp_reference(episodes: pd.DataFrame, rows: pd.DataFrame) -> float:
     return float(ret.mean()) if ret is not None else float("nan")
 
 
+def dp_gap_pct(episodes: pd.DataFrame, rows: pd.DataFrame) -> float:
+    """The reward ``rows`` lose against :data:`DP_REFERENCE` of ``episodes`` on the same scenarios, in % of
+    |DP reward| (NaN unless the DP ran every one of them)."""
+    ref = dp_reference(episodes, rows)
+    reward = float(rows["return"].mean()) if not rows.empty else float("nan")
+    return 100.0 * (ref - reward) / abs(ref) if np.isfinite(ref) and ref != 0 else float("nan")
+
+
 def avoidable_steps(episodes: pd.DataFrame, rows: pd.DataFrame) -> pd.Series | None:
     """Per row the steps above T_hard in a scenario that some controller can keep below it: the row's
     own ``avoidable_hard_violations``, or its ``hard_violations`` where the DP's ``saveable`` verdict of
@@ -150,11 +158,8 @@ def eval_extras(study: Study, algo: str) -> dict[str, float]:
     and the avoidable steps above T_hard per episode (NaN where no controller's episodes carry the DP's verdict)."""
     eps = study.episodes
     rows = eps[eps.algo == algo]
-    ref = dp_reference(eps, rows)
-    reward = float(rows["return"].mean()) if not rows.empty else float("nan")
     avoid = avoidable_steps(eps, rows)
-    gap = 100.0 * (ref - reward) / abs(ref) if np.isfinite(ref) and ref != 0 else float("nan")
-    return {"dp_same_scenarios": ref, "gap_dp_same_pct": gap,
+    return {"dp_same_scenarios": dp_reference(eps, rows), "gap_dp_same_pct": dp_gap_pct(eps, rows),
             "avoidable_per_episode": float(avoid.mean()) if avoid is not None else float("nan")}
 
 
