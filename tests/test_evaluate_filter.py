@@ -180,4 +180,4 @@ def test_filtered_rows_sort_after_their_controller_and_are_named():
     got = sort_algos(["PI+filter", "NMPC+filter", "PPOLag+filter", "PPO", "NMPC", "PI", "PPOLag", "PPO+filter"])
     assert got == ["PPO", "PPO+filter", "PPOLag", "PPOLag+filter", "PI", "PI+filter", "NMPC", "NMPC+filter"]
     assert display_name("PPOLag+filter") == "PPO-Lag + filter"
-    assert display_name("PPOLag+filter [cost_limit=40.0]") == "PPO-Lag + filter [cost_limit=40.0]"
+    assert display_name("PPOLag+filter [cost_limit=40.0]") == "PPO-Lag + filter, cost limit 40"

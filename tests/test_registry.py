@@ -27,7 +27,7 @@ def test_the_paper_groups_and_the_report_order():
 
     assert claims.FIVE == registry.paper_five()
     assert claims.CONSTRAINED == ("PPOLag", "PCPO", "FOCOPS", "P3O")
-    assert study.display_name("PPOLag [cost_limit=40.0]") == "PPO-Lag [cost_limit=40.0]"
+    assert study.display_name("PPOLag [cost_limit=40.0]") == "PPO-Lag, cost limit 40"
     assert study.display_name("CPPOPID") == "CPPO-PID"
     assert study.sort_algos(["CPPOPID", "PI", "PCPO", "PPO"]) == ["PPO", "PCPO", "CPPOPID", "PI"]
 

@@ -75,7 +75,7 @@ def test_dp_reference_needs_every_scenario():
 def test_safety_layer_suffixes_display_and_strip():
     assert unfiltered("PPOLag+shield") == "PPOLag" and unfiltered("PPOLag+filter") == "PPOLag"
     assert display_name("PPOLag+shield") == "PPO-Lag + shield"
-    assert display_name("PPOLag+filter [cost_limit=40.0]") == "PPO-Lag + filter [cost_limit=40.0]"
+    assert display_name("PPOLag+filter [cost_limit=40.0]") == "PPO-Lag + filter, cost limit 40"
     assert display_name("NMPC+filter") == "NMPC (noisy obs.) + filter"
 
 
@@ -104,7 +104,7 @@ def test_shield_evaluations_take_their_training_runs_label(tmp_path):
     study = load_study(tmp_path)
     algos = sorted(study.episodes.algo.unique())
     assert algos == ["PPO+shield [enabled=False]", "PPO+shield [enabled=True]"], algos
-    assert display_name(algos[1]) == "PPO + shield [enabled=True]"
+    assert display_name(algos[1]) == "PPO + shield, shielded training"
 
 
 def test_filtered_evaluations_take_the_label_of_the_run_their_meta_names(tmp_path):

@@ -230,7 +230,7 @@ def test_variants_of_one_algorithm_are_told_apart_and_hard_links_count_once(tmp_
     assert sorted(r.algo for r in study.train) == [a, a, b]
     assert study.train_algos == [a, b]
     t4 = tables.table4(study).to_markdown()
-    assert "| PPO-Lag [termination_penalty=100.0] |" in t4 and "| PPO-Lag [termination_penalty=0.0] |" in t4
+    assert "| PPO-Lag, termination penalty 100 |" in t4 and "| PPO-Lag, termination penalty 0 |" in t4
     assert figures.color(a) != figures.color(b)
     assert len(load_study(root / "PPOLag").train) == 2  # one configuration: no label
     assert load_study(root / "PPOLag").train_algos == ["PPOLag"]
@@ -261,3 +261,13 @@ def test_figure2_quantile_bands_and_limit_colours_apart_from_algorithms(study_di
         for c in cols:
             if mcolors.to_rgba(c)[3] > 0:
                 assert mcolors.to_hex(c) not in algo_rgb and mcolors.to_hex(c) not in {"#ff0000", "#d62728"}
+
+
+def test_a_variant_is_named_in_words_in_the_report():
+    from exotherm.reports.study import display_name
+
+    assert display_name("PPO [reward_normalize_mode=scale, enabled=True]") == \
+        "PPO, scale-only reward normaliser, shielded training"
+    assert display_name("PPO+shield [enabled=False]") == "PPO + shield, unshielded training"
+    assert display_name("PPOLag [hidden_sizes=[64, 64], lr=0.001]") == "PPO-Lag, hidden sizes [64, 64], lr 0.001"
+    assert display_name("PPO") == "PPO"

@@ -221,7 +221,7 @@ def figure_gap(table: Table):
             c, _, _ = DP_STYLE.get(name, (color(name.split(" [", 1)[0].split("+", 1)[0]), "D", 7))
             ax.barh(yi, g, color=c, alpha=1.0 if safe else 0.35, edgecolor="k", lw=0.4,
                     hatch=None if safe or not np.isfinite(a) else "//")
-        ax.axvline(5.0, ls="--", color="#777777", lw=1, label="5 % (the issue's aim)")
+        ax.axvline(5.0, ls="--", color="#777777", lw=1, label="5 % target")
         ax.set_yticks(y)
         ax.set_yticklabels([display_name(a) for a in num["algo"]], fontsize=7)
         ax.set_xscale("log")

@@ -18,6 +18,7 @@ import pandas as pd
 
 from exotherm.algos import registry
 from exotherm.evaluation.controllers import BASELINE_ALGO, FILTER_SUFFIX, SHIELD_SUFFIX
+from exotherm.reports.labels import describe
 from exotherm.rundir import layout
 
 #: The paper's algorithms first (Table 4 order), then the extra ones, then the baseline.
@@ -52,7 +53,7 @@ def unfiltered(algo: str) -> str:
 def display_name(algo: str) -> str:
     base = base_algo(algo)
     core = unfiltered(base)
-    return DISPLAY.get(core, core) + SUFFIXES.get(base[len(core):], "") + algo[len(base):]
+    return DISPLAY.get(core, core) + SUFFIXES.get(base[len(core):], "") + describe(algo[len(base):])
 
 
 def sort_algos(algos) -> list[str]:
