@@ -437,7 +437,9 @@ def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[s
     if not ray and (address is not None or num_cpus is not None):
         raise ValueError("--address and --num-cpus are Ray options: give --ray as well")
     run_dirs: list[Path] = []
-    if spec.runs or spec.filter:
+    singles = {cat.PI().name, cat.NMPC().name, *(cat.parse_controller(t).name for t in spec.own)}
+    needs_runs = spec.runs or any(name not in singles for name in spec.filter)  # a filtered algorithm
+    if needs_runs:
         if not runs:
             raise ValueError("--runs: give the folder of the trained runs (or set controllers.runs: false)")
         run_dirs = layout.find_run_dirs(runs)
@@ -457,7 +459,7 @@ def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[s
         first = Path(runs[0])
         out = (first.parent if layout.is_run_dir(first) else first) / layout.ROBUSTNESS_DIR
     out = check_writable_dir(out, "--out")
-    ctrls = _controllers(spec, run_dirs if spec.runs or spec.filter else [])
+    ctrls = _controllers(spec, run_dirs)
     if not spec.runs:
         ctrls = [c for c in ctrls if c.kind != "policy"]
     if not ctrls:
