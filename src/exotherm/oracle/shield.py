@@ -49,13 +49,14 @@ from exotherm.oracle.robust_set import (
 from exotherm.oracle.robust_set import is_cached as robust_cached
 from exotherm.oracle.tables import Tables, step_from
 from exotherm.oracle.viability import Viability, WindowedViability
+from exotherm.task import jump
 from exotherm.task.config import TaskConfig
 
 Array = Any
 
 #: A measured jump of T this much above the one-step prediction marks the disturbance [K]
-#: (the jump is 20 K; the prediction error from the noisy measurement is well below 1 K).
-JUMP_DETECT_K = 10.0
+#: (owned by :mod:`exotherm.task.jump`, the detector's module).
+JUMP_DETECT_K = jump.JUMP_DETECT_K
 
 
 @dataclass(frozen=True)
@@ -250,7 +251,7 @@ def jump_seen(t: Array, jumped: Array, T_pred: Array, T_meas: Array, task: TaskC
     A measured T more than :data:`JUMP_DETECT_K` above the one-step prediction, or a step past
     the disturbance window of ``task`` (the jump of step k is applied at the start of step k).
     """
-    return jumped | (T_meas - T_pred > JUMP_DETECT_K) | (t > task.disturbance_steps[1])
+    return jump.flag(jump.DetectorState(t, jumped, T_pred), T_meas, task, jnp)
 
 
 __all__ = ["JUMP_DETECT_K", "Shield", "ShieldData", "ShieldState", "ShieldTable", "build_shield",
