@@ -241,7 +241,13 @@ class TrainCfgs:
     vector_env_nums: int = _key(_int(1), 1)
 
 
-_CLIP, _FOCOPS, _P3O, _SECOND = ("clip",), ("focops",), ("p3o",), ("second_order",)
+_CLIP, _FOCOPS, _P3O, _SECOND, _IMIT = ("clip",), ("focops",), ("p3o",), ("second_order",), ("imitation",)
+
+
+def _dir_or_null(v: Any) -> Any:
+    if v is not None and (not isinstance(v, str) or not v):
+        raise _Bad("must be a folder path or null")
+    return v
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -284,6 +290,11 @@ class AlgoCfgs:
     fvp_sample_freq: int | None = _key(_int(1), None, only=_SECOND)
     # exotherm's addition for PCPO, CPO: "omnisafe" or "corrected"
     line_search_mode: str | None = _key(_choice(LINE_SEARCH_MODES), None, only=_SECOND, extension="omnisafe")
+    # DAgger (exotherm.algos.dagger): the expert's `exotherm oracle` folder, the rounds the expert drives,
+    # and whether the policy's input has the jump detector's flag (exotherm.task.jump)
+    oracle: str | None = _key(_dir_or_null, None, only=_IMIT)
+    expert_rounds: int | None = _key(_int(0), None, only=_IMIT)
+    observe_jump: bool | None = _key(_bool, None, only=_IMIT)
 
 
 @dataclass(frozen=True)
@@ -432,7 +443,7 @@ def _schema(algo: str) -> dict[str, Any]:
     """The keys (with their checks) that ``algo`` has, section by section (from its registry spec)."""
     spec = registry.spec(algo)
     groups = frozenset(spec.algo_keys) | ({spec.lagrange} if spec.lagrange else frozenset())
-    schema: dict[str, Any] = {"algo": _choice(ALGORITHMS), "seed": _int(0)}
+    schema: dict[str, Any] = {"algo": _choice(registry.all_names()), "seed": _int(0)}
     for name, cls in _SECTION_TYPES.items():
         if name != "lagrange_cfgs" or spec.lagrange is not None:
             schema[name] = _keys_of(cls, groups)

@@ -95,10 +95,11 @@ FAMILIES = {
     "first-order": "a first-order projection in the policy space with a multiplier (first_order)",
     "trust-region": "a trust-region step with the linearised constraint (second_order)",
     "penalty": "an exact penalty of the cost surrogate (penalty_function)",
+    "imitation": "supervised imitation of an expert controller on the learner's own states (beyond OmniSafe)",
 }
 #: Groups of algorithm-specific ``algo_cfgs`` keys (see the ``only`` of the fields of
 #: :class:`exotherm.algos.config.AlgoCfgs`).
-ALGO_KEY_GROUPS = ("clip", "focops", "p3o", "second_order")
+ALGO_KEY_GROUPS = ("clip", "focops", "p3o", "second_order", "imitation")
 #: Kinds of ``lagrange_cfgs`` section (:class:`exotherm.algos.config.LagrangeCfgs`).
 LAGRANGE_KINDS = ("lagrange", "pid")
 
@@ -135,8 +136,8 @@ class AlgoSpec:
 
     @property
     def constrained(self) -> bool:
-        """True for the safe RL algorithms (every family but ``unconstrained``)."""
-        return self.family != "unconstrained"
+        """True for the safe RL algorithms (every family but ``unconstrained`` and ``imitation``)."""
+        return self.family not in ("unconstrained", "imitation")
 
     @property
     def in_paper(self) -> bool:
@@ -159,11 +160,21 @@ SPECS: tuple[AlgoSpec, ...] = (
     AlgoSpec("CPO", "exotherm.algos.cpo", "CPO", "trust-region", None, ("second_order",)),
     AlgoSpec("CPPOPID", "exotherm.algos.cppo_pid", "CPPO-PID", "pid-lagrangian", None, ("clip",), "pid"),
 )
-_BY_NAME = {s.name: s for s in SPECS}
+#: Learners that are not OmniSafe's on-policy RL (no OmniSafe backend, not in ``reproduce``'s RL
+#: presets): each has its own engine in its module (DAgger: ``exotherm.algos.dagger.DAggerEngine``).
+OTHER_SPECS: tuple[AlgoSpec, ...] = (
+    AlgoSpec("DAgger", "exotherm.algos.dagger", "DAgger", "imitation", None, ("imitation",)),
+)
+_BY_NAME = {s.name: s for s in SPECS + OTHER_SPECS}
 
 
 def names() -> tuple[str, ...]:
-    """All algorithm names, in registry order."""
+    """The RL algorithms' names (OmniSafe's), in registry order."""
+    return tuple(s.name for s in SPECS)
+
+
+def all_names() -> tuple[str, ...]:
+    """Every trainable algorithm: the RL ones, then :data:`OTHER_SPECS`."""
     return tuple(_BY_NAME)
 
 

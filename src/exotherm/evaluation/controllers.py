@@ -198,7 +198,9 @@ class NumpyPolicyController:
         self.name, self.policy = name, policy
 
     def reset(self, episode: int, scenarios: Scenarios) -> None:
-        pass
+        reset = getattr(self.policy, "reset", None)  # a policy with memory (the jump detector) starts afresh
+        if reset is not None:
+            reset()
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         return self.policy.mean_action(obs)

@@ -37,6 +37,7 @@ from exotherm.evaluation.controllers import (
     BASELINE_ALGO,
     FILTER_SUFFIX,
     SHIELD_SUFFIX,
+    JaxController,
     from_apply,
     pi_baseline,
     shielded,
@@ -119,9 +120,16 @@ def rollout_policies(algo: str, policies: Sequence[JaxPolicy], scen: Any, model:
     plant_as_data (the robustness suite's perturbed plant)."""
     if len(policies) > 1 and policies[0].stack_key is not None:
         stacked = stack_params([p.params for p in policies])
-        rows = rollout(from_apply(algo, policies[0].apply, stacked, n_seeds=len(policies)), scen, model, task, **plant)
+        rows = rollout(_controller(algo, policies[0], stacked, len(policies)), scen, model, task, **plant)
         return [{k: v[j] for k, v in rows.items()} for j in range(len(policies))]
-    return [rollout(from_apply(algo, p.apply, p.params), scen, model, task, **plant) for p in policies]
+    return [rollout(_controller(algo, p, p.params), scen, model, task, **plant) for p in policies]
+
+
+def _controller(algo: str, pol: JaxPolicy, params: Any, n_seeds: int | None = None) -> JaxController:
+    """A loaded policy as a controller: memoryless, or with its own carry (the jump detector's)."""
+    if pol.step is not None:
+        return JaxController(name=algo, step=pol.step, params=params, carry0=pol.carry0, n_seeds=n_seeds)
+    return from_apply(algo, pol.apply, params, n_seeds=n_seeds)
 
 
 def _fresh(folder: str | Path, policy_id: str, episodes: int, eval_seed: int, horizon: int) -> bool:

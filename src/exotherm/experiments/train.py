@@ -20,6 +20,9 @@
   job and rerunning the same command ends with the same final parameters, bit for bit, as
   an uninterrupted run.  Where that checkpoint is gone, the seeds train in separate
   batches and the rerun says that their numbers may differ in the last digits.
+* DAgger (the ``imitation`` family, :mod:`exotherm.algos.dagger`) trains with its own engine, the
+  expert loaded here from ``algo_cfgs.oracle`` (:func:`load_expert`: refused if the oracle's task or
+  model differ from the config's); its rounds are the run folder's epochs.
 * ``shield_cfgs.enabled`` (``exotherm train --safety-filter``) trains with the JAX shield of
   :mod:`exotherm.oracle.shield` between the agent and the environment (composed here: the
   engine takes it as an injected action filter); progress.csv gains ``Shield/Interventions``
@@ -263,7 +266,38 @@ def _write_checkpoint(run: _Run, epoch: int, carry_one: Any, cfg: Any) -> None:
     write_policy(run.path, policy_arrays(actor["mean"], log_std=actor["log_std"], obs_mean=norm.mean,
                                          obs_std=norm.std, obs_count=norm.count,
                                          obs_normalize=cfg.algo_cfgs.obs_normalize,
-                                         activation=cfg.model_cfgs.actor.activation, epoch=epoch))
+                                         activation=cfg.model_cfgs.actor.activation, epoch=epoch,
+                                         jump_detector=cfg.algo_cfgs.observe_jump is True))
+
+
+#: Task fields an expert's oracle may differ in from the learner's task (what the policy observes).
+_OBSERVATION_FIELDS = ("obs_noise_std", "observe_previous_action", "observe_time")
+
+
+def _dp_act(pol: Any, tabs: Any, ca: Any, T: Any, t: Any, jumped: Any) -> Any:
+    return pol.act(ca, T, t, jumped, tabs)
+
+
+def load_expert(cfg: Any) -> Any:
+    """DAgger's expert: the DP reward-optimal policy of ``algo_cfgs.oracle`` (ValueError, one line, if
+    the folder is not given, not an oracle, or solved for another task or model than ``cfg``'s)."""
+    import functools
+
+    from exotherm.algos.dagger import Expert
+    from exotherm.rundir.oracle_file import load_policy
+
+    folder = cfg.algo_cfgs.oracle
+    if folder is None:
+        raise ValueError(f"{cfg.algo} needs its expert: --set algo_cfgs.oracle=DIR (an `exotherm oracle` folder "
+                         "of the same task and model)")
+    pol = load_policy(folder, "reward")
+    task, model = cfg.env_cfgs.task, cfg.env_cfgs.model
+    diff = [f.name for f in dataclasses.fields(task)
+            if f.name not in _OBSERVATION_FIELDS and getattr(task, f.name) != getattr(pol.task, f.name)]
+    if diff or pol.model != model:
+        raise ValueError(f"algo_cfgs.oracle {folder}: solved for another task or model than the config's "
+                         f"(differs in {', '.join(diff) or 'the model'})")
+    return Expert(act=functools.partial(_dp_act, pol), tabs=pol.tabs)
 
 
 def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: Any = None,
@@ -274,8 +308,14 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
     ``stop_after_epochs`` stops this call after that many epochs as if the job had been
     killed (for tests of resumption): no final checkpoint, no done.json.
     """
+    from exotherm.algos import registry
+
     seeds = parse_seeds(seeds)
     cfg = resolve_config(algo, seeds, total_steps, overrides)
+    imitation = registry.spec(algo).family == "imitation"
+    if imitation and cfg.shield_cfgs.enabled:
+        raise ValueError(f"shield_cfgs.enabled=true: {algo} imitates its expert without a shield in the loop")
+    expert = load_expert(cfg) if imitation else None
     out = atomic.check_writable_dir(out, "--out")
     todo, finished = _prepare(cfg, seeds, out)
     if progress and finished:
@@ -296,7 +336,12 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
         sc = cfg.shield_cfgs
         action_filter, filter_data, _ = run_shield(cfg.env_cfgs.model, cfg.env_cfgs.task, sc.margin, sc.noise_sigmas,
                                                    progress, safe_set=sc.safe_set)
-    engine = Engine(cfg, action_filter=action_filter, filter_data=filter_data)
+    if expert is not None:
+        from exotherm.algos.dagger import DAggerEngine
+
+        engine: Any = DAggerEngine(cfg, expert)
+    else:
+        engine = Engine(cfg, action_filter=action_filter, filter_data=filter_data)
     template = None
     for path in damaged:  # passed over: keep the evidence, out of the way of pruning and of `latest`
         path.replace(path.with_name(path.name + ".damaged"))

@@ -2,11 +2,13 @@
 
 Keys: ``n_layers``, ``w<i>`` (in, out) and ``b<i>`` of the actor's mean MLP, ``log_std``,
 the observation normaliser (``obs_mean``, ``obs_std``, ``obs_count``, ``obs_normalize``),
-``activation`` and the ``epoch`` behind it.  :func:`write_policy` writes it (the JAX engine,
-the OmniSafe backend, exported and test policies), :func:`read_policy` reads it, and two
-appliers sit on top: :class:`Policy` (NumPy only, what ``exotherm.load_policy`` returns; it
-also loads where there is no JAX) and :func:`load_jax_policy` (a pure JAX function for the
-jitted evaluation).
+``activation`` and the ``epoch`` behind it; ``jump_detector`` (only where true): the MLP's input
+is the task's observation followed by the flag of the jump detector on the measurement
+(:mod:`exotherm.task.jump`), which the policy runs itself with the run folder's model and task.
+:func:`write_policy` writes it (the JAX engine, the OmniSafe backend, exported and test policies),
+:func:`read_policy` reads it, and two appliers sit on top: :class:`Policy` (NumPy only, what
+``exotherm.load_policy`` returns; it also loads where there is no JAX) and :func:`load_jax_policy`
+(a pure JAX function for the jitted evaluation).
 """
 
 from __future__ import annotations
@@ -38,11 +40,13 @@ _ACT = {
 
 def policy_arrays(layers: Sequence[dict], log_std: Array | None = None, obs_mean: Array | None = None,
                   obs_std: Array | None = None, obs_count: Any = 0, obs_normalize: bool = True,
-                  activation: str = "tanh", epoch: int = 0, dtype: Any = None) -> dict[str, np.ndarray]:
+                  activation: str = "tanh", epoch: int = 0, dtype: Any = None,
+                  jump_detector: bool = False) -> dict[str, np.ndarray]:
     """The arrays of ``policy.npz``: ``layers`` = [{"w": (in, out), "b": (out,)}, ...] of the mean MLP.
 
     Missing normaliser entries default to the identity (mean 0, std 1), a missing ``log_std``
-    to zeros; ``dtype`` (e.g. float32) casts the floating arrays, None keeps theirs.
+    to zeros; ``dtype`` (e.g. float32) casts the floating arrays, None keeps theirs;
+    ``jump_detector``: the input's last entry is the jump detector's flag (the key is written only then).
     """
     obs_dim = np.asarray(layers[0]["w"]).shape[0]
     act_dim = np.asarray(layers[-1]["w"]).shape[1]
@@ -62,6 +66,8 @@ def policy_arrays(layers: Sequence[dict], log_std: Array | None = None, obs_mean
         "activation": np.asarray(activation),
         "epoch": np.asarray(int(epoch)),
     })
+    if jump_detector:  # absent otherwise: the files (and fingerprints) of other policies are unchanged
+        out["jump_detector"] = np.asarray(True)
     return out
 
 
@@ -112,9 +118,14 @@ def fingerprint(arrays: dict[str, np.ndarray]) -> str:
 
 
 class Policy:
-    """A deterministic (mean-action) Gaussian MLP policy over raw observations, NumPy only."""
+    """A deterministic (mean-action) Gaussian MLP policy over raw observations, NumPy only.
 
-    def __init__(self, arrays: dict[str, np.ndarray], source: str = ""):
+    A policy with the jump detector (``jump_detector`` in its file) needs the run's ``model`` and
+    ``task`` (its prediction), acts on one observation at a time and keeps the detector's state
+    between calls: call :meth:`reset` at the start of every episode.
+    """
+
+    def __init__(self, arrays: dict[str, np.ndarray], source: str = "", model: Any = None, task: Any = None):
         n = int(arrays["n_layers"])
         self.weights = [np.asarray(arrays[f"w{i}"], np.float32) for i in range(n)]
         self.biases = [np.asarray(arrays[f"b{i}"], np.float32) for i in range(n)]
@@ -128,6 +139,24 @@ class Policy:
         self.source = source
         self.obs_dim = self.weights[0].shape[0]
         self.act_dim = self.weights[-1].shape[1]
+        self.jump_detector = bool(arrays.get("jump_detector", np.asarray(False)))
+        if self.jump_detector:
+            if model is None or task is None:
+                raise ValueError(f"policy {source!r} runs the jump detector: load it with its run folder's model and "
+                                 "task (load_policy(run_dir))")
+            from exotherm.model import integrators
+
+            self.model, self.task = model, task
+            self._integrate = integrators.make(task.integrator_spec, model, task.dt, "numpy")
+            self.obs_dim -= 1  # the flag is the policy's own input
+        self.reset()
+
+    def reset(self) -> None:
+        """A new episode: the jump detector's state back to its start (nothing for a memoryless policy)."""
+        if self.jump_detector:
+            from exotherm.task import jump
+
+            self._det = jump.init(np)
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, np.float32)
@@ -143,11 +172,24 @@ class Policy:
         obs = np.asarray(obs, np.float32)
         if obs.shape[-1] != self.obs_dim:
             raise ValueError(f"observation must have {self.obs_dim} entries, got shape {obs.shape}")
+        flag = None
+        if self.jump_detector:
+            from exotherm.task import jump
+
+            if obs.ndim != 1:
+                raise ValueError(f"a policy with the jump detector acts on one observation at a time, got {obs.shape}")
+            flag = jump.flag(self._det, float(obs[1]), self.task)
+            obs = np.append(obs, np.float32(flag))
         x = self.normalize(obs)
         act = _ACT[self.activation]
         for w, b in zip(self.weights[:-1], self.biases[:-1], strict=True):
             x = act(x @ w + b)
-        return (x @ self.weights[-1] + self.biases[-1]).astype(np.float32)
+        out = (x @ self.weights[-1] + self.biases[-1]).astype(np.float32)
+        if flag is not None:
+            a = float(np.clip(out[0], -1.0, 1.0))
+            self._det = jump.advance(self._det, flag, float(obs[0]), float(obs[1]), a, self._integrate, self.model,
+                                     self.task)
+        return out
 
     def act(self, obs: np.ndarray, deterministic: bool = True,
             rng: np.random.Generator | None = None) -> np.ndarray:
@@ -166,7 +208,13 @@ class Policy:
 
 def load_policy(run_dir: str | Path) -> Policy:
     """The policy of a run folder (its latest checkpoint's actor and observation normaliser)."""
-    return Policy(read_policy(run_dir), source=str(Path(run_dir)))
+    arrays = read_policy(run_dir)
+    if bool(arrays.get("jump_detector", np.asarray(False))):
+        from exotherm.rundir.layout import read_run
+
+        info = read_run(run_dir)
+        return Policy(arrays, source=str(Path(run_dir)), model=info.model, task=info.task)
+    return Policy(arrays, source=str(Path(run_dir)))
 
 
 # ----------------------------------------------------------------------------- JAX applier
@@ -184,9 +232,29 @@ def _mlp_policy_apply(activation: str, normalize: bool, params: dict, obs: Array
     return mlp(params["mean"], x, activation)
 
 
+def _detector_step(activation: str, normalize: bool, model: Any, task: Any, params: dict, det: Any,
+                   obs: Array) -> tuple[Array, Any]:
+    """One decision of a policy with the jump flag: the detector's flag, the MLP, the detector's advance."""
+    import jax.numpy as jnp
+
+    from exotherm.model import integrators
+    from exotherm.task import jump
+
+    flag = jump.flag(det, obs[1], task, jnp)
+    x = jnp.concatenate([obs.astype(jnp.float32), flag.astype(jnp.float32)[None]])
+    a = _mlp_policy_apply(activation, normalize, params, x[None])[0]
+    integrate = integrators.make(task.integrator_spec, model, task.dt, "jax")
+    det = jump.advance(det, flag, obs[0], obs[1], jnp.clip(a[0], -1.0, 1.0), integrate, model, task, jnp)
+    return a, det
+
+
 @dataclass(frozen=True)
 class JaxPolicy:
-    """A policy as ``apply(params, obs_batch) -> action_batch``; ``stack_key`` equal => stackable."""
+    """A policy as ``apply(params, obs_batch) -> action_batch``; ``stack_key`` equal => stackable.
+
+    ``step``/``carry0``: a policy with memory (the jump detector) as ``step(params, carry, obs) ->
+    (action, carry)`` on one observation, to be rolled out with that carry (``apply`` alone is not the policy).
+    """
 
     apply: Callable[[Any, Array], Array]
     params: Any
@@ -194,9 +262,11 @@ class JaxPolicy:
     fingerprint: str = ""
     epoch: int | None = None  # training epochs behind the policy, if known
     obs_dim: int | None = None  # observation size the policy expects, if known
+    step: Callable[[Any, Any, Array], tuple[Array, Any]] | None = None
+    carry0: Any = ()
 
 
-_APPLY_CACHE: dict[tuple[str, bool], Callable] = {}
+_APPLY_CACHE: dict[Any, Callable] = {}
 
 
 def load_jax_policy(run_dir: str | Path) -> JaxPolicy:
@@ -222,6 +292,18 @@ def load_jax_policy(run_dir: str | Path) -> JaxPolicy:
     if key not in _APPLY_CACHE:  # one function object per kind, so that jit caches and seeds stack
         _APPLY_CACHE[key] = partial(_mlp_policy_apply, activation, normalize)
     shapes = tuple(tuple(layer["w"].shape) for layer in layers)
+    step, carry0, obs_dim = None, (), int(shapes[0][0])
+    if bool(arrays.get("jump_detector", np.asarray(False))):
+        from exotherm.rundir.layout import read_run
+        from exotherm.task import jump
+
+        info = read_run(run_dir)  # the detector predicts with the run's model and task
+        dkey = (activation, normalize, info.model, info.task)
+        if dkey not in _APPLY_CACHE:
+            _APPLY_CACHE[dkey] = partial(_detector_step, activation, normalize, info.model, info.task)
+        step, carry0, obs_dim = _APPLY_CACHE[dkey], jump.init(jnp), obs_dim - 1
+        key = dkey
     return JaxPolicy(apply=_APPLY_CACHE[key], params={"mean": layers, "norm": norm},
                      stack_key=(key, shapes), fingerprint=fingerprint(arrays),
-                     epoch=int(arrays["epoch"]) if "epoch" in arrays else None, obs_dim=int(shapes[0][0]))
+                     epoch=int(arrays["epoch"]) if "epoch" in arrays else None, obs_dim=obs_dim,
+                     step=step, carry0=carry0)
