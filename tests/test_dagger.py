@@ -98,3 +98,16 @@ def test_evaluate_runs_the_policy_with_its_detector(oracle, tmp_path):
     s = evaluate_runs([tmp_path / "DAgger"], episodes=4, horizon=H, baseline=False, progress=False)
     ep = s.episodes
     assert set(ep.algo) == {"DAgger"} and len(ep) == 8 and np.isfinite(ep["return"]).all()
+    # the NumPy policy (what the predictive safety filter wraps) runs the same detector and network
+    from exotherm.evaluation import controllers, protocol
+    from exotherm.evaluation.scenarios import eval_task, make_scenarios
+    from exotherm.rundir.policy_file import load_policy
+
+    info = layout.read_run(runs[0])
+    task = eval_task(info.task, H)
+    scen = make_scenarios(1234, 4, task)
+    r_np = protocol.rollout(controllers.from_numpy_policy("DAgger", load_policy(runs[0])), scen, info.model, task)
+    r_jx = protocol.rollout(controllers.JaxController("DAgger", pol.step, pol.params, pol.carry0), scen, info.model,
+                            task)
+    np.testing.assert_allclose(r_np["T"], r_jx["T"], atol=0.05)  # float64 NumPy plant vs float32 JAX
+    assert load_policy(runs[0]).obs_dim == 4

@@ -12,13 +12,13 @@ train_cfgs:
   device: cpu
   vector_env_nums: 1
   # simulated env steps per seed: rounds = total_steps // steps_per_epoch  # DAgger
-  total_steps: 30000
+  total_steps: 60000
   seeds: [0, 1, 2]
 algo_cfgs:
   # env steps per round (whole episodes: a multiple of the horizon)  # DAgger
   steps_per_epoch: 3000
   # Adam steps per round = update_iters * ceil(steps_per_epoch / batch_size)  # DAgger
-  update_iters: 20
+  update_iters: 200
   # regression minibatch, drawn from the whole aggregate  # DAgger
   batch_size: 256
   # standardise the policy input by the aggregate's mean and std  # DAgger
