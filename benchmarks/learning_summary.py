@@ -1,0 +1,90 @@
+"""A learned controller's protocol evaluation against the DP's on the same scenarios, one row per seed.
+
+    nice -n 5 .venv/bin/python benchmarks/learning_summary.py --dp runs/dagger/DP-reward \
+        --runs runs/dagger/DAgger --out docs/results/learning/dagger.csv
+
+Reads ``<run>/eval/episodes.parquet`` of every seed below ``--runs`` (and of its ``+filter`` twin beside it,
+where ``exotherm evaluate --safety-filter`` wrote one) and the DP-reward row's; they must share the eval
+seed, the episode count and the scenarios (checked on the initial states).  Per row: mean return and the
+DP's, the reward lost against the DP in % of |E[R_DP]|, the episodes within 5% of the DP's return, the steps
+above T_hard and, where the evaluation recorded them (``--safety-filter``), the avoidable ones (in scenarios
+the DP's sets can save), the episodes with any and the share of the reward lost in those episodes, the training
+CPU time of the run (``Time/Total`` of progress.csv is wall time; the CPU seconds are given with ``--cpu-s``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+
+def _episodes(folder: Path) -> pd.DataFrame:
+    return pd.read_parquet(folder / "eval" / "episodes.parquet").sort_values("episode").reset_index(drop=True)
+
+
+def row(name: str, seed: int, ep: pd.DataFrame, dp: pd.DataFrame) -> dict:
+    if len(ep) != len(dp) or not np.allclose(ep["C_A0"], dp["C_A0"]) or not np.allclose(ep["T0"], dp["T0"]):
+        raise ValueError(f"{name} seed {seed}: not the DP's scenarios")
+    r, r_dp = float(ep["return"].mean()), float(dp["return"].mean())
+    out = {"controller": name, "seed": seed, "episodes": len(ep), "mean_return": round(r, 1),
+           "dp_mean_return": round(r_dp, 1), "gap_pct": round(100.0 * (r_dp - r) / abs(r_dp), 1),
+           "median_return": round(float(ep["return"].median()), 1), "mean_cost": round(float(ep["cost"].mean()), 1),
+           "hard_steps": int(ep["hard_violations"].sum()), "dp_hard_steps": int(dp["hard_violations"].sum()),
+           "episodes_above_T_hard": int((ep["hard_violations"] > 0).sum())}
+    if "interventions" in ep and ep["interventions"].notna().all():  # behind the safety filter
+        out["interventions_per_episode"] = round(float(ep["interventions"].mean()), 2)
+        out["mean_abs_delta"] = round(float(ep["mean_abs_delta"].mean()), 3)
+        out["solver_failures"] = int(ep["solver_failures"].sum())
+    rel = (ep["return"] - dp["return"]) / dp["return"].abs()
+    out["episodes_within_5pct_of_dp"] = int((rel > -0.05).sum())
+    if "avoidable_hard_violations" in ep and ep["avoidable_hard_violations"].notna().all():
+        bad = ep["avoidable_hard_violations"] > 0
+        lost = dp["return"] - ep["return"]
+        out["avoidable_hard_steps"] = int(ep["avoidable_hard_violations"].sum())
+        out["episodes_avoidably_above_T_hard"] = int(bad.sum())
+        # where the reward is lost: the share of the total loss against the DP in those episodes
+        out["share_of_loss_in_them_pct"] = round(100.0 * float(lost[bad].sum() / lost.sum()), 1)
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--dp", required=True, help="the DP-reward evaluation folder (exotherm evaluate --oracle)")
+    p.add_argument("--runs", required=True, help="the algorithm's folder of seed-<s> run folders")
+    p.add_argument("--cpu-s", type=float, default=None, help="the training job's CPU seconds (all seeds), if measured")
+    p.add_argument("--out", required=True)
+    args = p.parse_args()
+    dp = _episodes(Path(args.dp))
+    runs = Path(args.runs)
+    rows = []
+    for run in sorted(runs.glob("seed-*")):
+        seed = int(run.name.removeprefix("seed-"))
+        rows.append(row(runs.name, seed, _episodes(run), dp))
+        done = json.loads((run / "done.json").read_text())
+        rows[-1]["train_env_steps"] = done["total_env_steps"]
+        rows[-1]["train_cpu_s_job"] = args.cpu_s if args.cpu_s is not None else ""
+        filt = runs.parent / (runs.name + "+filter") / run.name
+        if (filt / "eval" / "episodes.parquet").exists():
+            meta = json.loads((filt / "eval" / "meta.json").read_text())
+            rows.append({**row(runs.name + "+filter", seed, _episodes(filt), dp),
+                         "train_env_steps": done["total_env_steps"], "train_cpu_s_job": rows[-1]["train_cpu_s_job"],
+                         "filter_safe_set": meta.get("safe_set", ""),
+                         "filter_rollout_wall_s": round(float(meta.get("rollout_wall_s", float("nan"))), 1)})
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    for r in rows:
+        print(r)
+
+
+if __name__ == "__main__":
+    main()
