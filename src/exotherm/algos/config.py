@@ -19,11 +19,13 @@ repeats the same trial; ``"corrected"``: it counts as a rejected trial).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from exotherm.schema import (
     NONNEG,
     POS,
     PROB,
+    Invalid,
     boolean,
     choice,
     int_list,
@@ -46,9 +48,15 @@ LINE_SEARCH_MODES = ("omnisafe", "corrected")
 #: Where the cost limit sits in a config, in the order looked up (as in OmniSafe).
 COST_LIMIT_KEYS = ("lagrange_cfgs.cost_limit", "algo_cfgs.cost_limit")
 
-CLIP, FOCOPS, P3O, SECOND = ("clip",), ("focops",), ("p3o",), ("second_order",)
+CLIP, FOCOPS, P3O, SECOND, IMIT = ("clip",), ("focops",), ("p3o",), ("second_order",), ("imitation",)
 LAG, PID, BOTH = ("lagrange",), ("pid",), ("lagrange", "pid")
 _FVP_NULL = null("OmniSafe's fvp_obs is unused")
+
+
+def _dir_or_null(v: Any) -> Any:
+    if v is not None and (not isinstance(v, str) or not v):
+        raise Invalid("must be a folder path or null")
+    return v
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -91,6 +99,11 @@ class AlgoCfgs:
     fvp_sample_freq: int | None = key(integer(1), None, only=SECOND)
     # exotherm's addition for PCPO, CPO: "omnisafe" or "corrected"
     line_search_mode: str | None = key(choice(LINE_SEARCH_MODES), None, only=SECOND, extension="omnisafe")
+    # DAgger (exotherm.algos.dagger): the expert's `exotherm oracle` folder, the rounds the expert drives,
+    # and whether the policy's input has the jump detector's flag (exotherm.task.jump)
+    oracle: str | None = key(_dir_or_null, None, only=IMIT)
+    expert_rounds: int | None = key(integer(0), None, only=IMIT)
+    observe_jump: bool | None = key(boolean, None, only=IMIT)
 
 
 @dataclass(frozen=True)

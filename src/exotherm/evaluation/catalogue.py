@@ -139,15 +139,18 @@ def dp_specs(oracle: str | Path) -> tuple[DP, ...]:
 
 def policy_controller(algo: str, policies: Sequence[Any]) -> Any:
     """One JAX controller of trained policies (:class:`~exotherm.rundir.policy_file.JaxPolicy`): the
-    policy itself, or the seeds stacked (a leading seed axis) when there are several."""
-    if len(policies) == 1:
-        return ctl.from_apply(algo, policies[0].apply, policies[0].params)
-    if policies[0].stack_key is None or any(p.stack_key != policies[0].stack_key for p in policies):
-        raise ValueError(f"{algo}: these policies cannot be stacked (different networks)")
-    from exotherm.evaluation.protocol import stack_params
+    policy itself, or the seeds stacked (a leading seed axis) when there are several.  A policy with
+    its own carry (the jump detector's, ``JaxPolicy.step``) keeps it per episode."""
+    pol, params, n_seeds = policies[0], policies[0].params, None
+    if len(policies) > 1:
+        if pol.stack_key is None or any(p.stack_key != pol.stack_key for p in policies):
+            raise ValueError(f"{algo}: these policies cannot be stacked (different networks)")
+        from exotherm.evaluation.protocol import stack_params
 
-    return ctl.from_apply(algo, policies[0].apply, stack_params([p.params for p in policies]),
-                          n_seeds=len(policies))
+        params, n_seeds = stack_params([p.params for p in policies]), len(policies)
+    if pol.step is not None:
+        return ctl.JaxController(name=algo, step=pol.step, params=params, carry0=pol.carry0, n_seeds=n_seeds)
+    return ctl.from_apply(algo, pol.apply, params, n_seeds=n_seeds)
 
 
 def stackable(policies: Sequence[Any]) -> bool:

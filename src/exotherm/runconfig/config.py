@@ -101,7 +101,7 @@ def _schema(algo: str) -> dict[str, Any]:
     """The keys (with their checks) that ``algo`` has, section by section (from its registry spec)."""
     spec = registry.spec(algo)
     groups = frozenset(spec.algo_keys) | ({spec.lagrange} if spec.lagrange else frozenset())
-    schema: dict[str, Any] = {"algo": choice(ALGORITHMS), "seed": integer(0)}
+    schema: dict[str, Any] = {"algo": choice(registry.all_names()), "seed": integer(0)}
     for name, cls in _SECTION_TYPES.items():
         if name != "lagrange_cfgs" or spec.lagrange is not None:
             schema[name] = keys_of(cls, groups)
