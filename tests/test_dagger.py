@@ -20,7 +20,7 @@ def oracle(tmp_path_factory):
     from exotherm.experiments.oracle import run_oracle
 
     out = tmp_path_factory.mktemp("dagger") / "oracle"
-    run_oracle("reward", "eval", out, overrides={"horizon": H}, resolution=SMALL, rollouts=0)
+    run_oracle("reward", "eval", out, overrides={"task.horizon": H}, resolution=SMALL, rollouts=0)
     return out
 
 
