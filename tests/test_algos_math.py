@@ -580,6 +580,7 @@ def test_p3o_total_loss_is_ppo_clip_plus_penalty():
     assert float(loss) == pytest.approx(want, rel=1e-5)
 
 
+@pytest.mark.slow
 def test_second_order_actor_step_vmaps_per_seed():
     """Seeds are a vmap axis: the data-dependent while loops (CG, line search) must give each
     seed exactly its own result."""

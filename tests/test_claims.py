@@ -213,6 +213,7 @@ def test_claim_validation():
         cl.Claim("X", "3", "x", "EpRet", ("PPO",), ("PCPO",), relation="more")
 
 
+@pytest.mark.slow
 def test_cli_claims_on_real_run_folders(tmp_path, capsys):
     from exotherm.cli import main
     from exotherm.experiments import evaluate as ev

@@ -177,6 +177,7 @@ def test_bad_parameters_raise_one_line_value_errors():
         OracleNMPC(P, TASK, horizon=3).reset()
 
 
+@pytest.mark.slow
 def test_python_rollout_two_workers_match_one():
     """The protocol's Python rollout over forked workers gives the rows of one process (NMPC and filter)."""
     from exotherm.control.safety_filter import FilteredController, PredictiveSafetyFilter, simulated_boundary

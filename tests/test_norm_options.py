@@ -273,7 +273,7 @@ def test_corrected_line_search_shrinks_where_omnisafes_repeats():
     assert _search(_ev(1e-9), corrected=True, steps=10)[:2] == (0.0, 0)
 
 
-@pytest.mark.parametrize("method", ["pcpo", "cpo"])
+@pytest.mark.parametrize("method", ["pcpo", pytest.param("cpo", marks=pytest.mark.slow)])
 def test_second_order_step_moves_with_the_corrected_search(method):
     """EpCost far above d (the CSTR's first epochs): OmniSafe's search takes no step, the corrected one does."""
     from exotherm.algos import common
