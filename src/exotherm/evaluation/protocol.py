@@ -27,7 +27,7 @@ from exotherm.evaluation.actuator import Actuator, actuate
 from exotherm.evaluation.scenarios import Scenarios, eval_task
 from exotherm.model import integrators
 from exotherm.model.params import CSTRParams
-from exotherm.task import core
+from exotherm.task import core, episode
 from exotherm.task.config import TaskConfig
 
 Array = Any
@@ -72,24 +72,27 @@ def _episode(step: Callable, observes: str, env: Any, act: tuple | None, params:
     state = core.CSTRState(ca=ca0.astype(dtype), T=T0.astype(dtype), prev_action=jnp.zeros((), dtype),
                            t=jnp.zeros((), jnp.int32), disturbance_step=k.astype(jnp.int32))
     noise = noise.astype(dtype)
-    obs = ctl.observation(observes, state, noise[0], task, jnp)
+    observe = partial(ctl.observation, observes)
+    ep0 = episode.start(state, noise[0], task, jnp, observe, alive=jnp.asarray(True))
 
     def body(c, noise_t):
-        s, o, carry, alive = c
-        a, carry = step(params, carry, o)
+        ep, carry = c
+        a, carry = step(params, carry, ep.obs)
         a = jnp.reshape(a, (-1,))[0].astype(dtype)
         if act is not None:  # decided at trace time: without an actuator the program is unchanged
-            a = actuate(a, s.prev_action, s.t == 0, act[0], act[1], jnp)
-        nxt, r, cost, terminated, _, info = core.transition(s, a, integrate, model, task, jnp)
-        o1 = ctl.observation(observes, nxt, noise_t, task, jnp)
-        row = {"C_A": nxt.ca, "T": nxt.T, "T_c": info["coolant_temperature"], "action": jnp.clip(a, -1.0, 1.0),
-               "reward": r, "cost": cost, "valid": alive, "diverged": info["diverged"] & alive}
-        keep = alive & ~terminated
-        s1 = jax.tree_util.tree_map(lambda x, y: jnp.where(keep, x, y), nxt, s)
-        return (s1, jnp.where(keep, o1, o), carry, keep), row
+            a = actuate(a, ep.state.prev_action, ep.state.t == 0, act[0], act[1], jnp)
+        ep, out = episode.step(ep, a, noise_t, integrate, model, task, jnp, observe)
+        return (ep, carry), _row(out, a, jnp)
 
-    _, rows = jax.lax.scan(body, (state, obs, carry0, jnp.asarray(True)), noise[1:])
+    _, rows = jax.lax.scan(body, (ep0, carry0), noise[1:])
     return rows
+
+
+def _row(out: episode.Step, a: Array, xp: Any) -> dict:
+    """The :data:`ROW_KEYS` of one step (``a`` the action applied, before clipping)."""
+    return {"C_A": out.state.ca, "T": out.state.T, "T_c": out.info["coolant_temperature"],
+            "action": xp.clip(a, -1.0, 1.0), "reward": out.reward, "cost": out.cost, "valid": out.counted,
+            "diverged": out.info["diverged"] & out.counted}
 
 
 _ROLLOUT_CACHE: dict[Any, Callable] = {}
