@@ -190,27 +190,28 @@ def _python_episode(controller: Any, i: int, scen: Scenarios, model: CSTRParams,
     controller.reset(i, scen)
     s = core.CSTRState(ca=float(scen.ca0[i]), T=float(scen.T0[i]), prev_action=0.0, t=0,
                        disturbance_step=int(scen.disturbance_step[i]))
-    obs = _numpy_observation(observes, s, scen.noise[i, 0], task)
+
+    def observe(state, noise, task, xp):
+        return _numpy_observation(observes, state, noise, task)
+
+    ep = episode.start(s, scen.noise[i, 0], task, scalar_math, observe)
     for k in range(H):
-        a = float(np.reshape(np.asarray(controller.act(obs), np.float64), (-1,))[0])
+        a = float(np.reshape(np.asarray(controller.act(ep.obs), np.float64), (-1,))[0])
         if act is not None:
-            a = actuate(a, s.prev_action, s.t == 0, act[0], act[1], scalar_math)
-        nxt, r, c, terminated, _, inf = core.transition(s, a, integrate, model, task, scalar_math)
-        row = {"C_A": nxt.ca, "T": nxt.T, "T_c": inf["coolant_temperature"], "action": min(max(a, -1.0), 1.0),
-               "reward": r, "cost": c, "valid": True, "diverged": bool(inf["diverged"])}
+            a = actuate(a, ep.state.prev_action, ep.state.t == 0, act[0], act[1], scalar_math)
+        ep, step = episode.step(ep, a, scen.noise[i, k + 1], integrate, model, task, scalar_math, observe)
+        row = _row(step, a, scalar_math)
         if info:
             rec = controller.step_info()
             row.update({f"info_{key}": float(rec.get(key, 0.0)) for key in STEP_INFO_KEYS})
         for key, v in row.items():
             out[key][k] = v
-        if terminated:
+        if not ep.alive:  # the rest of the episode repeats this row, not counted
             for key in keys:
                 out[key][k + 1:] = out[key][k]
             out["valid"][k + 1:] = False
             out["diverged"][k + 1:] = False
             break
-        s = nxt
-        obs = _numpy_observation(observes, s, scen.noise[i, k + 1], task)
     return out
 
 
