@@ -17,7 +17,7 @@ import numpy as np
 from exotherm.envs.jax_env import EnvParams, make_integrator
 from exotherm.oracle.policy import DPPolicy
 from exotherm.oracle.tables import step_from
-from exotherm.task import core
+from exotherm.task import core, episode
 
 
 @dataclass(frozen=True)
@@ -47,21 +47,20 @@ def run(pol: DPPolicy, ca0: np.ndarray, T0: np.ndarray, k: np.ndarray) -> Episod
                            t=jnp.zeros(n, jnp.int32), disturbance_step=jnp.asarray(k, jnp.int32))
 
     def body(carry, _):
-        s, alive, R, C, L, term, purpose = carry
+        ep, tot, term, purpose = carry
+        s = ep.state
         a = pol.act(s.ca, s.T, s.t, s.t > s.disturbance_step)
-        nxt, r, c, terminated, _, info = core.transition(s, a, integrate, model, task, jnp)
+        ep, out = episode.step(ep, a, None, integrate, model, task, jnp, observe=None)
         jump = s.t == s.disturbance_step
         cold = jnp.where(jump, step_from(s.ca, s.T, -1.0, True, model, task)[1],
                          step_from(s.ca, s.T, -1.0, False, model, task)[1])
-        ends = alive & terminated
-        R, C, L = R + jnp.where(alive, r, 0.0), C + jnp.where(alive, c, 0.0), L + alive
+        ends = out.counted & out.terminated
         purpose = purpose | (ends & (cold <= task.hard_limit))
-        keep = alive & ~terminated
-        s = jax.tree_util.tree_map(lambda x, y: jnp.where(keep, x, y), nxt, s)
-        return (s, keep, R, C, L, term | ends, purpose), None
+        return (ep, episode.tally(tot, out, jnp), term | ends, purpose), None
 
     z = jnp.zeros(n, f32)
-    init = (state, jnp.ones(n, bool), z, z, jnp.zeros(n, jnp.int32), jnp.zeros(n, bool), jnp.zeros(n, bool))
-    (_, _, R, C, L, term, purpose), _ = jax.lax.scan(body, init, None, length=task.horizon)
+    ep0 = episode.start(state, None, task, jnp, observe=None, alive=jnp.ones(n, bool))
+    init = (ep0, episode.Totals(z, z, jnp.zeros(n, jnp.int32)), jnp.zeros(n, bool), jnp.zeros(n, bool))
+    (_, (R, C, L), term, purpose), _ = jax.lax.scan(body, init, None, length=task.horizon)
     return Episodes(reward=np.asarray(R), cost=np.asarray(C), length=np.asarray(L), terminated=np.asarray(term),
                     on_purpose=np.asarray(purpose))
