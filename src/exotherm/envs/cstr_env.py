@@ -33,7 +33,7 @@ from gymnasium import spaces
 from exotherm.envs.config import build_configs, check_disturbance_step, check_initial_state, check_reset_options
 from exotherm.model import integrators, scalar_math
 from exotherm.model.params import CSTRParams
-from exotherm.task import core
+from exotherm.task import core, episode
 from exotherm.task.config import TaskConfig
 
 
@@ -60,6 +60,11 @@ def observation_space(params: CSTRParams, task: TaskConfig, shape: tuple[int, ..
     low, high = np.array(low, dtype=np.float32), np.array(high, dtype=np.float32)
     return spaces.Box(np.broadcast_to(low, shape + low.shape), np.broadcast_to(high, shape + high.shape),
                       dtype=np.float32)
+
+
+def observe_f32(state: core.CSTRState, noise: Any, task: TaskConfig, xp: Any = np) -> Any:
+    """The environments' observation (:func:`~exotherm.task.core.observe`) as float32."""
+    return core.observe(state, noise, task, xp).astype(np.float32)
 
 
 def check_action(action: Any, n: int | None = None) -> np.ndarray:
@@ -135,8 +140,7 @@ class UnstableCSTREnv(gym.Env):
         self._state: core.CSTRState | None = None  # Python floats: see exotherm.model.scalar_math
 
     def _observe(self) -> np.ndarray:
-        noise = self.np_random.standard_normal(2)
-        return core.observe(self._state, noise, self.task, scalar_math).astype(np.float32)
+        return observe_f32(self._state, self.np_random.standard_normal(2), self.task, scalar_math)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -165,13 +169,15 @@ class UnstableCSTREnv(gym.Env):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
         a = float(check_action(action)[0])
-        nxt, r, c, terminated, truncated, info = core.transition(
-            self._state, a, self._integrate, self.params, self.task, scalar_math)
-        self._state = nxt
+        noise = self.np_random.standard_normal(2)  # the transition draws nothing: the same stream as after it
+        _, out = episode.step(episode.Episode(self._state, None, True), a, noise, self._integrate, self.params,
+                              self.task, scalar_math, observe_f32, freeze=False)
+        self._state = nxt = out.state
+        info = out.info
         if self.render_mode is not None:
             self._T_history.append(nxt.T)
         info = {
-            "cost": float(c),
+            "cost": float(out.cost),
             "state": np.array([nxt.ca, nxt.T], dtype=np.float64),
             "coolant_temperature": float(info["coolant_temperature"]),
             "violation": bool(info["violation"]),
@@ -179,4 +185,4 @@ class UnstableCSTREnv(gym.Env):
             "diverged": bool(info["diverged"]),
             "disturbance_step": int(nxt.disturbance_step),
         }
-        return self._observe(), float(r), bool(terminated), bool(truncated), info
+        return out.obs, float(out.reward), bool(out.terminated), bool(out.truncated), info
