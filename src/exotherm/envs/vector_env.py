@@ -21,9 +21,15 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from exotherm.envs.config import build_configs, check_disturbance_step, check_initial_state, check_reset_options
-from exotherm.envs.cstr_env import check_action, check_max_episode_steps, numpy_integrator, observation_space
+from exotherm.envs.cstr_env import (
+    check_action,
+    check_max_episode_steps,
+    numpy_integrator,
+    observation_space,
+    observe_f32,
+)
 from exotherm.model.params import CSTRParams
-from exotherm.task import core
+from exotherm.task import core, episode
 from exotherm.task.config import TaskConfig
 
 
@@ -53,8 +59,7 @@ class CSTRVectorEnv(VectorEnv):
         return core.initial_state(u[0], u[1], u[2], self.task, np)
 
     def _observe(self) -> np.ndarray:
-        noise = self._rng.standard_normal((self.num_envs, 2))
-        return core.observe(self._state, noise, self.task, np).astype(np.float32)
+        return observe_f32(self._state, self._rng.standard_normal((self.num_envs, 2)), self.task, np)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         if seed is not None:
@@ -76,8 +81,11 @@ class CSTRVectorEnv(VectorEnv):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
         a = check_action(actions, self.num_envs)[:, 0]
-        nxt, r, c, terminated, truncated, info = core.transition(
-            self._state, a, self._integrate, self.params, self.task, np)
+        # observed after the auto-reset below (whose draws come first in the stream): no observe here
+        _, out = episode.step(episode.Episode(self._state, None, True), a, None, self._integrate, self.params,
+                              self.task, np, observe=None, freeze=False)
+        nxt, r, c, info = out.state, out.reward, out.cost, out.info
+        terminated, truncated = out.terminated, out.truncated
         reset = self._needs_reset
         if reset.any():
             fresh = self._fresh(self.num_envs)
