@@ -62,11 +62,6 @@ def observation_space(params: CSTRParams, task: TaskConfig, shape: tuple[int, ..
                       dtype=np.float32)
 
 
-def observe_f32(state: core.CSTRState, noise: Any, task: TaskConfig, xp: Any = np) -> Any:
-    """The environments' observation (:func:`~exotherm.task.core.observe`) as float32."""
-    return core.observe(state, noise, task, xp).astype(np.float32)
-
-
 def check_action(action: Any, n: int | None = None) -> np.ndarray:
     """Validated action array as float64: shape (1,) (or (n, 1)), real numbers, finite.
 
@@ -140,7 +135,7 @@ class UnstableCSTREnv(gym.Env):
         self._state: core.CSTRState | None = None  # Python floats: see exotherm.model.scalar_math
 
     def _observe(self) -> np.ndarray:
-        return observe_f32(self._state, self.np_random.standard_normal(2), self.task, scalar_math)
+        return episode.observe_f32(self._state, self.np_random.standard_normal(2), self.task, scalar_math)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -171,7 +166,7 @@ class UnstableCSTREnv(gym.Env):
         a = float(check_action(action)[0])
         noise = self.np_random.standard_normal(2)  # the transition draws nothing: the same stream as after it
         _, out = episode.step(episode.Episode(self._state, None, True), a, noise, self._integrate, self.params,
-                              self.task, scalar_math, observe_f32, freeze=False)
+                              self.task, scalar_math, episode.observe_f32, freeze=False)
         self._state = nxt = out.state
         info = out.info
         if self.render_mode is not None:

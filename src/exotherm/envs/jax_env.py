@@ -37,7 +37,7 @@ import jax.numpy as jnp
 
 from exotherm.model import integrators
 from exotherm.model.params import CSTRParams
-from exotherm.task import core
+from exotherm.task import core, episode
 from exotherm.task.config import TaskConfig
 from exotherm.task.core import CSTRState
 
@@ -133,8 +133,7 @@ class CSTRJaxEnv:
 
     def observe(self, key: Array, state: CSTRState, params: EnvParams) -> Array:
         """Noisy observation of ``state`` (float32)."""
-        noise = jax.random.normal(key, (2,), dtype=state.T.dtype)
-        return core.observe(state, noise, params.task, jnp).astype(jnp.float32)
+        return episode.observe_f32(state, jax.random.normal(key, (2,), dtype=state.T.dtype), params.task, jnp)
 
     def reset(self, key: Array, params: EnvParams) -> tuple[Array, CSTRState]:
         """A random initial state (C_A(0), T(0), disturbance step) and its observation."""
@@ -157,11 +156,12 @@ class CSTRJaxEnv:
     def step_env(self, key: Array, state: CSTRState, action: Array, params: EnvParams):
         """One transition without auto-reset: (obs, state, reward, cost, terminated, truncated, info)."""
         a = jnp.reshape(action, (-1,))[0].astype(state.T.dtype)
-        nxt, r, c, terminated, truncated, info = core.transition(
-            state, a, make_integrator(params), params.model, params.task, jnp)
-        obs = self.observe(key, nxt, params)
-        info = dict(info, state=jnp.stack([nxt.ca, nxt.T]), disturbance_step=nxt.disturbance_step)
-        return obs, nxt, r, c, terminated, truncated, info
+        noise = jax.random.normal(key, (2,), dtype=state.T.dtype)  # the state reached keeps the dtype
+        _, out = episode.step(episode.Episode(state, None, True), a, noise, make_integrator(params), params.model,
+                              params.task, jnp, episode.observe_f32, freeze=False)
+        nxt = out.state
+        info = dict(out.info, state=jnp.stack([nxt.ca, nxt.T]), disturbance_step=nxt.disturbance_step)
+        return out.obs, nxt, out.reward, out.cost, out.terminated, out.truncated, info
 
     def step(self, key: Array, state: CSTRState, action: Array, params: EnvParams):
         """One transition with auto-reset on termination or truncation."""

@@ -21,13 +21,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from exotherm.envs.config import build_configs, check_disturbance_step, check_initial_state, check_reset_options
-from exotherm.envs.cstr_env import (
-    check_action,
-    check_max_episode_steps,
-    numpy_integrator,
-    observation_space,
-    observe_f32,
-)
+from exotherm.envs.cstr_env import check_action, check_max_episode_steps, numpy_integrator, observation_space
 from exotherm.model.params import CSTRParams
 from exotherm.task import core, episode
 from exotherm.task.config import TaskConfig
@@ -59,7 +53,7 @@ class CSTRVectorEnv(VectorEnv):
         return core.initial_state(u[0], u[1], u[2], self.task, np)
 
     def _observe(self) -> np.ndarray:
-        return observe_f32(self._state, self._rng.standard_normal((self.num_envs, 2)), self.task, np)
+        return episode.observe_f32(self._state, self._rng.standard_normal((self.num_envs, 2)), self.task, np)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         if seed is not None:

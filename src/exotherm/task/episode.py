@@ -63,6 +63,11 @@ class Totals(NamedTuple):
     length: Array
 
 
+def observe_f32(state: core.CSTRState, noise: Array, task: TaskConfig, xp: ModuleType = np) -> Array:
+    """:func:`~exotherm.task.core.observe` as float32: what the environments return."""
+    return core.observe(state, noise, task, xp).astype(np.float32)
+
+
 def start(state: core.CSTRState, noise: Array, task: TaskConfig, xp: ModuleType = np,
           observe: Observe | None = core.observe, alive: Array = True) -> Episode:
     """A running episode at ``state``, observed with standard-normal ``noise`` (shape (..., 2))."""
