@@ -1,5 +1,6 @@
 """``TaskConfig.observe_time`` (beyond the paper): the clock t / horizon as the observation's last
-column, the same in the NumPy, Gymnasium, JAX envs and the evaluation protocol; off by default."""
+column in the NumPy, Gymnasium, JAX envs and the evaluation protocol; off by default.  That every
+array module steps the same clock is tested once, on the shared stepper (tests/test_episode.py)."""
 
 import jax
 import jax.numpy as jnp
@@ -85,49 +86,11 @@ def test_vector_env_clock_column_and_auto_reset():
     assert np.all(obs[:, -1] == 0.0)
 
 
-def _numpy_obs(task, actions):
-    env = UnstableCSTREnv(task=task.replace(obs_noise_std=(0.0, 0.0)))
-    obs, _ = env.reset(seed=0, options={"initial_state": X0, "disturbance_step": K})
-    out = [obs]
-    for a in actions:
-        obs, *_ = env.step(np.array([a]))
-        out.append(obs)
-    return np.array(out)
-
-
-def _jax_obs(task, actions):
-    env = CSTRJaxEnv()
-    params = EnvParams(task=task.replace(obs_noise_std=(0.0, 0.0)))
-    obs, state = env.reset_to(jax.random.PRNGKey(0), params, X0[0], X0[1], K)
-
-    def body(s, a):
-        o, s2, *_ = env.step_env(jax.random.PRNGKey(1), s, jnp.array([a]), params)
-        return s2, o
-
-    _, rows = jax.lax.scan(body, state, jnp.asarray(actions, dtype=state.T.dtype))
-    return np.concatenate([np.asarray(obs)[None], np.asarray(rows)])
-
-
-@pytest.mark.parametrize("prev", [True, False])
-def test_numpy_and_jax_envs_agree_on_the_clock(prev):
-    task = CLOCK.replace(observe_previous_action=prev, horizon=H, mode="eval")
-    a = _actions()
-    with jax.enable_x64(True):
-        got = _jax_obs(task, a)
-    ref = _numpy_obs(task, a)
-    assert got.shape == ref.shape == (H + 1, task.obs_dim)
-    np.testing.assert_allclose(got[:, -1], np.arange(H + 1) / H, rtol=2e-7, atol=0)  # float32, to an ulp
-    np.testing.assert_allclose(got[:, -1], ref[:, -1], rtol=2e-7, atol=0)
-    np.testing.assert_allclose(got[:, :2], ref[:, :2], rtol=1e-6)
-    with jax.enable_x64(False):
-        o, _ = CSTRJaxEnv().reset(jax.random.PRNGKey(0), EnvParams(task=task))
-    assert o.shape == (task.obs_dim,) and o.dtype == jnp.float32 and float(o[-1]) == 0.0
-
-
 def test_jax_auto_reset_restarts_the_clock():
     env = CSTRJaxEnv()
     params = EnvParams(task=CLOCK.replace(horizon=3, mode="eval"))
     obs, state = env.reset(jax.random.PRNGKey(0), params)
+    assert obs.shape == (params.task.obs_dim,) and obs.dtype == jnp.float32 and float(obs[-1]) == 0.0
     for k in (1, 2):
         obs, state, *_ = env.step(jax.random.PRNGKey(k), state, jnp.zeros(1), params)
         assert float(obs[-1]) == pytest.approx(k / 3, rel=1e-6)
