@@ -19,13 +19,13 @@ def init(key: Any, cfg: Any, obs_dim: int, act_dim: int) -> common.AlgoState:
 
 
 # PPO-Lag's clipped surrogate on (A_r - lam A_c) / (1 + lam): CPPOPID differs only in how lam is updated
-_actor_loss = ppo_lag._actor_loss
+actor_loss = ppo_lag.actor_loss
 
 
 def update(key: Any, state: common.AlgoState, batch: common.Batch, cfg: Any):
     pid = lg.pid_update(state.extra, batch.ep_cost, cfg.lagrange_cfgs)
     lam = pid.multiplier
-    state, metrics = fused_update.minibatch_update(key, state._replace(extra=pid), batch, cfg, _actor_loss,
+    state, metrics = fused_update.minibatch_update(key, state._replace(extra=pid), batch, cfg, actor_loss,
                                                    ctx=(cfg, lam))
     metrics["Metrics/LagrangeMultiplier"] = lam
     return state, metrics

@@ -25,12 +25,12 @@ def _loss_from_dist(mean: Any, std: Any, mb: common.Minibatch, ctx: tuple):
     return common.clip_surrogate_from_dist(mean, std, mb, lg.penalised_advantage(mb.adv_r, mb.adv_c, lam), cfg)
 
 
-_actor_loss = common.DistLoss(_loss_from_dist)
+actor_loss = common.DistLoss(_loss_from_dist)
 
 
 def update(key: Any, state: common.AlgoState, batch: common.Batch, cfg: Any):
     lag = lg.lagrange_update(state.extra, batch.ep_cost, cfg.lagrange_cfgs)
-    state, metrics = fused_update.minibatch_update(key, state._replace(extra=lag), batch, cfg, _actor_loss,
+    state, metrics = fused_update.minibatch_update(key, state._replace(extra=lag), batch, cfg, actor_loss,
                                                    ctx=(cfg, lag.multiplier))
     metrics.update(common.single_value_stats("Metrics/LagrangeMultiplier", lag.multiplier))
     return state, metrics

@@ -78,7 +78,9 @@ def termination_costs(task: TaskConfig) -> np.ndarray:
     return (task.termination_cost_rate * (task.horizon - t - 1)).astype(np.float32)
 
 
-class _Branch(NamedTuple):
+class Branch(NamedTuple):
+    """One action branch of the grid transition: successor indices and weights, its reward, cost, terminal flag."""
+
     idx: Array
     w: Array
     reward: Array
@@ -109,19 +111,19 @@ def _pick(x: Array, a: Array) -> Array:
     return jnp.take_along_axis(x, a[:, None], axis=1)[:, 0]
 
 
-def _gather(V: Array, br: _Branch) -> Array:
+def _gather(V: Array, br: Branch) -> Array:
     return jnp.where(br.terminal, 0.0, jnp.sum(V[br.idx] * br.w, axis=-1))
 
 
-def _gather_at(V: Array, br: _Branch, a: Array) -> Array:
+def _gather_at(V: Array, br: Branch, a: Array) -> Array:
     idx = jnp.take_along_axis(br.idx, a[:, None, None], axis=1)[:, 0]
     w = jnp.take_along_axis(br.w, a[:, None, None], axis=1)[:, 0]
     return jnp.where(_pick(br.terminal, a), 0.0, jnp.sum(V[idx] * w, axis=-1))
 
 
 @jax.jit
-def _backward(b0: _Branch, bj: _Branch, haz: Array, tcost: Array, w_r: Array, w_c: Array):
-    def stage(br: _Branch, extra: Array) -> tuple[Array, Array]:
+def _backward(b0: Branch, bj: Branch, haz: Array, tcost: Array, w_r: Array, w_c: Array):
+    def stage(br: Branch, extra: Array) -> tuple[Array, Array]:
         c = br.cost + extra * br.terminal
         return w_r * br.reward - w_c * c, c
 
@@ -169,8 +171,8 @@ def initial_states(task: TaskConfig, n: int = QUADRATURE_POINTS) -> tuple[np.nda
     return ca.ravel(), T.ravel()
 
 
-def as_branch(br: Any) -> _Branch:
-    return _Branch(jnp.asarray(br.idx), jnp.asarray(br.w, jnp.float32), jnp.asarray(br.reward, jnp.float32),
+def as_branch(br: Any) -> Branch:
+    return Branch(jnp.asarray(br.idx), jnp.asarray(br.w, jnp.float32), jnp.asarray(br.reward, jnp.float32),
                    jnp.asarray(br.cost, jnp.float32), jnp.asarray(br.terminal))
 
 

@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from exotherm.oracle.dp import _Branch, as_branch
+from exotherm.oracle.dp import Branch, as_branch
 from exotherm.oracle.tables import Tables
 
 Array = Any
@@ -77,9 +77,9 @@ def robust_viability(tables: Tables, max_iter: int = 600) -> Viability:
 
 
 @jax.jit
-def _step_back(b0: _Branch, bj: _Branch, m0: Array, mj: Array, w0: Array, w1: Array, can_jump: Array,
+def _step_back(b0: Branch, bj: Branch, m0: Array, mj: Array, w0: Array, w1: Array, can_jump: Array,
                must_jump: Array):
-    def interp(W: Array, br: _Branch) -> Array:
+    def interp(W: Array, br: Branch) -> Array:
         return jnp.sum(W[br.idx] * br.w, axis=-1)
 
     n1 = _best(b0, m0, w1)
@@ -218,6 +218,6 @@ def known_jump_viability(tables: Tables, steps: Sequence[int]) -> np.ndarray:
 
 
 @jax.jit
-def _best(br: _Branch, m: Array, w: Array) -> Array:
+def _best(br: Branch, m: Array, w: Array) -> Array:
     """max_a min(m(f(x, a)), w(f(x, a))) over the actions of one branch: one step back of a margin."""
     return jnp.max(jnp.minimum(m, jnp.sum(w[br.idx] * br.w, axis=-1)), axis=1)

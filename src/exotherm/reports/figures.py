@@ -35,7 +35,8 @@ RC = {
 }
 
 
-def _plt():
+def pyplot():
+    """matplotlib.pyplot on the non-interactive Agg backend (imported on first use)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -91,7 +92,7 @@ def figure1(study: Study, window: int = SMOOTH_WINDOW):
     """Training curves (3 panels) and the final reward-cost trade-off (1 panel)."""
     from exotherm.reports.tables import final_training
 
-    plt = _plt()
+    plt = pyplot()
     with plt.rc_context(RC):
         fig, axes = plt.subplots(1, 4, figsize=(14.0, 3.4), constrained_layout=True)
         algos = study.train_algos
@@ -168,7 +169,7 @@ def figure2(study: Study, sigma: float = TC_SIGMA):
     """Closed-loop C_A, T, T_c over time and the cumulative-reward distribution."""
     from scipy.ndimage import gaussian_filter1d
 
-    plt = _plt()
+    plt = pyplot()
     task = _study_task(study)
     with plt.rc_context(RC):
         fig, axes = plt.subplots(1, 4, figsize=(14.0, 3.4), constrained_layout=True)
@@ -242,7 +243,7 @@ def figure_compare(studies: dict[str, Study]):
     termination penalty): the table's point value, +-1 std over seeds of the per-seed statistic, seeds as dots."""
     from exotherm.reports.claims import METRICS, metric_values
 
-    plt = _plt()
+    plt = pyplot()
     values = {name: metric_values(s) for name, s in studies.items()}
     algos = [a for a in ORDER if any((a, m) in v.point for v in values.values() for m in METRICS)]
     names = list(studies)
@@ -276,7 +277,7 @@ def figure_compare(studies: dict[str, Study]):
 
 def write_figures(study: Study, out_dir: str | Path) -> dict[str, list[Path]]:
     """Every figure the study's data allow: ``figure1_training`` and/or ``figure2_evaluation``."""
-    plt = _plt()
+    plt = pyplot()
     out: dict[str, list[Path]] = {}
     if study.train:
         fig = figure1(study)

@@ -20,7 +20,7 @@ import pandas as pd
 from matplotlib.ticker import SymmetricalLogLocator
 
 from exotherm.oracle import frontier
-from exotherm.reports.figures import RC, _plt, color
+from exotherm.reports.figures import RC, color, pyplot
 from exotherm.reports.study import Study, display_name
 from exotherm.reports.tables import Table, final_training, fmt
 from exotherm.rundir.oracle_file import SUMMARY_FILE
@@ -70,7 +70,7 @@ def figure_frontier(frontiers: Mapping[str, Sequence[frontier.FrontierPoint]], c
                     algos: Mapping[str, Mapping[str, Sequence[tuple[float, float]]]] | None = None):
     """One panel per mode: the hull of (E[C], E[R]) (mixtures on the segments), the lambda-policies as
     dots, the cost limit dashed; ``algos[mode][name]`` = per-seed (cost, reward) pairs, mean as a large marker."""
-    plt = _plt()
+    plt = pyplot()
     with plt.rc_context(RC):
         fig, axes = plt.subplots(1, len(frontiers), figsize=(5.4 * len(frontiers), 4.2), squeeze=False)
         for ax, (mode, pts) in zip(axes[0], frontiers.items(), strict=True):
@@ -208,7 +208,7 @@ def figure_gap(table: Table):
               & (num["algo"] != DP_REFERENCE)].sort_values("gap_dp_same_pct")
     if num.empty:
         return None
-    plt = _plt()
+    plt = pyplot()
     raw = num["gap_dp_same_pct"].to_numpy(np.float64)
     gap = np.maximum(raw, 0.1)  # a log axis: rows better than the DP (clairvoyant ones) drawn at 0.1 %, labelled
     avoid = num["avoidable_per_episode"].to_numpy(np.float64)
@@ -243,9 +243,9 @@ def write_frontier(study: Study, summaries: Mapping[str, Mapping], out_dir: str 
     algos = {m: algo_points(study, m) for m in summaries}
     fig = figure_frontier({m: points_of(s) for m, s in summaries.items()}, cost_limit=study.cost_limit, algos=algos)
     out = {"figure_frontier": save_figure(fig, out_dir, "figure_frontier")}
-    _plt().close(fig)
+    pyplot().close(fig)
     gap = figure_gap(table) if table is not None else None
     if gap is not None:
         out["figure_gap"] = save_figure(gap, out_dir, "figure_gap")
-        _plt().close(gap)
+        pyplot().close(gap)
     return out

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from exotherm.reports.figures import RC, _plt, color, save_figure
+from exotherm.reports.figures import RC, color, pyplot, save_figure
 from exotherm.reports.tables import Table
 from exotherm.rundir import layout
 
@@ -128,7 +128,7 @@ def figures(folder: str | Path, out_dir: str | Path) -> dict[str, list[Path]]:
     df = summary_frame(folder)
     if df.empty:
         return {}
-    plt = _plt()
+    plt = pyplot()
     from matplotlib.ticker import FuncFormatter
     out: dict[str, list[Path]] = {}
     kinds = list(dict.fromkeys(p["axes"][0][0] for p in plan["points"] if len(p["axes"]) == 1))

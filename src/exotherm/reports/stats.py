@@ -97,7 +97,7 @@ def iqm_with_ci(score_dict: dict[str, Any], reps: int = DEFAULT_REPS, seed: int 
     return {k: (float(point[k][0]), float(ci[k][0, 0]), float(ci[k][1, 0])) for k in data}
 
 
-def _poi(x: np.ndarray, y: np.ndarray) -> float:
+def poi(x: np.ndarray, y: np.ndarray) -> float:
     """rliable's probability of improvement, vectorised: mean over tasks of P(x > y) + P(x = y)/2."""
     gt = (x[:, None, :] > y[None, :, :]).mean(axis=(0, 1))
     eq = (x[:, None, :] == y[None, :, :]).mean(axis=(0, 1))
@@ -113,10 +113,10 @@ def probability_of_improvement(x: Any, y: Any, reps: int = DEFAULT_REPS, seed: i
         raise ValueError(f"X and Y must be scored on the same tasks, got {x.shape[1]} and {y.shape[1]}")
     if not higher_is_better:
         x, y = -x, -y
-    p = _poi(x, y)
+    p = poi(x, y)
 
     def func(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return np.array([_poi(a, b)])
+        return np.array([poi(a, b)])
 
     with _global_seed(seed):  # a tuple: rliable's StratifiedIndependentBootstrap (run counts may differ)
         _, ci = library.get_interval_estimates({"p": (x, y)}, func, reps=reps, confidence_interval_size=CI_SIZE)

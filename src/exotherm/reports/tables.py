@@ -159,14 +159,15 @@ def _std(x: np.ndarray | pd.Series) -> float:
     return float(np.std(x, ddof=DDOF)) if len(x) > DDOF else float("nan")
 
 
-def _nanmean(x) -> float:
+def nanmean(x) -> float:
+    """Mean of the finite entries of ``x`` (NaN when none is finite)."""
     x = np.asarray(x, dtype=np.float64)
     x = x[np.isfinite(x)]
     return float(x.mean()) if len(x) else float("nan")
 
 
-_STAT: dict[str, Callable[[pd.Series], float]] = {"median": lambda s: float(np.nanmedian(s)),
-                                                  "mean": lambda s: _nanmean(s)}
+STAT: dict[str, Callable[[pd.Series], float]] = {"median": lambda s: float(np.nanmedian(s)),
+                                                  "mean": lambda s: nanmean(s)}
 
 
 # ----------------------------------------------------------------------------- Table 4 (training)
@@ -201,9 +202,9 @@ def table4(study: Study) -> Table:
     num, disp = [], []
     unfinished = {a: [r.seed for r in study.runs_of(a) if r.finished is False] for a in study.train_algos}
     for algo, g in fin.groupby("algo", sort=False):
-        row = {"algo": algo, "seeds": len(g), "env_steps": _nanmean(g.TotalEnvSteps)}
+        row = {"algo": algo, "seeds": len(g), "env_steps": nanmean(g.TotalEnvSteps)}
         for col in ("EpRet", "EpCost", "EpLen"):
-            row[f"{col}_mean"], row[f"{col}_std"] = _nanmean(g[col]), _std(g[col])
+            row[f"{col}_mean"], row[f"{col}_std"] = nanmean(g[col]), _std(g[col])
         if any(unfinished.values()):
             row["unfinished_seeds"] = len(unfinished.get(algo, []))
         num.append(row)
@@ -226,8 +227,9 @@ def table4(study: Study) -> Table:
 # ----------------------------------------------------------------------------- Table 5 (evaluation)
 
 
-def _per_seed(df: pd.DataFrame, col: str, stat: str) -> pd.Series:
-    return df.groupby("seed")[col].agg(_STAT[stat])
+def per_seed(df: pd.DataFrame, col: str, stat: str) -> pd.Series:
+    """One value per seed: ``stat`` (a key of :data:`STAT`) of column ``col`` over that seed's episodes."""
+    return df.groupby("seed")[col].agg(STAT[stat])
 
 
 def table5(study: Study, spread: str = "seeds") -> Table:
@@ -245,8 +247,8 @@ def table5(study: Study, spread: str = "seeds") -> Table:
             row["unfinished_seeds"] = len(unfinished[algo])
         cells = {"Algorithm": display_name(algo)}
         for col, label, _, stat, _ in TABLE5_METRICS:
-            point = _STAT[stat](df[col])
-            s = _std(_per_seed(df, col, stat)) if spread == "seeds" else _std(df[col])
+            point = STAT[stat](df[col])
+            s = _std(per_seed(df, col, stat)) if spread == "seeds" else _std(df[col])
             row[f"{col}_{stat}"], row[f"{col}_std"] = point, s
             cells[label] = fmt_pm(point, s)
         cells["Seeds × episodes"] = _seeds_cell(f"{row['seeds']} × {row['episodes_per_seed']}", unfinished[algo])
@@ -273,8 +275,8 @@ def table_extra(study: Study) -> Table:
         row, cells = {"algo": algo}, {"Algorithm": display_name(algo)}
         for col, label, _, digits in EXTRA_METRICS:
             x = df[col].astype(np.float64) * (100.0 if col in ("ends_near_setpoint", "diverged") else 1.0)
-            per_seed = x.groupby(df.seed).mean()
-            row[f"{col}_mean"], row[f"{col}_std"] = _nanmean(x), _std(per_seed)
+            seed_means = x.groupby(df.seed).mean()
+            row[f"{col}_mean"], row[f"{col}_std"] = nanmean(x), _std(seed_means)
             cells[label] = fmt_pm(row[f"{col}_mean"], row[f"{col}_std"], digits)
         num.append(row)
         disp.append(cells)
@@ -315,7 +317,7 @@ def table_filter(study: Study) -> Table | None:
                  "Violation Count": fmt(row["violations_mean"])}
         for col, label, _, digits in FILTER_METRICS:
             x = df[col].astype(np.float64) if col in df else pd.Series(np.nan, index=df.index)
-            row[f"{col}_mean"] = _nanmean(x)
+            row[f"{col}_mean"] = nanmean(x)
             cells[label] = fmt(row[f"{col}_mean"], digits)
         cells["Episodes with avoidable T > T_hard"] = f"{row['avoidable_episodes']} of {len(df)}"
         num.append(row)
@@ -421,10 +423,10 @@ def table_cost_limit(study: Study) -> Table:
         ok = (g.EpCost <= d).to_numpy()
         frac = float(ok.mean()) if len(ok) else float("nan")
         num.append({"algo": algo, "cost_limit": d, "seeds": len(g), "seeds_meeting": int(ok.sum()), "fraction": frac,
-                    "EpCost_mean": _nanmean(g.EpCost)})
+                    "EpCost_mean": nanmean(g.EpCost)})
         disp.append({"Algorithm": display_name(algo), "Cost limit d": f"{d:g}",
                      "Seeds meeting d": f"{int(ok.sum())}/{len(g)}", "Fraction": fmt(frac, 2),
-                     "Final EpCost (mean)": fmt(_nanmean(g.EpCost))})
+                     "Final EpCost (mean)": fmt(nanmean(g.EpCost))})
     return Table(name="table_cost_limit", caption="Seeds whose final training EpCost meets the cost limit",
                  numeric=pd.DataFrame(num),
                  display=pd.DataFrame(disp, columns=["Algorithm", "Cost limit d", "Seeds meeting d", "Fraction",
