@@ -184,8 +184,12 @@ def test_dominated_picks_a_dominator():
 def test_claims_table_in_all_tables_and_formats(tmp_path):
     s = _paper_like()
     names = [t.name for t in report.all_tables(s, reps=50)]
-    assert names[-1] == "table_claims"
-    t = cl.table_claims(s)
+    assert names[-2:] == ["table_claims", "table_claim_pairs"]
+    t, pairs = cl.claims_tables(s)
+    _, pair_rows = cl.evaluate_claims(s)
+    assert len(pairs.numeric) == len(pair_rows) and list(pairs.numeric.p) == list(pair_rows.p)
+    assert "| Claim | A | B | Metric | Claimed |" in pairs.to_markdown()
+    assert cl.fmt_p(4.1234e-5) == "4.12e-05" and cl.fmt_p(0.031801) == "0.0318" and cl.fmt_p(float("nan")) == "–"
     md = t.to_markdown()
     assert "| Claim | Paper | Here | Verdict | worst p | min P(beats) | Detail |" in md
     assert "T1 (3.1): Unconstrained PPO achieves the highest training reward" in md

@@ -19,7 +19,7 @@ def run(args: argparse.Namespace) -> int:
     import dataclasses
     from pathlib import Path
 
-    from exotherm.reports.claims import table_claims, table_claims_side_by_side
+    from exotherm.reports.claims import claims_tables, table_claims_side_by_side
     from exotherm.reports.study import load_study
 
     if not 0.0 < args.alpha < 1.0:
@@ -33,18 +33,22 @@ def run(args: argparse.Namespace) -> int:
         if name in studies:
             raise ValueError(f"two studies are named {name!r}; name them NAME=RUNS_DIR")
         studies[name] = load_study(path)
-    per = {}
+    per, pairs = {}, []
     for name, study in studies.items():
-        t = table_claims(study, alpha=args.alpha)
-        if t is None:
+        both = claims_tables(study, alpha=args.alpha)
+        if both is None:
             raise ValueError(f"{name}: no claim of the paper can be tested there (its five algorithms need training "
                              "runs and evaluations, one variant of each)")
-        per[name] = dataclasses.replace(t, name=f"table_claims_{name}") if len(studies) > 1 else t
+        t, p = both
+        several = len(studies) > 1
+        per[name] = dataclasses.replace(t, name=f"table_claims_{name}") if several else t
+        pairs.append(dataclasses.replace(p, name=f"table_claim_pairs_{name}") if several else p)
     out = list(per.values())
     if len(studies) > 1:
         out.append(table_claims_side_by_side(per))
     for t in out:
         print(t.to_markdown())
+    for t in out + pairs:  # the pairs go to files only: every p-value a text may quote
         if args.out:
             t.write(args.out)
     if args.out:

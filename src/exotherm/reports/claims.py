@@ -145,13 +145,13 @@ def metric_values(study: Study) -> MetricValues:
             for m in ("EpRet", "EpCost", "EpLen"):
                 x = g[m].to_numpy(np.float64)
                 seeds[algo, m] = x[np.isfinite(x)]
-                point[algo, m] = tabs._nanmean(x)
+                point[algo, m] = tabs.nanmean(x)
     eps = study.episodes
     if not eps.empty:
         for algo, df in eps.groupby("algo", sort=False):
             for m, stat in _EVAL_STAT.items():
-                seeds[algo, m] = tabs._per_seed(df, m, stat).to_numpy(np.float64)
-                point[algo, m] = tabs._STAT[stat](df[m])
+                seeds[algo, m] = tabs.per_seed(df, m, stat).to_numpy(np.float64)
+                point[algo, m] = tabs.STAT[stat](df[m])
     return MetricValues(point, seeds)
 
 
@@ -165,7 +165,7 @@ def compare(x: np.ndarray, y: np.ndarray, relation: str) -> tuple[float, float, 
         x, y = -x, -y
     if len(x) == 0 or len(y) == 0:
         return float("nan"), float("nan"), float("nan")
-    poi = stats._poi(x[:, None], y[:, None])  # rliable's probability of improvement, one task
+    poi = stats.poi(x[:, None], y[:, None])  # rliable's probability of improvement, one task
     if np.all(x == x[0]) and np.all(y == x[0]):  # all tied: no evidence either way
         return poi, 1.0, 1.0
     # the exact null distribution without ties (scipy's default turns asymptotic above 8 per group);
@@ -298,24 +298,52 @@ def evaluate_claims(study: Study, claims: tuple[Claim, ...] = CLAIMS, alpha: flo
     return claims_df, pairs_df
 
 
-def table_claims(study: Study, alpha: float = ALPHA) -> tabs.Table | None:
-    """The claims as a report table; None if no claim is testable on this study (or it mixes variants)."""
+def fmt_p(p: float) -> str:
+    """A p-value to three significant digits ("0.0317", "4.11e-05"); "–" when undefined."""
+    return "–" if not np.isfinite(p) else f"{p:.3g}"
+
+
+def claims_tables(study: Study, alpha: float = ALPHA) -> tuple[tabs.Table, tabs.Table] | None:
+    """(the claims, every pair each claim tests) as report tables; None if no claim is testable on this study
+    (or it mixes variants)."""
     if _algos_by_base(study) is None:
         return None
-    claims, _ = evaluate_claims(study, alpha=alpha)
+    claims, pairs = evaluate_claims(study, alpha=alpha)
     if (claims.verdict == UNTESTED).all():
         return None
     disp = pd.DataFrame({
         "Claim": [f"{i} ({s}): {t}" for i, s, t in zip(claims.id, claims.source, claims.claim, strict=True)],
         "Paper": claims.paper, "Here": claims.here, "Verdict": claims.verdict,
-        "worst p": [tabs.fmt(p, 3) for p in claims.p_max], "min P(beats)": [tabs.fmt(p, 2) for p in claims.poi_min],
+        "worst p": [fmt_p(p) for p in claims.p_max], "min P(beats)": [tabs.fmt(p, 2) for p in claims.poi_min],
         "Detail": claims.detail,
         "Same pairs as": claims.get("shares_pairs_with", pd.Series([""] * len(claims))).fillna("")})
-    return tabs.Table(name="table_claims", caption="The paper's claims tested on these runs", numeric=claims,
-                      display=disp,
-                      notes=f"Point values as in Tables 4-5; p: one-sided Mann-Whitney U over per-seed statistics "
-                            f"(every pair of a claim must have p < {alpha:g}); P(beats): probability that a seed of "
-                            f"the first algorithm beats a seed of the second (ties one half).")
+    claims_t = tabs.Table(
+        name="table_claims", caption="The paper's claims tested on these runs", numeric=claims, display=disp,
+        notes=f"Point values as in Tables 4-5; p: one-sided Mann-Whitney U over per-seed statistics (every pair of "
+              f"a claim must have p < {alpha:g}; table_claim_pairs has each pair); P(beats): probability that a "
+              f"seed of the first algorithm beats a seed of the second (ties one half).")
+    pdisp = pd.DataFrame({
+        "Claim": pairs.claim, "A": [display_name(a) for a in pairs.a], "B": [display_name(b) for b in pairs.b],
+        "Metric": [METRICS[m] for m in pairs.metric],
+        "Claimed": [f"A {r} than B" for r in pairs.relation],
+        "A value": [tabs.fmt(x, 2) for x in pairs.a_value], "B value": [tabs.fmt(x, 2) for x in pairs.b_value],
+        "Ordered": ["yes" if o else "no" for o in pairs.ordered], "P(A beats B)": [tabs.fmt(x, 2) for x in pairs.poi],
+        "p": [fmt_p(x) for x in pairs.p], "reverse p": [fmt_p(x) for x in pairs.p_reverse],
+        "reverse p (Holm)": [fmt_p(x) for x in pairs.p_reverse_holm],
+        "Seeds": [f"{a} vs {b}" for a, b in zip(pairs.n_a, pairs.n_b, strict=True)], "Verdict": pairs.verdict})
+    pairs_t = tabs.Table(
+        name="table_claim_pairs", caption="Every pairwise comparison behind the paper's claims", numeric=pairs,
+        display=pdisp,
+        notes="p: one-sided Mann-Whitney U that A beats B as claimed, over per-seed statistics; reverse p: that B "
+              "beats A; Holm: the reverse p adjusted over the claim's pairs. For a dominance claim (E8) the "
+              "pairs of its best dominator.")
+    return claims_t, pairs_t
+
+
+def table_claims(study: Study, alpha: float = ALPHA) -> tabs.Table | None:
+    """The claims as a report table; None if no claim is testable on this study (or it mixes variants)."""
+    both = claims_tables(study, alpha=alpha)
+    return None if both is None else both[0]
 
 
 def table_claims_side_by_side(tables: dict[str, tabs.Table]) -> tabs.Table:
@@ -330,7 +358,7 @@ def table_claims_side_by_side(tables: dict[str, tabs.Table]) -> tabs.Table:
         for name, df in per.items():
             r = df.loc[c.id]
             row[f"{name}:verdict"], row[f"{name}:p_max"], row[f"{name}:here"] = r.verdict, r.p_max, r.here
-            cells[name] = r.verdict if r.verdict == UNTESTED else f"{r.verdict} (p={tabs.fmt(r.p_max, 3)})"
+            cells[name] = r.verdict if r.verdict == UNTESTED else f"{r.verdict} (p={fmt_p(r.p_max)})"
         num.append(row)
         disp.append(cells)
     return tabs.Table(name="table_claims_compare", caption="The paper's claims on several studies (verdict, worst p)",

@@ -22,7 +22,7 @@ import yaml
 from exotherm.reports import figures as figs
 from exotherm.reports import robustness, stats
 from exotherm.reports import tables as tabs
-from exotherm.reports.claims import table_claims
+from exotherm.reports.claims import claims_tables
 from exotherm.reports.frontier import load_frontiers, table_frontier, write_frontier
 from exotherm.reports.per_step import table_per_step
 from exotherm.reports.study import Study, display_name, load_study
@@ -60,8 +60,8 @@ def all_tables(study: Study, reps: int = stats.DEFAULT_REPS) -> list[tabs.Table]
     per_step = table_per_step(study) if study.train or not study.episodes.empty else None
     if per_step is not None:
         out.append(per_step)
-    claims = table_claims(study)
-    return out + ([claims] if claims is not None else [])
+    claims = claims_tables(study)
+    return out + (list(claims) if claims is not None else [])
 
 
 
