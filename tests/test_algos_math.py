@@ -573,7 +573,7 @@ def test_p3o_total_loss_is_ppo_clip_plus_penalty():
     logp_old = np.asarray(common.log_prob(params.actor, obs, act, cfg)[0]) + rng.normal(0, 0.3, n).astype(np.float32)
     adv_r, adv_c = rng.normal(size=n).astype(np.float32), rng.normal(size=n).astype(np.float32)
     mb = common.Minibatch(obs, act, logp_old, adv_r, adv_c, adv_r, adv_c, np.ones(n, np.float32))
-    loss, _ = p3o._actor_loss(params.actor, mb, (cfg, jnp.float32(81.0)))
+    loss, _ = p3o.actor_loss(params.actor, mb, (cfg, jnp.float32(81.0)))
     ratio = np.exp(np.asarray(common.log_prob(params.actor, obs, act, cfg)[0]) - logp_old)
     clip = np.clip(ratio, 0.85, 1.15)
     want = -np.minimum(ratio * adv_r, clip * adv_r).mean() + 20.0 * max(0.0, (ratio * adv_c).mean() + 1.0)
@@ -632,10 +632,10 @@ def test_first_order_updates_fused_equal_generic(algo):
     ctx = {"FOCOPS": (cfg, jnp.float32(0.4), st.params.actor), "P3O": (cfg, jnp.float32(79.0)),
            "CPPOPID": (cfg, jnp.float32(0.3))}[algo]
 
-    assert fused_update.can_fuse(mod._actor_loss, cfg, True, 1)
+    assert fused_update.can_fuse(mod.actor_loss, cfg, True, 1)
 
     def run(update):
-        return jax.jit(lambda s: update(jax.random.PRNGKey(2), s, batch, cfg, mod._actor_loss, ctx=ctx))(st)
+        return jax.jit(lambda s: update(jax.random.PRNGKey(2), s, batch, cfg, mod.actor_loss, ctx=ctx))(st)
 
     (s1, m1), (s2, m2) = run(fused_update.minibatch_update), run(common.minibatch_update)
     for x, y in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(s2), strict=True):

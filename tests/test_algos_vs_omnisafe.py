@@ -225,7 +225,7 @@ def test_focops_loss_and_gradient_match_omnisafe(golden):
     cfg = load_config("FOCOPS", {"algo_cfgs.focops_eta": "0.045", "algo_cfgs.entropy_coef": "0.01"})
     mb = _minibatch(inp)
     ctx = (cfg, jnp.float32(0.7), old)
-    loss, g = jax.jit(jax.value_and_grad(lambda a: focops._actor_loss(a, mb, ctx)[0]))(actor)
+    loss, g = jax.jit(jax.value_and_grad(lambda a: focops.actor_loss(a, mb, ctx)[0]))(actor)
     assert float(loss) == pytest.approx(float(out["focops_loss"]), rel=1e-4, abs=1e-6)
     for k, v in _grads_np(g).items():
         ref = out[f"focops_{k}"]
@@ -236,7 +236,7 @@ def test_p3o_loss_and_gradient_match_omnisafe(golden):
     inp, actor, _, out = golden
     cfg = load_config("P3O")
     mb = _minibatch(inp)
-    loss, g = jax.jit(jax.value_and_grad(lambda a: p3o._actor_loss(a, mb, (cfg, jnp.float32(79.5)))[0]))(actor)
+    loss, g = jax.jit(jax.value_and_grad(lambda a: p3o.actor_loss(a, mb, (cfg, jnp.float32(79.5)))[0]))(actor)
     assert float(loss) == pytest.approx(float(out["p3o_loss"]), rel=1e-4, abs=1e-6)
     for k, v in _grads_np(g).items():
         ref = out[f"p3o_{k}"]

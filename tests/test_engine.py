@@ -230,10 +230,10 @@ def test_fused_update_equals_generic_update():
                          jax.random.normal(ks[2], (n,)) - 1.4, *(jax.random.normal(ks[3 + i], (n,)) for i in range(5)),
                          jnp.float32(150.0), jnp.float32(150.0), jnp.float32(150.0), jnp.int32(3))
 
-    assert fused_update.can_fuse(ppo_lag._actor_loss, cfg, True, 1)
+    assert fused_update.can_fuse(ppo_lag.actor_loss, cfg, True, 1)
 
     def run(update):
-        f = jax.jit(lambda s: update(jax.random.PRNGKey(2), s, batch, cfg, ppo_lag._actor_loss,
+        f = jax.jit(lambda s: update(jax.random.PRNGKey(2), s, batch, cfg, ppo_lag.actor_loss,
                                      ctx=(cfg, jnp.float32(0.3))))
         return f(st)
 

@@ -117,11 +117,11 @@ def test_vectorised_poi_equals_rliable():
     _, metrics = stats._rliable()
     rng = np.random.default_rng(0)
     x, y = rng.integers(0, 4, (5, 7)).astype(float), rng.integers(0, 4, (6, 7)).astype(float)
-    assert stats._poi(x, y) == pytest.approx(metrics.probability_of_improvement(x, y))
+    assert stats.poi(x, y) == pytest.approx(metrics.probability_of_improvement(x, y))
     p, lo, hi = stats.probability_of_improvement(x, y[:5], reps=300)
     q, _, _ = stats.probability_of_improvement(y[:5], x, reps=300)
     assert p + q == pytest.approx(1.0) and lo <= p <= hi
-    assert stats.probability_of_improvement(x, y, higher_is_better=False)[0] == pytest.approx(1 - stats._poi(x, y))
+    assert stats.probability_of_improvement(x, y, higher_is_better=False)[0] == pytest.approx(1 - stats.poi(x, y))
     p, lo, hi = stats.probability_of_improvement(x, y, reps=300)  # run counts may differ
     assert lo <= p <= hi
     state = np.random.get_state()[1].copy()

@@ -65,14 +65,14 @@ def _loss_from_dist(mean: Any, std: Any, mb: common.Minibatch, ctx: tuple):
 
 
 # a DistLoss: the engine runs actor and critics as one stacked network (same update, faster)
-_actor_loss = common.DistLoss(_loss_from_dist)
+actor_loss = common.DistLoss(_loss_from_dist)
 
 
 def update(key: Any, state: common.AlgoState, batch: common.Batch, cfg: Any):
     lag = lg.lagrange_update(state.extra, batch.ep_cost, cfg.lagrange_cfgs)
     nu = lag.multiplier
     old_actor = jax.lax.stop_gradient(state.params.actor)
-    state, metrics = fused_update.minibatch_update(key, state._replace(extra=lag), batch, cfg, _actor_loss,
+    state, metrics = fused_update.minibatch_update(key, state._replace(extra=lag), batch, cfg, actor_loss,
                                                    ctx=(cfg, nu, old_actor))
     metrics["Metrics/LagrangeMultiplier"] = nu
     return state, metrics

@@ -43,8 +43,8 @@ def _loss_from_dist(mean: Any, std: Any, mb: common.Minibatch, ctx: tuple):
 
 
 # a DistLoss: the engine runs actor and critics as one stacked network (same update, faster)
-_actor_loss = common.DistLoss(_loss_from_dist)
+actor_loss = common.DistLoss(_loss_from_dist)
 
 
 def update(key: Any, state: common.AlgoState, batch: common.Batch, cfg: Any):
-    return fused_update.minibatch_update(key, state, batch, cfg, _actor_loss, ctx=(cfg, batch.ep_cost))
+    return fused_update.minibatch_update(key, state, batch, cfg, actor_loss, ctx=(cfg, batch.ep_cost))

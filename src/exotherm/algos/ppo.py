@@ -21,8 +21,8 @@ def _loss_from_dist(mean: Any, std: Any, mb: common.Minibatch, cfg: Any):
     return common.clip_surrogate_from_dist(mean, std, mb, mb.adv_r, cfg)
 
 
-_actor_loss = common.DistLoss(_loss_from_dist)
+actor_loss = common.DistLoss(_loss_from_dist)
 
 
 def update(key: Any, state: common.AlgoState, batch: common.Batch, cfg: Any):
-    return fused_update.minibatch_update(key, state, batch, cfg, _actor_loss, ctx=cfg)
+    return fused_update.minibatch_update(key, state, batch, cfg, actor_loss, ctx=cfg)
