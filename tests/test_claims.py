@@ -189,7 +189,7 @@ def test_claims_table_in_all_tables_and_formats(tmp_path):
     _, pair_rows = cl.evaluate_claims(s)
     assert len(pairs.numeric) == len(pair_rows) and list(pairs.numeric.p) == list(pair_rows.p)
     assert "| Claim | A | B | Metric | Claimed |" in pairs.to_markdown()
-    assert cl.fmt_p(4.1234e-5) == "4.12e-05" and cl.fmt_p(0.031801) == "0.0318" and cl.fmt_p(float("nan")) == "–"
+    assert cl.fmt_p(4.1234e-5) == "4.12e-05" and cl.fmt_p(0.031801) == "0.032" and cl.fmt_p(float("nan")) == "–"
     md = t.to_markdown()
     assert "| Claim | Paper | Here | Verdict | worst p | min P(beats) | Detail |" in md
     assert "T1 (3.1): Unconstrained PPO achieves the highest training reward" in md
@@ -259,3 +259,27 @@ def test_figure_compare_panels():
     assert heights == sorted([-99.0, -199.0, -499.0, -899.0, -1199.0] * 2)
     assert [t.get_text() for t in ax.get_xticklabels()] == ["PPO", "PPO-Lag", "FOCOPS", "P3O", "PCPO"]
     assert [t.get_text() for t in fig.axes[-1].get_legend().get_texts()] == ["default", "penalty", "seed"]
+
+
+def test_committed_claims_tables_compare_side_by_side(tmp_path, capsys):
+    """`exotherm claims` compares committed table_claims.csv files (studies whose runs are gone)."""
+    from exotherm.cli import main
+
+    s = _paper_like()
+    t = cl.table_claims(s)
+    t.write(tmp_path / "a")
+    old = t.numeric[t.numeric.id != "E9"]  # a table from before a claim existed
+    (tmp_path / "b").mkdir()
+    old.to_csv(tmp_path / "b" / "table_claims.csv", index=False)
+    assert main(["claims", f"new={tmp_path / 'a' / 'table_claims.csv'}", f"old={tmp_path / 'b' / 'table_claims.csv'}",
+                 "--out", str(tmp_path / "out")]) == 0
+    cmp = pd.read_csv(tmp_path / "out" / "table_claims_compare.csv").set_index("id")
+    assert list(cmp.columns[:2]) == ["claim", "new:verdict"]
+    assert cmp.loc["E9", "old:verdict"] == cl.UNTESTED
+    assert (cmp["new:verdict"] == t.numeric.set_index("id").verdict.reindex(cmp.index)).all()
+    capsys.readouterr()
+    assert main(["claims", str(tmp_path / "a" / "table_claims.csv")]) == 2  # one table: nothing to compare
+    assert "at least two" in capsys.readouterr().err
+    (tmp_path / "bad.csv").write_text("x,y\n1,2\n")
+    assert main(["claims", f"a={tmp_path / 'a' / 'table_claims.csv'}", f"b={tmp_path / 'bad.csv'}"]) == 2
+    assert "not a claims table" in capsys.readouterr().err

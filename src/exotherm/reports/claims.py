@@ -27,6 +27,7 @@ study lacks is ``not tested``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -299,8 +300,11 @@ def evaluate_claims(study: Study, claims: tuple[Claim, ...] = CLAIMS, alpha: flo
 
 
 def fmt_p(p: float) -> str:
-    """A p-value to three significant digits ("0.0317", "4.11e-05"); "–" when undefined."""
-    return "–" if not np.isfinite(p) else f"{p:.3g}"
+    """A p-value: three decimals from 0.001 ("0.032", "1.000"), three significant digits below ("4.12e-05");
+    "–" when undefined."""
+    if not np.isfinite(p):
+        return "–"
+    return f"{p:.3f}" if p >= 1e-3 else f"{p:.3g}"
 
 
 def claims_tables(study: Study, alpha: float = ALPHA) -> tuple[tabs.Table, tabs.Table] | None:
@@ -346,17 +350,37 @@ def table_claims(study: Study, alpha: float = ALPHA) -> tabs.Table | None:
     return None if both is None else both[0]
 
 
+def claims_table_from_csv(path: str | Path) -> tabs.Table:
+    """A committed ``table_claims.csv`` (a study whose run folders are gone) as a table for
+    :func:`table_claims_side_by_side`; refuses a file without the claims' columns or with unknown claims."""
+    path = Path(path)
+    try:
+        df = pd.read_csv(path, keep_default_na=False, na_values=[""])
+    except (OSError, ValueError, pd.errors.ParserError) as e:
+        raise ValueError(f"{path}: not a readable claims table ({e})") from None
+    missing = [c for c in ("id", "verdict", "p_max", "here") if c not in df.columns]
+    if missing:
+        raise ValueError(f"{path}: not a claims table (no column {', '.join(missing)}); give a table_claims.csv")
+    unknown = sorted(set(df["id"].astype(str)) - {c.id for c in CLAIMS})
+    if unknown:
+        raise ValueError(f"{path}: unknown claims {', '.join(unknown)}")
+    df["here"] = df["here"].fillna("")
+    return tabs.Table(name="table_claims", caption=f"The paper's claims ({path})", numeric=df,
+                      display=df.astype(str))
+
+
 def table_claims_side_by_side(tables: dict[str, tabs.Table]) -> tabs.Table:
     """One row per claim, one verdict column (and worst p) per study, from each study's :func:`table_claims`:
     e.g. with and without a change."""
     if not tables:
         raise ValueError("give at least one study's claims table")
     per = {name: t.numeric.set_index("id") for name, t in tables.items()}
+    untested = pd.Series({"verdict": UNTESTED, "p_max": np.nan, "here": ""})
     num, disp = [], []
     for c in CLAIMS:
         row, cells = {"id": c.id, "claim": c.text}, {"Claim": f"{c.id}: {c.text}"}
         for name, df in per.items():
-            r = df.loc[c.id]
+            r = df.loc[c.id] if c.id in df.index else untested  # a committed table from before the claim
             row[f"{name}:verdict"], row[f"{name}:p_max"], row[f"{name}:here"] = r.verdict, r.p_max, r.here
             cells[name] = r.verdict if r.verdict == UNTESTED else f"{r.verdict} (p={fmt_p(r.p_max)})"
         num.append(row)
