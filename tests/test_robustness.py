@@ -47,6 +47,11 @@ PI_ONLY = {"controllers": {"runs": False, "pi": True}, "horizon": H, "episodes":
      "controllers.filter_seeds"),
     ({"perturbations": [{"kind": "UA", "values": [1]}], "controllers": {"python_episodes": 0}},
      "controllers.python_episodes"),
+    ({"perturbations": [{"kind": "UA", "values": [1]}], "controllers": {"dp": 1}}, "controllers.dp"),
+    ({"perturbations": [{"kind": "UA", "values": [1]}], "controllers": {"dp_grid": {"nca": 3}}},
+     "controllers.dp_grid"),
+    ({"perturbations": [{"kind": "UA", "values": [1]}], "controllers": {"dp_grid": {"dT": -1}}},
+     r"controllers.dp_grid.dT: must be a positive number"),
 ])
 def test_spec_errors_name_the_field(spec, field):
     with pytest.raises(ValueError, match=field):
@@ -275,3 +280,42 @@ def test_ray_options_need_ray(tmp_path, capsys):
         assert main(["robustness", str(good), "--out", str(tmp_path / "o"), *args]) == 2
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and needle in err, err
+
+
+def test_gap_to_the_plants_dp_is_on_common_episodes():
+    from exotherm.reports.robustness import _plant_dp_gaps
+
+    eps = pd.DataFrame({"point": ["p"] * 5 + ["q"] * 2, "controller": ["DP-plant"] * 2 + ["PI"] * 3 + ["PI"] * 2,
+                        "episode": [0, 1, 0, 1, 2, 0, 1], "return": [-100.0, -300.0, -150.0, -300.0, -9e9, -1.0, -2.0]})
+    gaps = _plant_dp_gaps(eps)
+    assert gaps["p", "PI"] == pytest.approx(100 * (-200.0 + 225.0) / 200.0)  # episode 2 has no DP twin
+    assert gaps["p", "DP-plant"] == 0.0 and ("q", "PI") not in gaps  # q has no DP row
+
+
+@pytest.mark.slow  # three DP solves and their compiled lookaheads: ~20 CPU-s
+def test_the_dp_of_each_plant_is_the_gap_reference(tmp_path):
+    """controllers.dp: DP-plant solved per point (none at an actuator point), DP-nominal built once; the
+    summary's gap column is 100 (R_DP-plant - R) / |R_DP-plant| over the same episodes."""
+    from exotherm.reports.robustness import GAP, summary_frame
+
+    spec = {**PI_ONLY, "episodes": 2, "controllers": {"runs": False, "pi": True, "dp": True,
+                                                      "dp_grid": {"n_ca": 11, "dT": 4.0, "n_actions": 5}},
+            "perturbations": [{"kind": "UA", "values": [-20]}, {"kind": "actuator_lag", "values": [0.2]}]}
+    res = run_robustness(spec, out=tmp_path / "rob", progress=False)
+    assert res.done == 3 * 3 - 1  # nominal, UA, lag x PI, DP-plant, DP-nominal; no DP-plant at the lag point
+    points = tmp_path / "rob" / layout.ROBUSTNESS_POINTS
+    assert not (points / "actuator_lag=0.2" / "DP-plant.json").exists()
+    eps = {(p.parent.name, p.stem): pd.read_parquet(p) for p in points.glob("*/*.parquet")}
+    nominal = [k for k in eps if k[1] == "DP-plant" and k[0] not in ("UA=-20",)][0][0]
+    # at the nominal point the plant's DP is the nominal one: the same solve, the same episodes
+    np.testing.assert_array_equal(eps[nominal, "DP-plant"]["return"], eps[nominal, "DP-nominal"]["return"])
+    df = summary_frame(tmp_path / "rob").drop_duplicates(["point", "controller"]).set_index(["point", "controller"])
+    for point in (nominal, "UA=-20"):
+        r_dp = eps[point, "DP-plant"]["return"].mean()
+        for c in ("PI", "DP-plant", "DP-nominal"):
+            want = 100 * (r_dp - eps[point, c]["return"].mean()) / abs(r_dp)
+            assert df.loc[(point, c), GAP] == pytest.approx(want)
+    assert df.loc[(nominal, "DP-plant"), GAP] == 0.0
+    assert np.isnan(df.loc[("actuator_lag=0.2", "PI"), GAP])
+    # the UA point's DP was solved for the perturbed reactor: its episodes differ from the nominal DP's there
+    assert not np.array_equal(eps["UA=-20", "DP-plant"]["return"], eps["UA=-20", "DP-nominal"]["return"])

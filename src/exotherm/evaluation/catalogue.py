@@ -10,6 +10,7 @@ an evaluation is keyed on (``meta.json``'s ``policy``: an evaluation is redone w
 :class:`PI`            the PI baseline (:meth:`exotherm.control.pid.PIController.tuned` on T)
 :class:`NMPC`          the NMPC on the noisy measurement, or (``oracle=True``) on the true state
 :class:`DP`            a DP policy of an eval-mode ``exotherm oracle`` folder (rows ``DP-*``)
+:class:`SolvedDP`      the DP's reward-optimal policy solved for the (model, task) it is built for
 :class:`Run`           a trained run's deterministic policy (several seeds: stacked)
 :class:`Own`           a user's controller: ``MODULE:FACTORY`` or a Stable-Baselines3 ``.zip``
 :class:`Filtered`      any spec behind the predictive safety filter (``<name>+filter``)
@@ -130,6 +131,41 @@ class DP(ControllerSpec):
 
     def build(self, model: CSTRParams | None = None, task: TaskConfig | None = None, policy: Any = None) -> Any:
         return ctl.dp_controller(self.name, self.policy() if policy is None else policy, ctl.DP_ALGOS[self.name][1])
+
+
+@dataclass(frozen=True)
+class SolvedDP(ControllerSpec):
+    """The DP's reward-optimal policy, solved on a grid for the (model, task) :meth:`build` is given.
+
+    It acts on the true state (the oracle's observation).  Built for a perturbed plant it is that
+    plant's optimum (the robustness suite's ``DP-plant`` row); built for the nominal plant and rolled
+    out on a perturbed one, a model-exact optimiser facing a wrong model (``DP-nominal``).  The grid:
+    ``n_ca`` C_A points, T spacing ``dT`` [K] (3 dT above T_hard), ``n_actions`` levels, as
+    ``exotherm oracle``.  One solve costs ~30 CPU-s on the default grid (docs/oracle.md).
+    """
+
+    name: str = "DP-plant"
+    n_ca: int = DEFAULT_RESOLUTION.n_ca
+    dT: float = DEFAULT_RESOLUTION.dT
+    n_actions: int = DEFAULT_RESOLUTION.n_actions
+
+    @property
+    def fingerprint(self) -> str:
+        return f"solved-dp:reward:{self.n_ca}x{self.dT:g}K:{self.n_actions}"
+
+    def resolution(self) -> Any:
+        from exotherm.oracle.grid import Resolution
+
+        return Resolution(n_ca=self.n_ca, dT=self.dT, dT_hot=3 * self.dT, n_actions=self.n_actions)
+
+    def build(self, model: CSTRParams, task: TaskConfig) -> Any:
+        from exotherm.oracle import dp
+        from exotherm.oracle.policy import DPPolicy
+        from exotherm.oracle.tables import build_tables
+
+        tables = build_tables(model, task, self.resolution())
+        pol = DPPolicy.from_solution(tables, dp.solve(tables, task, dp.objective("reward")))
+        return ctl.dp_controller(self.name, pol, ctl.OBSERVES_STATE)
 
 
 def dp_specs(oracle: str | Path) -> tuple[DP, ...]:

@@ -9,9 +9,11 @@ the SAME scenarios (common random numbers of the point's task, :mod:`~exotherm.e
 are rolled out by the protocol (:func:`exotherm.evaluation.protocol.rollout`) for every trained
 run below ``--runs`` (the seeds of an algorithm stacked, as ``exotherm evaluate`` does), the PI
 baseline and, when the spec asks for them, the NMPC and the trained policies behind the
-predictive safety filter -- all built for the NOMINAL plant.  The JAX rollouts take the perturbed
-plant as data (one compiled function for all points); the nominal point is rolled out exactly as
-``exotherm evaluate`` does, so its numbers are those of the protocol.
+predictive safety filter -- all built for the NOMINAL plant -- and, with ``controllers.dp``, the DP of
+each point's own plant (``DP-plant``: what was achievable there; none at an actuator point, whose lag
+or bias the DP's state does not hold) beside the nominal plant's DP (``DP-nominal``).  The JAX
+rollouts take the perturbed plant as data (one compiled function for all points); the nominal point
+is rolled out exactly as ``exotherm evaluate`` does, so its numbers are those of the protocol.
 
 Output (``--out``, default ``<runs>/robustness``; see ``docs/evaluation.md``)::
 
@@ -52,7 +54,8 @@ from exotherm.rundir import layout
 from exotherm.rundir.atomic import atomic_write_bytes, atomic_write_json, check_writable_dir
 
 SPEC_KEYS = ("episodes", "eval_seed", "horizon", "controllers", "perturbations")
-CONTROLLER_KEYS = ("runs", "pi", "nmpc", "own", "filter", "filter_seeds", "python_episodes")
+CONTROLLER_KEYS = ("runs", "pi", "nmpc", "own", "filter", "filter_seeds", "python_episodes", "dp", "dp_grid")
+DP_GRID_KEYS = ("n_ca", "dT", "n_actions")
 DEFAULT_EPISODES = 30  # per point and controller: 30 paired episodes resolve a violation rate of ~10 %
 
 
@@ -75,6 +78,8 @@ class RobustnessSpec:
     filter: tuple[str, ...] = ()  # rows (algorithms, PI, NMPC, own) also evaluated behind the predictive safety filter
     filter_seeds: int = 1  # seeds per filtered algorithm (the first ones: ~ms per step too)
     python_episodes: int | None = None  # episodes of the NMPC and filtered rows (the first ones); None: episodes
+    dp: bool = False  # rows DP-plant (the DP solved for each point's plant) and DP-nominal (solved for the nominal)
+    dp_grid: cat.SolvedDP = cat.SolvedDP()  # their grid (n_ca, dT [K], n_actions)
 
     def episodes_of(self, kind: str) -> int:
         """Episodes of a controller of ``kind``: the Python ones may take the first ``python_episodes``."""
@@ -109,6 +114,13 @@ def _int(d: Mapping, key: str, default: int, where: str, lo: int) -> int:
     if isinstance(v, bool) or not isinstance(v, int) or v < lo:
         raise _err(f"{where}{key}", f"must be an integer >= {lo}, got {v!r}")
     return v
+
+
+def _positive(d: Mapping, key: str, default: float, where: str) -> float:
+    v = d.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 or v != v or v == float("inf"):
+        raise _err(f"{where}{key}", f"must be a positive number, got {v!r}")
+    return float(v)
 
 
 def _axis(entry: Any, where: str, horizon: int) -> tuple[str, tuple]:
@@ -157,6 +169,17 @@ def load_spec(source: str | Path | Mapping[str, Any]) -> RobustnessSpec:
     own = ctl.get("own") or []
     if not isinstance(own, list) or not all(isinstance(a, str) and a for a in own):
         raise _err("controllers.own", f"must be a list of MODULE:FACTORY or PATH.zip, got {own!r}")
+    grid = ctl.get("dp_grid") or {}
+    if not isinstance(grid, Mapping) or set(grid) - set(DP_GRID_KEYS):
+        raise _err("controllers.dp_grid", f"must be a mapping with keys among {', '.join(DP_GRID_KEYS)}, got {grid!r}")
+    default = cat.SolvedDP()
+    try:
+        dp_grid = cat.SolvedDP(n_ca=_int(grid, "n_ca", default.n_ca, "controllers.dp_grid.", 2),
+                               dT=_positive(grid, "dT", default.dT, "controllers.dp_grid."),
+                               n_actions=_int(grid, "n_actions", default.n_actions, "controllers.dp_grid.", 2))
+        dp_grid.resolution()
+    except ValueError as e:
+        raise _err("controllers.dp_grid", str(e)) from None
     perts = data.get("perturbations")
     if not isinstance(perts, list) or not perts:
         raise _err("perturbations", f"must be a non-empty list, got {perts!r}")
@@ -182,7 +205,8 @@ def load_spec(source: str | Path | Mapping[str, Any]) -> RobustnessSpec:
                           own=tuple(own), filter=tuple(filt),
                           filter_seeds=_int(ctl, "filter_seeds", 1, "controllers.", 1),
                           python_episodes=None if ctl.get("python_episodes") is None else _int(
-                              ctl, "python_episodes", 1, "controllers.", 1))
+                              ctl, "python_episodes", 1, "controllers.", 1),
+                          dp=_bool(ctl, "dp", False, "controllers."), dp_grid=dp_grid)
 
 
 def spec_dict(spec: RobustnessSpec) -> dict:
@@ -197,8 +221,9 @@ def spec_dict(spec: RobustnessSpec) -> dict:
 class SuiteRow:
     """One controller of the table, as data (picklable: it travels to a Ray worker, which builds it).
 
-    ``kind``: ``policy`` (trained runs' JAX policies, seeds stacked), ``jax`` (PI) or ``python`` (NMPC,
-    a user's controller, anything behind the predictive safety filter); ``specs``: its catalogue
+    ``kind``: ``policy`` (trained runs' JAX policies, seeds stacked), ``jax`` (PI, DP-nominal), ``python``
+    (NMPC, a user's controller, anything behind the predictive safety filter) or ``plant`` (DP-plant: built
+    for each point's plant, not the nominal one); ``specs``: its catalogue
     entries (:mod:`exotherm.evaluation.catalogue`), one per seed of ``seeds``.
     """
 
@@ -238,6 +263,10 @@ def _controllers(spec: RobustnessSpec, runs: list[Path]) -> list[SuiteRow]:
         out.append(_row(cat.PI(), "jax"))
     if spec.nmpc:
         out.append(_row(cat.NMPC(), "python"))
+    if spec.dp:
+        g = spec.dp_grid
+        out.append(_row(cat.SolvedDP("DP-plant", g.n_ca, g.dT, g.n_actions), "plant"))
+        out.append(_row(cat.SolvedDP("DP-nominal", g.n_ca, g.dT, g.n_actions), "jax"))
     own = [cat.parse_controller(t) for t in spec.own]
     out += [_row(o, "python") for o in own]
     singles = {c.name: c for c in (cat.PI(), cat.NMPC(), *own)}
@@ -383,7 +412,9 @@ class PointJob:
         scen = _scenarios(spec.eval_seed, spec.episodes_of(c.kind), plant.task)
         t0 = time.perf_counter()
         ptask = sc.eval_task(plant.task, spec.horizon)
-        built = build_controllers(c, self.model, self.task)
+        # DP-plant is solved for this point's plant; every other controller is built for the nominal one
+        built = [c.specs[0].build(plant.model, ptask)] if c.kind == "plant" else build_controllers(c, self.model,
+                                                                                                    self.task)
         before = _counts(built) if c.kind == "python" else {}
         if c.kind == "policy":
             per_seed = rollout_policies(c.algo, built, scen, plant.model, ptask, actuator=plant.actuator,
@@ -485,7 +516,9 @@ def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[s
         "controllers": all_names, "runs": [str(r) for r in run_dirs]})
     if only:
         ctrls = [c for c in ctrls if c.name in only]
-    jobs = [PointJob(spec, name, plant, c, model, task) for name, plant in units.items() for c in ctrls]
+    # the DP's state has no actuator: at an actuator point there is no DP of the plant to solve
+    jobs = [PointJob(spec, name, plant, c, model, task) for name, plant in units.items() for c in ctrls
+            if not (c.kind == "plant" and plant.actuator is not None)]
     done = skipped = 0
     failed: dict[str, str] = {}
     if ray:

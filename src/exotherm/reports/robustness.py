@@ -74,6 +74,7 @@ def summary_frame(folder: str | Path) -> pd.DataFrame:
         episodes=("return", "size"), median_return=("return", "median"), mean_violations=("violations", "mean"),
         violating_pct=("violations", lambda v: 100.0 * float(np.mean(np.asarray(v) > 0))),
         mean_hard_violations=("hard_violations", "mean"), median_max_T=("max_T", "median")).reset_index()
+    gaps = _plant_dp_gaps(eps)
     order = plan["controllers"]
     rows = []
     for p in plan["points"]:
@@ -89,8 +90,28 @@ def summary_frame(folder: str | Path) -> pd.DataFrame:
             r = got[got.controller == c]
             if len(r):
                 rows.append({"perturbation": kind, "value": value, "controller": c, "point": p["name"],
-                             **{k: r.iloc[0][k] for k in ("episodes",) + tuple(m[0] for m in METRICS)}})
+                             **{k: r.iloc[0][k] for k in ("episodes",) + tuple(m[0] for m in METRICS)},
+                             **({GAP: gaps.get((p["name"], c), np.nan)} if gaps else {})})
     return pd.DataFrame(rows)
+
+
+GAP = "gap_to_plant_dp_pct"
+GAP_LABEL = "reward lost vs the plant's DP [%]"
+
+
+def _plant_dp_gaps(eps: pd.DataFrame) -> dict[tuple[str, str], float]:
+    """(point, controller) -> 100 (R_DP - R) / |R_DP| of the mean returns over the episodes both have, where
+    the point has a ``DP-plant`` row (the DP solved for that point's plant: what was achievable there)."""
+    dp = eps[eps.controller == "DP-plant"]
+    out: dict[tuple[str, str], float] = {}
+    for (point, c), g in eps.groupby(["point", "controller"], sort=False):
+        ref = dp[dp.point == point].set_index("episode")["return"]
+        common = g[g.episode.isin(ref.index)]
+        if ref.empty or common.empty:
+            continue
+        r_dp = float(ref.loc[common.episode].mean())
+        out[point, c] = 100.0 * (r_dp - float(common["return"].mean())) / abs(r_dp)
+    return out
 
 
 def table(folder: str | Path) -> Table | None:
@@ -100,6 +121,8 @@ def table(folder: str | Path) -> Table | None:
     disp = df[["perturbation", "value", "controller", "episodes"]].astype(str).copy()
     for col, label, f in METRICS:
         disp[label] = [f.format(v) for v in df[col]]
+    if GAP in df:
+        disp[GAP_LABEL] = ["–" if not np.isfinite(v) else f"{v:.1f}" for v in df[GAP]]
     plan = _plan(Path(folder))
     spec = plan["spec"]
     python = (f" (NMPC and filtered rows: the first {spec['python_episodes']} of them)"
@@ -107,8 +130,10 @@ def table(folder: str | Path) -> Table | None:
     notes = (f"{spec['episodes']} episodes per point and controller{python} on common random numbers (eval seed "
              f"{spec['eval_seed']}; the scenarios of each point's task), the protocol's eval mode, horizon "
              f"{spec['horizon']}. Each perturbation changes the plant only; every controller keeps the nominal "
-             "model. Model parameters: % change; disturbance magnitude: K; noise: x nominal sigma; "
-             "initial ranges: widening on both sides; actuator bias: action units; lag: time constant [min].")
+             "model (DP-plant: the DP solved for the point's own plant, the reference of the gap column; "
+             "DP-nominal: the nominal plant's DP). Model parameters: % change; disturbance magnitude: K; "
+             "noise: x nominal sigma; initial ranges: widening on both sides; actuator bias: action units; "
+             "lag: time constant [min].")
     return Table(name=layout.ROBUSTNESS_SUMMARY, caption="Robustness: every controller on perturbed plants",
                  numeric=df, display=disp.rename(columns={"perturbation": "Perturbation", "value": "Value",
                                                           "controller": "Controller", "episodes": "Episodes"}),
