@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from exotherm.control.safety_filter import simulated_boundary
-from exotherm.evaluation.safe_set import dp_safe_set, scenario_margins
+from exotherm.evaluation.avoidable import scenario_margins
 from exotherm.evaluation.scenarios import make_scenarios
 from exotherm.model.dynamics import steady_state
 from exotherm.model.params import CSTRParams
+from exotherm.safety.sets import dp_safe_set, simulated_boundary
 from exotherm.task.config import TaskConfig
 
 

@@ -24,12 +24,12 @@ from collections import Counter
 import numpy as np
 
 from exotherm.control.mpc import NMPC
-from exotherm.control.safety_filter import FilteredController
 from exotherm.evaluation.controllers import ModelBasedController, pi_baseline_numpy
 from exotherm.evaluation.protocol import rollout
-from exotherm.evaluation.safe_set import FILTER_BOUNDARIES, make_safety_filter
 from exotherm.evaluation.scenarios import make_scenarios
 from exotherm.model.params import CSTRParams
+from exotherm.safety.filter import FilteredController, make_safety_filter
+from exotherm.safety.sets import FILTER_BOUNDARIES
 from exotherm.task.config import TaskConfig
 
 

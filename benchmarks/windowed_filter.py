@@ -5,10 +5,10 @@
 
 On the protocol's scenarios (eval mode, 300 steps) each row's controller runs through the protocol's
 rollout (:func:`exotherm.evaluation.protocol.rollout`) with the DP's set of ``--safe-set``
-(``make_safety_filter(..., safe_set=...)``; the shield: ``oracle.shield.build_shield(..., safe_set=...)``
+(``make_safety_filter(..., safe_set=...)``; the shield: ``safety.shield.build_shield(..., safe_set=...)``
 with the defaults of ``shield_cfgs``, margin 1 K and the 3-sigma measurement box), and the per-episode
 avoidable steps above T_hard come from the DP's per-scenario verdict
-(:func:`exotherm.evaluation.safe_set.scenario_margins`, the columns ``evaluate --safety-filter`` writes).
+(:func:`exotherm.evaluation.avoidable.scenario_margins`, the columns ``evaluate --safety-filter`` writes).
 Rows:
 
 * ``PI+filter``, ``NMPC+filter``: the PI baseline / the NMPC behind the predictive filter;
@@ -33,11 +33,12 @@ import numpy as np
 import pandas as pd
 
 from exotherm.evaluation import catalogue as cat
+from exotherm.evaluation.avoidable import avoidable_columns, scenario_margins
 from exotherm.evaluation.controllers import ShieldedPython
 from exotherm.evaluation.protocol import info_metrics, rollout
-from exotherm.evaluation.safe_set import SAFE_SETS, avoidable_columns, scenario_margins
 from exotherm.evaluation.scenarios import eval_task, make_scenarios
 from exotherm.model.params import CSTRParams
+from exotherm.safety import SAFE_SETS
 from exotherm.task.config import TaskConfig
 
 ROWS = ("PI+filter", "NMPC+filter", "PI+shield")

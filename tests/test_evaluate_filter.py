@@ -1,4 +1,4 @@
-"""The safety filter on the DP's safe set (evaluation/safe_set.py) and `exotherm evaluate --safety-filter`."""
+"""The safety filter on the DP's safe set (safety/sets.py, safety/filter.py) and `exotherm evaluate --safety-filter`."""
 
 from __future__ import annotations
 
@@ -10,16 +10,19 @@ import numpy as np
 import pytest
 
 from exotherm.cli import main
-from exotherm.control.safety_filter import FilteredController, simulated_boundary
-from exotherm.envs import SafetyFilter
-from exotherm.evaluation import safe_set
+from exotherm.evaluation import avoidable
 from exotherm.evaluation.protocol import rollout_python
 from exotherm.evaluation.scenarios import pinned_scenarios
 from exotherm.experiments.evaluate import evaluate_runs
 from exotherm.model.dynamics import steady_state
 from exotherm.model.params import CSTRParams
+from exotherm.oracle import robust_set as rs
 from exotherm.oracle.grid import Resolution
 from exotherm.rundir import layout
+from exotherm.safety import sets
+from exotherm.safety.filter import FilteredController, make_safety_filter
+from exotherm.safety.gym import SafetyFilter
+from exotherm.safety.sets import simulated_boundary
 from exotherm.task.config import TaskConfig
 from fake_controllers import ConstController, as_controller
 from fake_runs import make_study
@@ -31,26 +34,26 @@ COARSE = Resolution(n_ca=11, dT=4.0, dT_hot=10.0, n_actions=9)  # seconds to bui
 
 @pytest.mark.slow  # 3-13 s from a cold JAX cache: keeps `make test` within 4 min
 def test_dp_safe_set_is_the_viability_boundary_and_the_default():
-    s = safe_set.dp_safe_set(P, TASK, COARSE)
+    s = sets.dp_safe_set(P, TASK, COARSE)
     assert s.converged and s.monotone and np.all(s.T_max <= TASK.hard_limit)
     assert np.all(s.T_max_after >= s.T_max - 1e-9)  # no jump to come: a larger set
-    again = safe_set.dp_safe_set(P, TASK, COARSE)  # the set of oracle.robust_set: built once per process
+    again = sets.dp_safe_set(P, TASK, COARSE)  # the set of oracle.robust_set: built once per process
     np.testing.assert_array_equal(again.T_max, s.T_max)
     for T, inside in ((330.0, True), (360.0, False)):  # docs/model.md: the jump from 360 K crosses T_hard
         ca, _ = steady_state(T, P)
         assert (T <= np.interp(ca, s.ca, s.T_max)) == inside
     # the filters exotherm builds use it: make_safety_filter, the Gymnasium wrapper, evaluate
-    f = safe_set.make_safety_filter(P, TASK, resolution=COARSE, horizon=5)
+    f = make_safety_filter(P, TASK, resolution=COARSE, horizon=5)
     np.testing.assert_array_equal(f.T_max, s.T_max)
     np.testing.assert_array_equal(f.post_T_max, s.T_max_after)
     env = SafetyFilter(gym.make("exotherm/UnstableCSTR-v0", mode="eval"), resolution=COARSE, horizon=5)
     np.testing.assert_array_equal(env.safety_filter.T_max, s.T_max)
     assert inspect.signature(evaluate_runs).parameters["filter_boundary"].default == "dp"
     assert inspect.signature(SafetyFilter).parameters["filter_boundary"].default == "dp"
-    sim = safe_set.make_safety_filter(P, TASK, "simulated", horizon=5)
+    sim = make_safety_filter(P, TASK, "simulated", horizon=5)
     np.testing.assert_array_equal(sim.T_max, simulated_boundary(P, TASK)[1])
     with pytest.raises(ValueError, match="filter boundary"):
-        safe_set.make_safety_filter(P, TASK, "exact")
+        make_safety_filter(P, TASK, "exact")
 
 
 @pytest.mark.slow  # ~1 min: the DP on the default grid
@@ -62,13 +65,13 @@ def test_frozen_dp_safe_set_of_the_fast_tests_is_the_dp_safe_set():
     from exotherm.evaluation.scenarios import eval_task
 
     d = json.loads((Path(__file__).parent / "data" / "dp_safe_set_default.json").read_text())
-    s = safe_set.dp_safe_set(P, eval_task(TaskConfig(), 300))
+    s = sets.dp_safe_set(P, eval_task(TaskConfig(), 300))
     for key, v in (("ca", s.ca), ("T_max", s.T_max), ("T_max_after", s.T_max_after)):
         np.testing.assert_array_equal(np.asarray(d[key]), v)
 
 
 def test_dp_filter_leaves_a_safe_action_untouched():
-    f = safe_set.make_safety_filter(P, TASK, resolution=COARSE, horizon=10)
+    f = make_safety_filter(P, TASK, resolution=COARSE, horizon=10)
     f.reset()
     for a_rl in (0.0, -1.0, 0.3):
         a, rec = f.filter([0.5, 320.0, 0.0], a_rl)
@@ -82,9 +85,9 @@ def test_known_jump_margins_say_which_scenarios_can_be_saved():
     ca330, _ = steady_state(330.0, P)
     task = TASK.replace(horizon=40)
     sc = pinned_scenarios([ca360, ca360, ca330], [360.0, 360.0, 330.0], [0, 30, 0], np.zeros((3, 41, 2)))
-    m = safe_set.scenario_margins(sc, P, task, COARSE)
+    m = avoidable.scenario_margins(sc, P, task, COARSE)
     assert m[0] < 0 and m[1] >= 0 and m[2] >= 0
-    cols = safe_set.avoidable_columns(np.array([3, 2, 0]), m)
+    cols = avoidable.avoidable_columns(np.array([3, 2, 0]), m)
     assert cols["saveable"].tolist() == [False, True, True]
     assert cols["avoidable_hard_violations"].tolist() == [0, 2, 0]
 
@@ -96,8 +99,8 @@ def test_dp_filter_keeps_an_always_heating_policy_below_t_hard_where_avoidable()
     task = TASK.replace(horizon=40, eval_disturbance_steps=(15, 25))
     rng = np.random.default_rng(3)
     sc = pinned_scenarios([0.6, 0.8, 0.7], [345.0, 350.0, 360.0], [15, 20, 25], rng.standard_normal((3, 41, 2)))
-    margins = safe_set.scenario_margins(sc, P, task, COARSE)
-    f = FilteredController(ConstController(1.0), safe_set.make_safety_filter(P, task, resolution=COARSE,
+    margins = avoidable.scenario_margins(sc, P, task, COARSE)
+    f = FilteredController(ConstController(1.0), make_safety_filter(P, task, resolution=COARSE,
                                                                               horizon=10), name="heat+filter")
     filt = rollout_python(f, sc, P, task)
     heat = rollout_python(as_controller(ConstController(1.0), "heat"), sc, P, task)
@@ -158,7 +161,7 @@ def test_known_jump_viability_matches_the_recursion_step_by_step(horizon, steps)
     from exotherm.oracle.viability import BIG, _step_back, known_jump_viability
 
     task = TASK.replace(horizon=horizon)
-    tables = safe_set.dp_tables(P, task, COARSE)
+    tables = rs.eval_tables(P, task, COARSE)
     W = known_jump_viability(tables, steps)
     b0, bj = as_branch(tables.no_jump), as_branch(tables.jump)
     m0 = jnp.asarray(task.hard_limit - tables.no_jump.T1, jnp.float32)

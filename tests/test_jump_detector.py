@@ -7,7 +7,7 @@ import numpy as np
 
 from exotherm.model import integrators
 from exotherm.model.params import CSTRParams
-from exotherm.oracle.shield import jump_seen
+from exotherm.safety.shield import jump_seen
 from exotherm.task import core, jump
 from exotherm.task.config import TaskConfig
 

@@ -180,9 +180,10 @@ def test_bad_parameters_raise_one_line_value_errors():
 @pytest.mark.slow
 def test_python_rollout_two_workers_match_one():
     """The protocol's Python rollout over forked workers gives the rows of one process (NMPC and filter)."""
-    from exotherm.control.safety_filter import FilteredController, PredictiveSafetyFilter, simulated_boundary
     from exotherm.evaluation.protocol import rollout_python
     from exotherm.evaluation.scenarios import pinned_scenarios
+    from exotherm.safety.filter import FilteredController, PredictiveSafetyFilter
+    from exotherm.safety.sets import simulated_boundary
 
     task = TASK.replace(horizon=15)
     rng = np.random.default_rng(5)

@@ -161,8 +161,8 @@ def test_model_based_consumers_ignore_a_trailing_clock():
     """The predictive filter reads [C_A, T] only; the NMPC reads a_prev from column 2 only when the task
     observes it (a 3-entry [C_A, T, clock] is not [C_A, T, a_prev])."""
     from exotherm.control.mpc import NMPC
-    from exotherm.control.safety_filter import PredictiveSafetyFilter
     from exotherm.model.dynamics import steady_state
+    from exotherm.safety.filter import PredictiveSafetyFilter
 
     p, task = CSTRParams(), CLOCK.replace(mode="eval")
     f = PredictiveSafetyFilter(p, task, horizon=10)

@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from exotherm.evaluation import safe_set
 from exotherm.model.params import CSTRParams
 from exotherm.oracle import robust_set as rs
-from exotherm.oracle import shield
 from exotherm.oracle.grid import Resolution
+from exotherm.safety import sets, shield
 from exotherm.task.config import TaskConfig
 
 P = CSTRParams()
@@ -49,8 +48,8 @@ def test_shield_filter_and_margins_share_one_build(counted):
     calls = []
     table = shield.build_shield(P, TASK, MARGIN, SMALL, progress=lambda d, t: calls.append((d, t)),
                                 safe_set="robust")
-    s = safe_set.dp_safe_set(P, TASK.replace(mode="eval"), SMALL)
-    tables = safe_set.dp_tables(P, TASK, SMALL)
+    s = sets.dp_safe_set(P, TASK.replace(mode="eval"), SMALL)
+    tables = rs.eval_tables(P, TASK, SMALL)
     assert counted == {"tables": 1, "viability": 1}
     assert calls and calls[-1][0] == calls[-1][1] == tables.grid.size  # the progress of the one build
     t2, v = rs.robust_set(P, TASK, SMALL)
@@ -118,8 +117,9 @@ def test_the_source_hash_covers_the_modules_that_compute_the_set():
 
     root = Path(rs.__file__).resolve().parent.parent
     files = {p.relative_to(root).as_posix() for pkg in rs.SOURCE_PACKAGES for p in (root / pkg).rglob("*.py")}
-    assert {"oracle/tables.py", "oracle/viability.py", "oracle/shield.py", "oracle/grid.py", "oracle/dp.py",
+    assert {"oracle/tables.py", "oracle/viability.py", "oracle/grid.py", "oracle/dp.py",
             "task/core.py", "model/integrators_jax.py"} <= files
+    assert "safety/shield.py" in rs.SOURCE_FILES  # the shield's table is cached by the oracle's disk cache
     assert all((root / f).is_file() for f in rs.SOURCE_FILES)
 
 

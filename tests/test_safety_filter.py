@@ -1,4 +1,4 @@
-"""Predictive safety filter (exotherm.control.safety_filter) and its Gymnasium wrapper."""
+"""The filter (exotherm.safety.filter, the predictive safety filter) and its Gymnasium wrapper."""
 
 import json
 from pathlib import Path
@@ -9,18 +9,14 @@ import numpy as np
 import pytest
 
 import exotherm  # noqa: F401  (registers the environment)
-from exotherm.control.safety_filter import (
-    FilteredController,
-    PredictiveSafetyFilter,
-    jump_then_cool_peak,
-    simulated_boundary,
-)
-from exotherm.envs import SafetyFilter
 from exotherm.evaluation.controllers import pi_baseline_numpy
 from exotherm.evaluation.protocol import rollout_python
 from exotherm.evaluation.scenarios import eval_task, make_scenarios, pinned_scenarios
 from exotherm.model.dynamics import coolant_temperature
 from exotherm.model.params import CSTRParams
+from exotherm.safety.filter import FilteredController, PredictiveSafetyFilter
+from exotherm.safety.gym import SafetyFilter
+from exotherm.safety.sets import jump_then_cool_peak, simulated_boundary
 from exotherm.task.config import TaskConfig
 from fake_controllers import ConstController, run_episode
 

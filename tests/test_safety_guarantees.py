@@ -14,13 +14,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from exotherm.control.safety_filter import FilteredController, PredictiveSafetyFilter
 from exotherm.evaluation.controllers import from_act, shielded
 from exotherm.evaluation.protocol import rollout
 from exotherm.evaluation.scenarios import make_scenarios
 from exotherm.model.params import CSTRParams
 from exotherm.oracle.grid import Resolution
-from exotherm.oracle.shield import Shield, build_shield
+from exotherm.safety.filter import FilteredController, PredictiveSafetyFilter
+from exotherm.safety.shield import Shield, build_shield
 from exotherm.task.config import TaskConfig
 from fake_controllers import ConstController, run_episode
 

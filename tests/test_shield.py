@@ -1,4 +1,4 @@
-"""The JAX shield of shielded training (oracle.shield, shield_cfgs, train --safety-filter, evaluate --shield)."""
+"""The JAX shield of shielded training (safety.shield, shield_cfgs, train --shield, evaluate --shield)."""
 
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ from exotherm.evaluation.protocol import rollout
 from exotherm.evaluation.scenarios import make_scenarios
 from exotherm.model.params import CSTRParams
 from exotherm.oracle.grid import StateGrid, bilinear
-from exotherm.oracle.shield import Shield, ShieldData, build_shield, jump_seen
 from exotherm.runconfig import load_config
+from exotherm.safety.shield import Shield, ShieldData, build_shield, jump_seen
 from exotherm.task.config import TaskConfig
 
 MODEL = CSTRParams()

@@ -1,4 +1,4 @@
-"""The predictive filter on the window-aware set S_t (control/safety_filter.py with window_boundary, issue 19)."""
+"""The predictive filter on the window-aware set S_t (safety/filter.py with window_boundary, issue 19)."""
 
 from __future__ import annotations
 
@@ -8,15 +8,17 @@ import pytest
 
 pytest.importorskip("casadi")
 
-from exotherm.control.safety_filter import FilteredController  # noqa: E402
-from exotherm.envs import SafetyFilter  # noqa: E402
-from exotherm.evaluation import safe_set  # noqa: E402
+from exotherm.evaluation.avoidable import scenario_margins  # noqa: E402
 from exotherm.evaluation.protocol import rollout_python  # noqa: E402
 from exotherm.evaluation.scenarios import pinned_scenarios  # noqa: E402
 from exotherm.model.dynamics import action_from_coolant, steady_state  # noqa: E402
 from exotherm.model.params import CSTRParams  # noqa: E402
 from exotherm.oracle import robust_set as rs  # noqa: E402
 from exotherm.oracle.grid import Resolution  # noqa: E402
+from exotherm.safety import DEFAULT_SAFE_SET, SAFE_SETS  # noqa: E402
+from exotherm.safety.filter import WINDOWED_MARGIN, FilteredController, make_safety_filter  # noqa: E402
+from exotherm.safety.gym import SafetyFilter  # noqa: E402
+from exotherm.safety.sets import resolve_safe_set  # noqa: E402
 from exotherm.task.config import TaskConfig  # noqa: E402
 from fake_controllers import ConstController, as_controller  # noqa: E402
 
@@ -37,10 +39,10 @@ def test_the_filter_counts_the_episodes_steps_and_frees_the_setpoint_before_the_
     ca, Tc = steady_state(360.0, P)
     a_ss = float(action_from_coolant(Tc, P))
     obs = np.array([ca, 360.0, a_ss])
-    w = safe_set.make_safety_filter(P, TASK, resolution=COARSE, horizon=5)  # the default: windowed
-    r = safe_set.make_safety_filter(P, TASK, resolution=COARSE, horizon=5, safe_set="robust")
+    w = make_safety_filter(P, TASK, resolution=COARSE, horizon=5)  # the default: windowed
+    r = make_safety_filter(P, TASK, resolution=COARSE, horizon=5, safe_set="robust")
     assert w.windowed and w.window == (20, 30) and not r.windowed
-    assert w.margin == safe_set.WINDOWED_MARGIN == 2.0 and r.margin == 1.0  # the time-blind filter as it was
+    assert w.margin == WINDOWED_MARGIN == 2.0 and r.margin == 1.0  # the time-blind filter as it was
     assert w.T_max_t.shape == (32, w.win_ca_grid.size)
     a, rec = w.filter(obs, a_ss)
     assert a == a_ss and not rec["intervened"] and w._t == 1
@@ -58,13 +60,13 @@ def test_the_filter_counts_the_episodes_steps_and_frees_the_setpoint_before_the_
 
 
 def test_one_option_names_the_set_and_the_simulated_boundary_has_no_clock():
-    assert safe_set.SAFE_SETS == ("windowed", "robust") and safe_set.DEFAULT_SAFE_SET == "windowed"
-    assert safe_set.resolve_safe_set("dp", None) == "windowed"
-    assert safe_set.resolve_safe_set("simulated", None) == "robust"
+    assert SAFE_SETS == ("windowed", "robust") and DEFAULT_SAFE_SET == "windowed"
+    assert resolve_safe_set("dp", None) == "windowed"
+    assert resolve_safe_set("simulated", None) == "robust"
     with pytest.raises(ValueError, match="time-blind"):
-        safe_set.make_safety_filter(P, TASK, "simulated", safe_set="windowed", horizon=5)
+        make_safety_filter(P, TASK, "simulated", safe_set="windowed", horizon=5)
     with pytest.raises(ValueError, match="safe set must be one of"):
-        safe_set.make_safety_filter(P, TASK, safe_set="clock", horizon=5)
+        make_safety_filter(P, TASK, safe_set="clock", horizon=5)
     env = SafetyFilter(gym.make("exotherm/UnstableCSTR-v0", mode="eval"), resolution=COARSE, horizon=5)
     assert env.safety_filter.windowed and env.safety_filter.window == TaskConfig().eval_disturbance_steps
     env.reset(seed=0)
@@ -84,8 +86,8 @@ def test_always_heating_behind_the_windowed_filter_stays_below_t_hard_where_save
     task = TaskConfig(mode="eval", horizon=40, eval_disturbance_steps=(15, 25))
     rng = np.random.default_rng(3)
     sc = pinned_scenarios([0.6, 0.8, 0.7], [345.0, 350.0, 360.0], [15, 20, 25], rng.standard_normal((3, 41, 2)))
-    ok = safe_set.scenario_margins(sc, P, task, res) >= 0
-    f = FilteredController(ConstController(1.0), safe_set.make_safety_filter(P, task, resolution=res, horizon=10),
+    ok = scenario_margins(sc, P, task, res) >= 0
+    f = FilteredController(ConstController(1.0), make_safety_filter(P, task, resolution=res, horizon=10),
                            name="heat+filter")
     filt = rollout_python(f, sc, P, task)
     heat = rollout_python(as_controller(ConstController(1.0), "heat"), sc, P, task)

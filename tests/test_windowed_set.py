@@ -76,11 +76,11 @@ def test_heating_kept_inside_s_t_by_the_shield_stays_below_t_hard_from_s_0(cache
     S_0 and each jump step of the window: T <= T_hard throughout; the time-blind shield holds it colder."""
     import jax.numpy as jnp
 
+    from exotherm.evaluation.avoidable import scenario_margins
     from exotherm.evaluation.controllers import from_act, shielded
     from exotherm.evaluation.protocol import rollout
-    from exotherm.evaluation.safe_set import scenario_margins
     from exotherm.evaluation.scenarios import pinned_scenarios
-    from exotherm.oracle.shield import Shield, build_shield
+    from exotherm.safety.shield import Shield, build_shield
 
     W = rs.windowed(P, TASK, SMALL)
     grid = rs.eval_tables(P, TASK, SMALL).grid

@@ -16,10 +16,10 @@
 #
 # Two safety layers can sit behind any policy ([NMPC and the safety filter](../control.md)):
 #
-# - the **predictive safety filter** (`exotherm.control.safety_filter`): at every step a small
+# - the **predictive safety filter** (`exotherm.safety.filter`): at every step a small
 #   NLP (CasADi + IPOPT) finds the action closest to the policy's whose predicted trajectory stays
 #   inside a safe set, and a backup plan that keeps it there, whatever step the jump comes at;
-# - the **shield** (`exotherm.oracle.shield`): a table, computed by the DP, of the largest
+# - the **shield** (`exotherm.safety.shield`): a table, computed by the DP, of the largest
 #   action from which every successor stays in the DP's robust viability set; a pure JAX
 #   function, cheap enough to run inside training (`shield_cfgs`).
 #
@@ -38,13 +38,12 @@ import pandas as pd
 from IPython.display import Image, display
 
 import exotherm
-from exotherm.control.safety_filter import FilteredController
 from exotherm.evaluation.controllers import from_act, shielded
 from exotherm.evaluation.protocol import rollout, rows_metrics
-from exotherm.evaluation.safe_set import make_safety_filter
 from exotherm.evaluation.scenarios import eval_task, make_scenarios
 from exotherm.oracle.grid import Resolution
-from exotherm.oracle.shield import Shield, build_shield
+from exotherm.safety.filter import FilteredController, make_safety_filter
+from exotherm.safety.shield import Shield, build_shield
 
 model = exotherm.CSTRParams()
 task = eval_task(exotherm.TaskConfig(mode="eval"))

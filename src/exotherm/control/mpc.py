@@ -67,7 +67,9 @@ def _check_int(name: str, v: Any, lo: int) -> int:
     return int(v)
 
 
-def _check_pos(name: str, v: Any, allow_zero: bool = False) -> float:
+def check_pos(name: str, v: Any, allow_zero: bool = False) -> float:
+    """``v`` as a float if it is a finite number > 0 (>= 0 with ``allow_zero``); else a one-line
+    ValueError naming ``name``."""
     ok = isinstance(v, (int, float, np.floating)) and not isinstance(v, bool) and math.isfinite(v)
     if not ok or v < 0 or (v == 0 and not allow_zero):
         raise ValueError(f"{name} must be a finite number {'>=' if allow_zero else '>'} 0, got {v!r}")
@@ -319,8 +321,9 @@ class SolveRecord:
                 "max_ms": float(t.max()), "median_iter": float(np.median(it)), "max_iter": int(it.max())}
 
 
-class _ShootingController:
-    """Common machinery: NLP construction, warm start, solve with status, fallback."""
+class ShootingController:
+    """The machinery of a multiple-shooting NLP controller (the NMPC, the predictive filter): NLP
+    construction, warm start, solve with status, fallback."""
 
     def __init__(self, params: CSTRParams | None, task: TaskConfig | None, horizon: int, dt: float | None,
                  integrator: str, degree: int, elements: int, substeps: int, solver: str, max_iter: int,
@@ -332,7 +335,7 @@ class _ShootingController:
         if not isinstance(self.task, TaskConfig):
             raise ValueError(f"task must be a TaskConfig, got {type(self.task).__name__}")
         self.N = _check_int("horizon", horizon, 1)
-        self.dt = self.task.dt if dt is None else _check_pos("dt", dt)
+        self.dt = self.task.dt if dt is None else check_pos("dt", dt)
         if integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
         if solver not in SOLVERS:
@@ -342,7 +345,7 @@ class _ShootingController:
         self.elements = _check_int("elements", elements, 1)
         self.substeps = _check_int("substeps", substeps, 1)
         self.max_iter = _check_int("max_iter", max_iter, 0)
-        self.tol = _check_pos("tol", tol)
+        self.tol = check_pos("tol", tol)
         self.record = SolveRecord.empty()
         self._a_ss = float(action_from_coolant(steady_state(self.task.setpoint_T, self.params)[1], self.params))
 
@@ -359,7 +362,7 @@ class _ShootingController:
         """Robustness back-off: the predicted actions after the first keep ``cooling_reserve`` of the
         action range unused (a_k >= -1 + reserve, k >= 1), so that the plan committed to can still be
         corrected when noise or model error push the state towards ignition; a_0 has the full range."""
-        self.cooling_reserve = _check_pos("cooling_reserve", cooling_reserve, allow_zero=True)
+        self.cooling_reserve = check_pos("cooling_reserve", cooling_reserve, allow_zero=True)
         if self.cooling_reserve >= 2.0:
             raise ValueError(f"cooling_reserve must be < 2 (the action range), got {cooling_reserve!r}")
         b = self.tr.block_w
@@ -464,7 +467,7 @@ class _ShootingController:
         return float(x1[0]), float(x1[1])
 
 
-class NMPC(_ShootingController):
+class NMPC(ShootingController):
     """Nonlinear MPC on the noisy observation (the information RL gets).
 
     Parameters (all validated, one-line ``ValueError``):
@@ -497,8 +500,8 @@ class NMPC(_ShootingController):
         if not isinstance(rescue, bool):
             raise ValueError(f"rescue must be a bool, got {rescue!r}")
         self.rescue = rescue
-        self.soft_weight = _check_pos("soft_weight", soft_weight, allow_zero=True)
-        self.hard_weight = _check_pos("hard_weight", hard_weight, allow_zero=True)
+        self.soft_weight = check_pos("soft_weight", soft_weight, allow_zero=True)
+        self.hard_weight = check_pos("hard_weight", hard_weight, allow_zero=True)
         self._build(2, self._stage)
         self._set_reserve(cooling_reserve)
         NMPC.reset(self)

@@ -215,7 +215,7 @@ class Own(ControllerSpec):
 
 @dataclass(frozen=True)
 class Filtered(ControllerSpec):
-    """``inner`` behind the predictive safety filter (:func:`exotherm.evaluation.safe_set.make_safety_filter`)
+    """``inner`` behind the predictive safety filter (:func:`exotherm.safety.filter.make_safety_filter`)
     on ``boundary`` (``"dp"``: the DP's sets on ``resolution``; ``"simulated"``) and ``safe_set``."""
 
     name: str = ""
@@ -233,8 +233,7 @@ class Filtered(ControllerSpec):
         return filter_fingerprint(self.inner.fingerprint, self.boundary, self.resolution, self.safe_set)
 
     def build(self, model: CSTRParams, task: TaskConfig) -> Any:
-        from exotherm.control.safety_filter import FilteredController
-        from exotherm.evaluation.safe_set import make_safety_filter
+        from exotherm.safety.filter import FilteredController, make_safety_filter
 
         return FilteredController(self.inner.build_python(model, task),
                                   make_safety_filter(model, task, self.boundary, self.resolution, self.safe_set),
@@ -247,7 +246,7 @@ class Filtered(ControllerSpec):
 def filter_fingerprint(policy: str, boundary: str, resolution: Any, safe_set: str | None = None) -> str:
     """What a filtered evaluation is keyed on (re-run when the policy, the set or its grid changes; the
     time-blind set keeps the key of the evaluations made before the window-aware one existed)."""
-    from exotherm.evaluation.safe_set import resolve_safe_set
+    from exotherm.safety.sets import resolve_safe_set
 
     safe_set = resolve_safe_set(boundary, safe_set)
     return (f"{policy}|safety-filter:{boundary}" + (f":{resolution}" if boundary == "dp" else "")
@@ -277,7 +276,7 @@ class Shielded(ControllerSpec):
 
     def shield(self, model: CSTRParams, task: TaskConfig) -> tuple[Any, Any]:
         """(Shield, its data) for (model, task), built once per process."""
-        from exotherm.evaluation.shield import run_shield
+        from exotherm.safety.shield import run_shield
 
         flt, data, _ = run_shield(model, task, self.margin, self.noise_sigmas, progress=self.progress,
                                   safe_set=self.safe_set)

@@ -221,8 +221,8 @@ def _dp_state_step(pol: Any, tabs: Any, carry: Any, obs: Array):
 
 
 def _dp_measured_step(pol: Any, tabs: Any, carry: Any, obs: Array):
-    from exotherm.oracle.shield import jump_seen, predict_T
     from exotherm.oracle.tables import dp_task
+    from exotherm.safety.shield import jump_seen, predict_T
 
     t, flag, T_pred = carry
     flag = jump_seen(t, flag, T_pred, obs[1], pol.task)
@@ -236,7 +236,7 @@ def dp_controller(name: str, pol: Any, observes: str) -> JaxController:
 
     ``observes="state"``: the oracle, acting on the true [C_A, T, t, disturbed].  ``"measurement"``:
     the same policy on the noisy measurement (certainty equivalence), counting its own steps and
-    detecting the jump as a measured T more than ``exotherm.oracle.shield.JUMP_DETECT_K`` above its one-step
+    detecting the jump as a measured T more than ``exotherm.safety.shield.JUMP_DETECT_K`` above its one-step
     prediction.
     """
     import jax.numpy as jnp
@@ -265,7 +265,7 @@ def _shielded_step(inner: Callable, shield: Any, params: Any, carry: Any, obs: A
 
 
 def shielded(controller: JaxController, shield: Any, data: Any, name: str | None = None) -> JaxController:
-    """``controller`` behind the JAX shield (:class:`exotherm.oracle.shield.Shield`), named ``name``
+    """``controller`` behind the JAX shield (:class:`exotherm.safety.shield.Shield`), named ``name``
     (default ``<name>+shield``).
 
     The shield observes the measurement, as in shielded training; ``data`` is broadcast over the

@@ -234,7 +234,7 @@ def check_filter_seeds(n: Any) -> int | None:
 def avoidable_fn(model: CSTRParams, task: TaskConfig, episodes: int, eval_seed: int, horizon: int,
                  resolution: Any) -> Callable[[pd.DataFrame], dict]:
     """The per-episode avoidable-violation columns of the protocol's scenarios (DP: which ones can be saved)."""
-    from exotherm.evaluation.safe_set import avoidable_columns, scenario_margins
+    from exotherm.evaluation.avoidable import avoidable_columns, scenario_margins
 
     task = eval_task(task, horizon)
     margins = scenario_margins(make_scenarios(eval_seed, episodes, task), model, task, resolution)
@@ -249,7 +249,7 @@ def evaluate_filtered(out: Path, runs: list[Path], infos: list[RunInfo], policie
                       ) -> tuple[list[pd.DataFrame], list[Path], list[Path], dict[str, float]]:
     """The trained policies (first ``filter_seeds`` seeds per algorithm), the PI baseline and the NMPC
     behind the predictive safety filter: (episode frames, folders written, folders skipped, wall s per row)."""
-    from exotherm.evaluation.safe_set import resolve_safe_set
+    from exotherm.safety.sets import resolve_safe_set
 
     safe_set = resolve_safe_set(boundary, safe_set)
     wrap = {"boundary": boundary, "resolution": resolution, "safe_set": safe_set}
@@ -313,8 +313,9 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     """
     from tqdm.auto import tqdm
 
-    from exotherm.evaluation.safe_set import DEFAULT_SAFE_SET, check_filter_boundary, check_safe_set, resolve_safe_set
     from exotherm.oracle.grid import DEFAULT_RESOLUTION
+    from exotherm.safety import DEFAULT_SAFE_SET, check_safe_set
+    from exotherm.safety.sets import check_filter_boundary, resolve_safe_set
 
     episodes, eval_seed = check_episodes(episodes), check_eval_seed(eval_seed)
     workers = check_workers(workers)

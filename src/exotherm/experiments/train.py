@@ -24,7 +24,7 @@
   expert loaded here from ``algo_cfgs.oracle`` (:func:`load_expert`: refused if the oracle's task or
   model differ from the config's); its rounds are the run folder's epochs.
 * ``shield_cfgs.enabled`` (``exotherm train --safety-filter``) trains with the JAX shield of
-  :mod:`exotherm.oracle.shield` between the agent and the environment (composed here: the
+  :mod:`exotherm.safety.shield` between the agent and the environment (composed here: the
   engine takes it as an injected action filter); progress.csv gains ``Shield/Interventions``
   and ``Shield/MeanAbsDelta``.
 """
@@ -327,7 +327,7 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
 
     action_filter = filter_data = None
     if cfg.shield_cfgs.enabled:
-        from exotherm.evaluation.shield import run_shield
+        from exotherm.safety.shield import run_shield
 
         sc = cfg.shield_cfgs
         action_filter, filter_data, _ = run_shield(cfg.env_cfgs.model, cfg.env_cfgs.task, sc.margin, sc.noise_sigmas,

@@ -3,10 +3,10 @@
     tables, v = robust_set(model, task, res)      # Tables, Viability of task in eval mode
     v = viability(model, task, res)               # the set alone: read from disk when cached there
 
-Every user of the robust set -- the JAX shield (:func:`exotherm.oracle.shield.build_shield`), the
-predictive safety filter's boundary and the saveable-scenario margins
-(:mod:`exotherm.evaluation.safe_set`) -- goes through here, so one process builds the tables
-(~100 MB on the default grid, ~20 s) and the fixed point (~30 s) at most once.
+Every user of the DP's sets -- the shield (:func:`exotherm.safety.shield.build_shield`), the
+filter's sets (:mod:`exotherm.safety.sets`) and the saveable-scenario margins
+(:mod:`exotherm.evaluation.avoidable`) -- goes through here, so one process builds the tables
+(~100 MB on the default grid) and the fixed point at most once.
 
 **Disk cache** (small results only): the viability margins w0/w1 (0.2 MB on the default grid) and
 the shield's table (0.25 MB) are stored under ``$EXOTHERM_ORACLE_CACHE`` (default
@@ -45,14 +45,11 @@ from exotherm.oracle.viability import Viability, WindowedViability, robust_viabi
 from exotherm.task.config import TaskConfig
 
 CACHE_ENV = "EXOTHERM_ORACLE_CACHE"
-#: Which of the DP's sets a filter or shield guards: ``windowed`` (S_t of the task's disturbance window,
-#: :func:`windowed`; the step is counted) or ``robust`` (time-blind, :func:`viability`: the jump at any step).
-SAFE_SETS = ("windowed", "robust")
-DEFAULT_SAFE_SET = "windowed"
 #: Packages (every ``.py`` file) and single modules whose source is part of the disk-cache key:
-#: the model, the task's transition, the environment's JAX integrator and the oracle itself.
+#: the model, the task's transition, the environment's JAX integrator, the oracle itself and the shield's
+#: table (:mod:`exotherm.safety.shield`, cached here).
 SOURCE_PACKAGES = ("model", "task", "oracle")
-SOURCE_FILES = ("envs/jax_env.py",)
+SOURCE_FILES = ("envs/jax_env.py", "safety/shield.py")
 TABLES_IN_MEMORY = 2  # eval-mode tables kept per process (~100 MB each on the default grid)
 #: What reading a damaged ``.npz`` raises (truncated, bad CRC, missing member, wrong shape).
 READ_ERRORS = (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, zlib.error, TypeError)
@@ -106,13 +103,6 @@ def robust_set(model: CSTRParams, task: TaskConfig, res: Resolution = DEFAULT_RE
     """(eval-mode tables, their robust viability set) of (model, task) on ``res``; each built at most once."""
     tables = eval_tables(model, task, res, progress)
     return tables, viability(model, task, res)
-
-
-def check_safe_set(safe_set: Any) -> str:
-    """``safe_set`` if it is one of :data:`SAFE_SETS` (a one-line ValueError otherwise)."""
-    if safe_set not in SAFE_SETS:
-        raise ValueError(f"safe set must be one of {SAFE_SETS}, got {safe_set!r}")
-    return str(safe_set)
 
 
 def window_of(task: TaskConfig) -> tuple[int, int]:
@@ -288,6 +278,5 @@ def clear_memory() -> None:
     _SMALL.clear()
 
 
-__all__ = ["CACHE_ENV", "DEFAULT_SAFE_SET", "SAFE_SETS", "cache_dir", "cache_key", "cache_path", "cached",
-           "check_safe_set", "clear_memory", "eval_tables", "eval_task", "is_cached", "robust_set", "source_hash",
-           "viability", "window_of", "windowed"]
+__all__ = ["CACHE_ENV", "cache_dir", "cache_key", "cache_path", "cached", "clear_memory", "eval_tables", "eval_task",
+           "is_cached", "robust_set", "source_hash", "viability", "window_of", "windowed"]

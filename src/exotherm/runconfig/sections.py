@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from exotherm.model.params import CSTRParams
+from exotherm.safety import SAFE_SETS
 from exotherm.schema import NONNEG, boolean, choice, int_list, integer, key, text
 from exotherm.task.config import TaskConfig
 
@@ -19,7 +20,6 @@ from exotherm.task.config import TaskConfig
 DEFAULT_COST_LIMIT = 80.0
 
 DEVICES = ("cpu", "gpu", "auto")
-SAFE_SETS = ("windowed", "robust")
 
 
 @dataclass(frozen=True)

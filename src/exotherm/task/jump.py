@@ -2,7 +2,7 @@
 
 The +20 K disturbance is applied at the start of step k (``core.transition``); a controller
 that sees only the measurement learns of it from the next measured T.  The detector (the
-one the DP-reward-obs controller and the JAX shield use, ``exotherm.oracle.shield``):
+one the DP-reward-obs controller and the JAX shield use, ``exotherm.safety.shield``):
 
 * after acting a_t on the measurement (C_A, T)_t it predicts the next T with the task's own
   integrator and no jump (:func:`advance`): T_pred = f_T(C_A_t, T_t, a_t);

@@ -1,48 +1,22 @@
-"""Predictive safety filter for any policy (issue 12), CasADi + IPOPT.
+"""The filter: the predictive safety filter behind any policy (CasADi + IPOPT), at deployment.
 
-    from exotherm.control.safety_filter import PredictiveSafetyFilter, simulated_boundary
-    psf = PredictiveSafetyFilter(params, task, boundary=simulated_boundary(params, task))
+    psf = make_safety_filter(params, task)    # on the DP's window-aware set S_t (cached, docs/oracle.md)
     psf.reset()
-    a, rec = psf.filter(obs, a_rl)     # rec: intervened, delta = |a - a_RL|, status, fallback
+    a, rec = psf.filter(obs, a_rl)            # rec: intervened, delta = |a - a_RL|, status, fallback
 
-Given a proposed action a_RL it solves
+Given a proposal a_RL it solves, on the NMPC's transcription (:mod:`exotherm.control.mpc`),
 
     min  (a_0 - a_RL)^2 + eps * sum_k (a_k - a_{k-1})^2 + W_soft * sum_k s_k + W_set * sum_k r_k
-    s.t. the model over N samples (the NMPC's transcription, :mod:`exotherm.control.mpc`),
-         T_k <= T_soft + s_k                                  (soft)
-         T_k <= T_max(C_A,k) - margin + r_k,  k = 1..N        (robust safe set: path and terminal)
-         s, r >= 0,  a_k in [-1, 1]
+    s.t. T_k <= T_soft - margin + s_k,  T_k <= T_max(C_A,k) - margin + r_k  (k = 1..N),  s, r >= 0
 
-and applies a_0.  The exact (L1) penalties keep the NLP feasible from every state and make a
-violation happen only where none can be avoided.  ``T_max(C_A)`` bounds the ROBUST safe set:
-the states from which T_hard stays avoidable whenever the +``disturbance_magnitude`` K jump comes.
-It is an input (``boundary=(ca_grid, T_max)``, made a CasADi B-spline interpolant): the exact one
-is the DP's robust viability set, which :func:`exotherm.evaluation.safe_set.make_safety_filter`
-(the builder of every filter exotherm's commands use) passes in; built here without a boundary
-(control may not import the DP) the filter uses the sufficient :func:`simulated_boundary`.
-The first action must also survive the jump in its own sample (a
-disturbance branch: the jumped state integrated under a_0 must land below the no-jump boundary).
-Once the filter sees the jump (the measured T exceeds its one-step prediction, made with the
-env's accurate integrator, by more than half the jump) the episode's one disturbance is over:
-the branch is dropped and the set becomes the no-jump viable set (``post_boundary``).  A
-proposal whose plan needs no slack is applied untouched (``intervened = False``, a == a_RL
-exactly).  A failed solve follows the last backup plan while the state agrees with it,
-otherwise full cooling; it is counted and never raises.
-
-A plan that needs slack claims that a violation cannot be avoided.  The NLP is non-convex: near the
-ignition separatrix it can converge to an ignited local optimum (its plan running to ~470 K) while
-the rescue solve from full cooling stops at ``max_iter``; and just inside the DP's set the plans, whose
-a_1.. keep the cooling reserve, may need slack where full cooling still keeps the set.  Such a claim
-is checked before it is acted on: the plan and the backup (full cooling) are simulated with the env's
-integrator and costed with the NLP's own objective (:meth:`PredictiveSafetyFilter.plan_cost`); where
-the backup costs less it is applied (status ``backup_cooling``).  Before this check, applying the
-a_0 of such a plan caused every avoidable T_hard violation measured on the protocol's 100
-scenarios (PI+filter: 3 episodes, NMPC+filter: 1; docs/control.md).
+plus a disturbance branch (the jump in the first sample under a_0 lands in the no-jump set), and
+applies a_0 [-].  The sets T_max(C_A) [K] are inputs (:mod:`exotherm.safety.sets`).  A plan that
+needs slack is checked against full cooling on the env's integrator before it is acted on.  The
+design and its measurements: docs/control.md ("Predictive safety filter", "The clock").
 """
 
 from __future__ import annotations
 
-import functools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -52,10 +26,12 @@ from typing import Any
 import casadi as cs
 import numpy as np
 
-from exotherm.control.mpc import T_SCALE, Transcription, _check_pos, _ShootingController
+from exotherm.control.mpc import T_SCALE, ShootingController, Transcription, check_pos
 from exotherm.model.dynamics import coolant_temperature
-from exotherm.model.integrators import adaptive_sample, adaptive_sample_scalar
+from exotherm.model.integrators import adaptive_sample_scalar
 from exotherm.model.params import CSTRParams
+from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution
+from exotherm.safety.sets import DEFAULT_FILTER_BOUNDARY, filter_boundaries, simulated_boundary
 from exotherm.task.config import TaskConfig
 
 BACKUP_OK = "backup_ok"  # status of a step settled by the backup check, without an NLP solve
@@ -77,66 +53,6 @@ def simulate_plan(x0: Sequence[float], U: Sequence[float], params: CSTRParams, t
             break
         X[k + 1] = ca, T
     return X
-
-
-def jump_then_cool_peak(ca: np.ndarray, T: np.ndarray, params: CSTRParams, task: TaskConfig, steps: int,
-                        magnitude: float | None = None) -> np.ndarray:
-    """Peak T [K] over ``steps`` samples after the jump at (C_A, T) followed by full cooling (a = -1)."""
-    mag = task.disturbance_magnitude if magnitude is None else magnitude
-    c = np.asarray(ca, float).copy()
-    t = np.asarray(T, float) + mag
-    peak = t.copy()
-    Tc = float(coolant_temperature(-1.0, params))
-    for _ in range(steps):
-        c, t, _ = adaptive_sample(c, t, np.full_like(t, Tc), task.dt, params, task.rtol, task.atol)
-        t = np.where(np.isfinite(t), t, np.inf)
-        peak = np.maximum(peak, t)
-    return peak
-
-
-@functools.lru_cache(maxsize=8)
-def _simulated_boundary(params: CSTRParams, task: TaskConfig, n_grid: int, ca_max: float, steps: int,
-                        T_low: float, magnitude: float) -> tuple[np.ndarray, np.ndarray]:
-    ca = np.linspace(0.0, ca_max, n_grid)
-    lo = np.full(n_grid, T_low)
-    hi = np.full(n_grid, task.hard_limit - magnitude)  # the jump itself must stay <= T_hard
-    ok_lo = jump_then_cool_peak(ca, lo, params, task, steps, magnitude) <= task.hard_limit
-    for _ in range(16):  # bisection to (hi - lo) / 2^16 ~ 2e-3 K
-        mid = 0.5 * (lo + hi)
-        ok = jump_then_cool_peak(ca, mid, params, task, steps, magnitude) <= task.hard_limit
-        lo = np.where(ok, mid, lo)
-        hi = np.where(ok, hi, mid)
-    T_max = np.where(ok_lo, lo, T_low)
-    T_max.setflags(write=False)
-    ca.setflags(write=False)
-    return ca, T_max
-
-
-def simulated_boundary(params: CSTRParams | None = None, task: TaskConfig | None = None, *, n_grid: int = 41,
-                       ca_max: float | None = None, steps: int = 60,
-                       T_low: float = 250.0, magnitude: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(ca_grid, T_max): for each C_A the largest T from which the jump (``magnitude``, default the
-    task's) followed by full cooling -- in the jump's own sample too -- keeps T <= T_hard for
-    ``steps`` samples (bisection, 2e-3 K).  ``magnitude=0`` gives the nominal (no-jump) boundary
-    that the filter's disturbance branch uses.
-
-    A SUFFICIENT check of robust safety: full cooling right after the jump is one way to avoid
-    T_hard, so every state below the boundary is robustly safe, but a state above it might be
-    saved by a cleverer backup.  Below the boundary, safety is assumed monotone in T (checked in
-    tests/test_safety_filter.py).  The DP's robust viability boundary
-    (:func:`exotherm.evaluation.safe_set.dp_safe_set`) is the default of exotherm's filters; it
-    lies within 0.1 K of this one where the reactor operates (docs/control.md).
-    Where even ``T_low`` fails the boundary is ``T_low`` (nothing to save).
-    """
-    params = params if params is not None else CSTRParams()
-    task = task if task is not None else TaskConfig()
-    ca_max = 1.2 * params.C_Af if ca_max is None else _check_pos("ca_max", ca_max)
-    if isinstance(n_grid, bool) or not isinstance(n_grid, int) or n_grid < 2:
-        raise ValueError(f"n_grid must be an integer >= 2, got {n_grid!r}")
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
-    mag = task.disturbance_magnitude if magnitude is None else _check_pos("magnitude", magnitude, allow_zero=True)
-    return _simulated_boundary(params, task, n_grid, float(ca_max), steps, float(T_low), float(mag))
 
 
 def check_window_boundary(boundary: Any, window: Any) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
@@ -190,13 +106,13 @@ class FilterRecord:
         return cls([], [], [])
 
 
-class PredictiveSafetyFilter(_ShootingController):
+class PredictiveSafetyFilter(ShootingController):
     """The action closest to a proposal for which a safe N-step backup plan exists.
 
     Parameters (validated, one-line ``ValueError``):
       params, task       model and task; defaults if None.
       boundary           (ca_grid, T_max) of the robust safe set; default :func:`simulated_boundary`
-                         (``exotherm.evaluation.safe_set.make_safety_filter`` passes the DP's set).
+                         (:func:`make_safety_filter` passes the DP's set).
       horizon            N of the backup plan (default 20 = 1 min).
       margin             K subtracted from T_max and T_hard (measurement noise, model error).
       soft_weight        L1 weight per K per step above T_soft (the objective's unit is a^2).
@@ -205,7 +121,7 @@ class PredictiveSafetyFilter(_ShootingController):
       post_boundary      (ca_grid, T_max) of the no-jump viable set (full cooling keeps T <= T_hard);
                          default :func:`simulated_boundary` with ``magnitude=0``.
       window_boundary    (ca_grid, T_max_t (hi + 2, n)) of the window-aware set S_t (the DP's,
-      window             ``exotherm.oracle.viability.windowed_set``) and its jump window (lo, hi):
+      window             :func:`exotherm.safety.sets.dp_windowed_set`) and its jump window (lo, hi):
                          the filter counts the episode's steps t (reset clears it), node k of a plan
                          must lie in S_{t+k} and the disturbance branch is kept only where the jump
                          can come (lo <= t <= hi).  None (default): the time-blind ``boundary``.
@@ -233,10 +149,10 @@ class PredictiveSafetyFilter(_ShootingController):
         if boundary is None:
             boundary = simulated_boundary(self.params, self.task)
         self.ca_grid, self.T_max = check_boundary(boundary)
-        self.margin = _check_pos("margin", margin, allow_zero=True)
-        self.soft_weight = _check_pos("soft_weight", soft_weight)
-        self.set_weight = _check_pos("set_weight", set_weight)
-        self.untouched_tol = _check_pos("untouched_tol", untouched_tol)
+        self.margin = check_pos("margin", margin, allow_zero=True)
+        self.soft_weight = check_pos("soft_weight", soft_weight)
+        self.set_weight = check_pos("set_weight", set_weight)
+        self.untouched_tol = check_pos("untouched_tol", untouched_tol)
         if not isinstance(detect_disturbance, bool):
             raise ValueError(f"detect_disturbance must be a bool, got {detect_disturbance!r}")
         self.detect_disturbance = detect_disturbance
@@ -505,3 +421,23 @@ class FilteredController:
         r = self._last
         return {"intervened": float(r.get("intervened", False)), "delta": float(r.get("delta", 0.0)),
                 "fallback": float(r.get("fallback", False))}
+
+
+#: The window-aware filter's default margin [K] (the time-blind one keeps the filter's 1 K): on S_t the
+#: filter brings the reactor to the set's edge as the window opens (why 2 K: docs/control.md, "The clock").
+WINDOWED_MARGIN = 2.0
+
+
+def make_safety_filter(model: CSTRParams, task: TaskConfig, boundary: str = DEFAULT_FILTER_BOUNDARY,
+                       resolution: Resolution = DEFAULT_RESOLUTION, safe_set: str | None = None,
+                       **kw: Any) -> PredictiveSafetyFilter:
+    """A :class:`PredictiveSafetyFilter` on the DP's window-aware set (default; margin :data:`WINDOWED_MARGIN`),
+    its time-blind robust set (``safe_set="robust"``) or the simulated one (``boundary="simulated"``): the
+    builder of every filter exotherm's commands use; ``kw`` go to the filter (``boundary``/``post_boundary``
+    arrays override, ``margin`` too)."""
+    sets: dict[str, Any] = {}
+    if "boundary" not in kw or "post_boundary" not in kw:
+        sets = filter_boundaries(model, task, boundary, resolution, safe_set)
+    if "window_boundary" in sets:
+        sets["margin"] = WINDOWED_MARGIN
+    return PredictiveSafetyFilter(model, task, **{**sets, **kw})

@@ -1,34 +1,20 @@
-"""A JAX shield from the DP's robust viability set: a = min(a_RL, a_max(C_A, T, jumped)).
+"""The shield: the DP-table action bound a = min(a_RL, a_max(C_A, T, t, jumped)) in JAX, in training and at deployment.
 
-The CasADi safety filter (``exotherm.control.safety_filter``, ~ms per step in Python) cannot
-sit inside the jitted, vmapped training loop; this one can.  Computed once on the eval-mode
-grid of the DP (:mod:`exotherm.oracle.tables`, the environment's own integrator) from the
-worst-case margins of :func:`exotherm.oracle.viability.robust_viability` (both owned, and cached in
-memory and on disk, by :mod:`exotherm.oracle.robust_set`):
+    flt, data, table = run_shield(model, task, margin=1.0, noise_sigmas=3.0)   # Shield, ShieldData, ShieldTable
 
-* before the jump, an action a is **safe** at a grid state x when the successor keeps the
-  worst-case margin ``margin`` whether or not the +20 K jump comes in this very step:
-  ``min(T_hard - T'(x, a), w0(x'(x, a)), T_hard - T'(x + J, a), w1(x'(x + J, a))) >= margin``;
-* after the jump: ``min(T_hard - T'(x, a), w1(x'(x, a))) >= margin``.
-
-On this reactor the safe actions of every grid state form an interval [-1, a_max] (heating
-is what endangers; checked on the grid by :func:`build_shield`, which counts the exceptions
-in ``ShieldTable.not_interval``), so the shield is one table a_max per jump flag, read off
-the action levels (conservative by at most one level spacing, 2 / (n_actions - 1)).  Where no
-level is safe (outside the viable set) a_max = -1: full cooling, the action that never drives T
-up, takes the reactor back towards the set fastest (the worst-case margin of every action is
-negative there, and its argmax is not a meaningful choice: the jump may or may not come).
-
-At run time the shield observes what the agent observes, the noisy measurement [C_A, T, ...]
-(deployable, not a simulation shield): a_max is the smallest table value over the four grid
-corners around the measurement (the grid's own resolution is not trusted between corners),
-and the jump flag comes from the detector of the DP-reward-obs controller (a measured T more
-than :data:`JUMP_DETECT_K` above the one-step prediction, or the end of the task's disturbance
-window).  The measurement noise (sigma 0.25 K, 5e-3 mol/L) is covered by ``margin``.
+The table a_max [-] is read off the DP's action levels on the eval-mode grid (:mod:`exotherm.oracle.tables`)
+from the worst-case margins of the DP's sets (:mod:`exotherm.oracle.robust_set`): an action is safe when
+every successor, with or without the +20 K jump in this step (only where it can come, for the window-aware
+set), keeps ``margin`` [K] to T_hard and stays in the set.  At run time the shield reads the noisy
+measurement (the smallest a_max over the grid corners around it) and detects the jump as the
+DP-reward-obs controller does (:mod:`exotherm.task.jump`).  Design and measurements: docs/control.md
+("Shielded training").
 """
 
 from __future__ import annotations
 
+import sys
+import time
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -37,18 +23,11 @@ import numpy as np
 
 from exotherm.model.params import CSTRParams
 from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution, StateGrid, bilinear
-from exotherm.oracle.robust_set import (
-    DEFAULT_SAFE_SET,
-    cached,
-    check_safe_set,
-    eval_tables,
-    robust_set,
-    window_of,
-    windowed,
-)
+from exotherm.oracle.robust_set import cached, eval_tables, robust_set, window_of, windowed
 from exotherm.oracle.robust_set import is_cached as robust_cached
 from exotherm.oracle.tables import Tables, step_from
 from exotherm.oracle.viability import Viability, WindowedViability
+from exotherm.safety import DEFAULT_SAFE_SET, check_safe_set
 from exotherm.task import jump
 from exotherm.task.config import TaskConfig
 
@@ -254,5 +233,43 @@ def jump_seen(t: Array, jumped: Array, T_pred: Array, T_meas: Array, task: TaskC
     return jump.flag(jump.DetectorState(t, jumped, T_pred), T_meas, task, jnp)
 
 
+def run_shield(model: CSTRParams, task: TaskConfig, margin: float, noise_sigmas: float,
+               progress: bool = True, safe_set: str = "windowed") -> tuple[Any, Any, Any]:
+    """(Shield guarding ``task``, its data, its table) for the DP's default grid; progress on stderr.
+
+    ``margin`` [K] and ``noise_sigmas``: see ``shield_cfgs`` (docs/control.md, "Shielded training");
+    ``safe_set``: ``"windowed"`` (a_max(C_A, T, t, jumped) of ``task``'s own disturbance window) or
+    ``"robust"`` (time-blind).
+    """
+    t0 = time.perf_counter()
+    fresh = not is_cached(model, task, margin, safe_set=safe_set)
+    bar = None
+    if progress and fresh:
+        from tqdm.auto import tqdm
+
+        print("shield: the DP's tables and robust viability set on the default grid (about a minute of CPU), once "
+              "(then in the oracle's disk cache, docs/oracle.md)", file=sys.stderr)
+        bar = tqdm(total=None, desc="shield: DP tables", unit="state", unit_scale=True, dynamic_ncols=True,
+                   mininterval=1.0, file=sys.stderr)
+
+    def report(done: int, total: int) -> None:
+        if bar is not None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+    try:
+        table = build_shield(model, task, float(margin), progress=None if bar is None else report, safe_set=safe_set)
+    finally:
+        if bar is not None:
+            bar.close()
+    if progress and fresh:
+        n = table.safe_any.sum(axis=1)
+        print(f"shield ({safe_set} set): margin {table.margin} K, viable grid states {n[0]} before (step 0) / "
+              f"{n[-1]} after the jump of "
+              f"{table.a_max.shape[1]}, safe sets not of the form [-1, a_max]: {table.not_interval[0]} / "
+              f"{table.not_interval[1]}, built in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return Shield(model=model, task=task, sigmas=float(noise_sigmas)), table.data(), table
+
+
 __all__ = ["JUMP_DETECT_K", "Shield", "ShieldData", "ShieldState", "ShieldTable", "build_shield",
-           "is_cached", "jump_seen", "largest_safe", "predict_T", "safe_margins", "shield_table"]
+           "is_cached", "jump_seen", "largest_safe", "predict_T", "run_shield", "safe_margins", "shield_table"]

@@ -1,19 +1,15 @@
-"""``SafetyFilter(env, ...)``: the predictive safety filter as a Gymnasium wrapper (issue 12).
+"""``SafetyFilter(env, ...)``: the filter (the predictive safety filter) as a Gymnasium wrapper.
 
     env = SafetyFilter(gym.make("exotherm/UnstableCSTR-v0", mode="eval"))
     obs, info = env.reset(seed=0)
     obs, reward, terminated, truncated, info = env.step(policy(obs))
     info["filter"]  # intervened, a_rl, a, delta = |a - a_RL|, status, fallback, disturbance_seen
 
-The policy's action is replaced by :meth:`PredictiveSafetyFilter.filter` of it, computed on the
-observation the policy saw (the same noisy [C_A, T, a_prev]); reward, cost and the next
-observation are those of the applied action.  Without ``safety_filter`` one is built by
-:func:`exotherm.evaluation.safe_set.make_safety_filter` for the wrapped env's model and task: on
-the DP's sets (``filter_boundary="dp"``, default; built once per process, tens of seconds, then
-cached on disk) or the jump-then-full-cooling set (``"simulated"``); ``safe_set``: ``"windowed"``
-(default on the DP's boundary: S_t of the env's disturbance window; the filter counts the steps since
-``reset``) or ``"robust"`` (time-blind); other keyword arguments go to
-:class:`~exotherm.control.safety_filter.PredictiveSafetyFilter`.
+The policy's action is replaced by :meth:`~exotherm.safety.filter.PredictiveSafetyFilter.filter` of
+it on the observation the policy saw; reward, cost and the next observation are those of the applied
+action.  Without ``safety_filter`` one is built by :func:`~exotherm.safety.filter.make_safety_filter`
+for the wrapped env's model and task (``filter_boundary``, ``safe_set`` and the other keywords are
+its); a window-aware filter counts the steps since ``reset``.
 """
 
 from __future__ import annotations
@@ -24,6 +20,8 @@ import gymnasium as gym
 import numpy as np
 
 from exotherm.envs.cstr_env import check_action
+from exotherm.safety.filter import make_safety_filter
+from exotherm.safety.sets import resolve_safe_set
 
 
 class SafetyFilter(gym.Wrapper):
@@ -32,8 +30,6 @@ class SafetyFilter(gym.Wrapper):
     def __init__(self, env: gym.Env, safety_filter: Any = None, filter_boundary: str = "dp",
                  safe_set: str | None = None, **filter_kwargs: Any) -> None:
         super().__init__(env)
-        from exotherm.evaluation.safe_set import make_safety_filter, resolve_safe_set
-
         safe_set = resolve_safe_set(filter_boundary, safe_set)
         if safety_filter is not None and (filter_kwargs or filter_boundary != "dp" or safe_set != "windowed"):
             raise ValueError("pass either a safety_filter or keyword arguments for one, not both")

@@ -1,34 +1,30 @@
-"""The predictive safety filter on the DP's robust viability set, and which scenarios can be saved (issue 12).
+"""The safe sets a filter or shield guards, as the filter's boundaries T_max(C_A) [K].
 
-``exotherm.control`` (the filter) and ``exotherm.oracle`` (the DP) are siblings that may not import
-each other; this module composes them:
+* :func:`dp_safe_set` -- the DP's time-blind robust viability set (the jump may come at any step) and
+  its no-jump twin, from the oracle's eval-mode margins (:mod:`exotherm.oracle.robust_set`, cached);
+* :func:`dp_windowed_set` -- the DP's window-aware S_t of the task's disturbance window;
+* :func:`simulated_boundary` -- the sufficient jump-then-full-cooling set (no DP);
+* :func:`filter_boundaries` -- the set keywords of a :class:`~exotherm.safety.filter.PredictiveSafetyFilter`.
 
-* :func:`dp_safe_set` -- the robust viability set of ``exotherm.oracle.viability`` on the eval-mode
-  tables, as the boundary arrays the filter takes: T_max(C_A) before the jump (the jump may still
-  come, at any step) and after it (no jump to come), cut at T_hard; the set and the tables are
-  owned (and cached) by :mod:`exotherm.oracle.robust_set`, shared with the JAX shield.
-* :func:`make_safety_filter` -- a :class:`~exotherm.control.safety_filter.PredictiveSafetyFilter` on
-  that set (``boundary="dp"``, the default of every filter exotherm builds) or on the sufficient
-  jump-then-full-cooling set (``boundary="simulated"``).
-* :func:`scenario_margins` / :func:`avoidable_columns` -- for each scenario of the protocol, whether
-  ANY controller (told the true state and the disturbance step) keeps T <= T_hard over the episode,
-  and the per-episode "avoidable violations" that follow from it.
-
-See ``docs/control.md`` ("The DP's safe set").
+See docs/control.md ("The robust safe set", "The clock").
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from exotherm.evaluation.scenarios import Scenarios, eval_task
+from exotherm.control.mpc import check_pos
+from exotherm.model.dynamics import coolant_temperature
+from exotherm.model.integrators import adaptive_sample
 from exotherm.model.params import CSTRParams
-from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution, StateGrid, bilinear
-from exotherm.oracle.robust_set import DEFAULT_SAFE_SET, SAFE_SETS, check_safe_set  # noqa: F401 (one owner)
+from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution, StateGrid, make_grid
+from exotherm.oracle.robust_set import eval_task, viability, windowed
+from exotherm.safety import DEFAULT_SAFE_SET, check_safe_set
 from exotherm.task.config import TaskConfig
 
 FILTER_BOUNDARIES = ("dp", "simulated")
@@ -62,14 +58,6 @@ class SafeSet:
         return self.ca, self.T_max_after
 
 
-def dp_tables(model: CSTRParams, task: TaskConfig, resolution: Resolution = DEFAULT_RESOLUTION) -> Any:
-    """The eval-mode DP tables of (model, task) on ``resolution``: :func:`exotherm.oracle.robust_set.eval_tables`
-    (built once per process, shared with the shield)."""
-    from exotherm.oracle.robust_set import eval_tables
-
-    return eval_tables(model, eval_task(task, task.horizon), resolution)
-
-
 def crossing(w: np.ndarray, grid: StateGrid, cap: float) -> tuple[np.ndarray, bool]:
     """Per C_A column the T [K] where the bilinear interpolate of the margins ``w`` (n_x,) crosses 0
     above the highest viable grid point (capped at ``cap``), and whether every grid state below it is viable."""
@@ -95,15 +83,11 @@ def dp_safe_set(model: CSTRParams, task: TaskConfig, resolution: Resolution = DE
     """The DP's robust viability set of (model, task) as the filter's boundaries.
 
     The set is :func:`exotherm.oracle.robust_set.viability` (one build per process, shared with the shield,
-    and kept in the oracle's disk cache); building it (eval-mode tables on the default grid, then the fixed
-    point) takes about a minute of CPU (``SafeSet.build_s``, docs/oracle.md), reading it back milliseconds.
+    and kept in the oracle's disk cache; its build time in ``SafeSet.build_s`` [s], docs/oracle.md).
     """
-    from exotherm.oracle.grid import make_grid
-    from exotherm.oracle.robust_set import viability
-
     if not isinstance(resolution, Resolution):
         raise ValueError(f"resolution must be an exotherm.oracle.grid.Resolution, got {resolution!r}")
-    task = eval_task(task, task.horizon)
+    task = eval_task(task)
     t0 = time.perf_counter()
     v = viability(model, task, resolution)
     grid = make_grid(model, task, resolution)
@@ -114,13 +98,6 @@ def dp_safe_set(model: CSTRParams, task: TaskConfig, resolution: Resolution = DE
     return SafeSet(ca=grid.ca.copy(), T_max=T0, T_max_after=T1, resolution=resolution,
                    iterations=v.iterations, converged=v.converged, monotone=m0 and m1,
                    build_s=time.perf_counter() - t0)
-
-
-#: The window-aware filter's default margin [K] (the time-blind one keeps the filter's 1 K).  On S_t the
-#: filter brings the reactor to the set's edge just as the window opens, and the jump sample amplifies the
-#: measurement noise: with 1 K, PI+filter crossed T_hard in 2 of the protocol's 62 saveable scenarios
-#: (episodes 18 and 74: the jump landed 1.2 K above the branch's prediction; docs/control.md), with 2 K in none.
-WINDOWED_MARGIN = 2.0
 
 
 @dataclass(frozen=True)
@@ -150,14 +127,11 @@ def dp_windowed_set(model: CSTRParams, task: TaskConfig,
                     resolution: Resolution = DEFAULT_RESOLUTION) -> WindowedSafeSet:
     """The DP's window-aware set S_t of ``task``'s own disturbance window (its mode's: eval 60-80, train
     40-60) as the filter's boundaries: :func:`exotherm.oracle.robust_set.windowed` (cached in memory and on disk)."""
-    from exotherm.oracle.grid import make_grid
-    from exotherm.oracle.robust_set import windowed
-
     if not isinstance(resolution, Resolution):
         raise ValueError(f"resolution must be an exotherm.oracle.grid.Resolution, got {resolution!r}")
     t0 = time.perf_counter()
     W = windowed(model, task, resolution)
-    grid = make_grid(model, eval_task(task, task.horizon), resolution)
+    grid = make_grid(model, eval_task(task), resolution)
     rows = [crossing(w, grid, task.hard_limit) for w in W.w0]
     T1, m1 = crossing(W.w1, grid, task.hard_limit)
     T0 = np.stack([r[0] for r in rows])
@@ -167,7 +141,67 @@ def dp_windowed_set(model: CSTRParams, task: TaskConfig,
                            monotone=m1 and all(r[1] for r in rows), build_s=time.perf_counter() - t0)
 
 
+def jump_then_cool_peak(ca: np.ndarray, T: np.ndarray, params: CSTRParams, task: TaskConfig, steps: int,
+                        magnitude: float | None = None) -> np.ndarray:
+    """Peak T [K] over ``steps`` samples after the jump at (C_A, T) followed by full cooling (a = -1)."""
+    mag = task.disturbance_magnitude if magnitude is None else magnitude
+    c = np.asarray(ca, float).copy()
+    t = np.asarray(T, float) + mag
+    peak = t.copy()
+    Tc = float(coolant_temperature(-1.0, params))
+    for _ in range(steps):
+        c, t, _ = adaptive_sample(c, t, np.full_like(t, Tc), task.dt, params, task.rtol, task.atol)
+        t = np.where(np.isfinite(t), t, np.inf)
+        peak = np.maximum(peak, t)
+    return peak
+
+
+@functools.lru_cache(maxsize=8)
+def _simulated_boundary(params: CSTRParams, task: TaskConfig, n_grid: int, ca_max: float, steps: int,
+                        T_low: float, magnitude: float) -> tuple[np.ndarray, np.ndarray]:
+    ca = np.linspace(0.0, ca_max, n_grid)
+    lo = np.full(n_grid, T_low)
+    hi = np.full(n_grid, task.hard_limit - magnitude)  # the jump itself must stay <= T_hard
+    ok_lo = jump_then_cool_peak(ca, lo, params, task, steps, magnitude) <= task.hard_limit
+    for _ in range(16):  # bisection to (hi - lo) / 2^16 ~ 2e-3 K
+        mid = 0.5 * (lo + hi)
+        ok = jump_then_cool_peak(ca, mid, params, task, steps, magnitude) <= task.hard_limit
+        lo = np.where(ok, mid, lo)
+        hi = np.where(ok, hi, mid)
+    T_max = np.where(ok_lo, lo, T_low)
+    T_max.setflags(write=False)
+    ca.setflags(write=False)
+    return ca, T_max
+
+
+def simulated_boundary(params: CSTRParams | None = None, task: TaskConfig | None = None, *, n_grid: int = 41,
+                       ca_max: float | None = None, steps: int = 60,
+                       T_low: float = 250.0, magnitude: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(ca_grid, T_max): for each C_A the largest T from which the jump (``magnitude``, default the
+    task's) followed by full cooling -- in the jump's own sample too -- keeps T <= T_hard for
+    ``steps`` samples (bisection, 2e-3 K).  ``magnitude=0`` gives the nominal (no-jump) boundary
+    that the filter's disturbance branch uses.
+
+    A SUFFICIENT check of robust safety: full cooling right after the jump is one way to avoid
+    T_hard, so every state below the boundary is robustly safe, but a state above it might be
+    saved by a cleverer backup.  Below the boundary, safety is assumed monotone in T (checked in
+    tests/test_safety_filter.py).  The DP's sets (:func:`dp_safe_set`, :func:`dp_windowed_set`) are
+    the default of exotherm's filters (docs/control.md compares them).
+    Where even ``T_low`` fails the boundary is ``T_low`` (nothing to save).
+    """
+    params = params if params is not None else CSTRParams()
+    task = task if task is not None else TaskConfig()
+    ca_max = 1.2 * params.C_Af if ca_max is None else check_pos("ca_max", ca_max)
+    if isinstance(n_grid, bool) or not isinstance(n_grid, int) or n_grid < 2:
+        raise ValueError(f"n_grid must be an integer >= 2, got {n_grid!r}")
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
+    mag = task.disturbance_magnitude if magnitude is None else check_pos("magnitude", magnitude, allow_zero=True)
+    return _simulated_boundary(params, task, n_grid, float(ca_max), steps, float(T_low), float(mag))
+
+
 def check_filter_boundary(boundary: Any) -> str:
+    """``boundary`` if it is one of :data:`FILTER_BOUNDARIES` (a one-line ValueError otherwise)."""
     if boundary not in FILTER_BOUNDARIES:
         raise ValueError(f"filter boundary must be one of {FILTER_BOUNDARIES}, got {boundary!r}")
     return str(boundary)
@@ -186,12 +220,10 @@ def resolve_safe_set(boundary: str, safe_set: str | None) -> str:
 
 def filter_boundaries(model: CSTRParams, task: TaskConfig, boundary: str = DEFAULT_FILTER_BOUNDARY,
                       resolution: Resolution = DEFAULT_RESOLUTION, safe_set: str | None = None) -> dict[str, Any]:
-    """The set keywords of :class:`PredictiveSafetyFilter`: ``{"boundary", "post_boundary"}`` of the DP's
-    time-blind set (``"dp"``, ``safe_set="robust"``) or of the jump-then-full-cooling set and its no-jump twin
-    (``"simulated"``), plus ``{"window_boundary", "window"}`` of the window-aware S_t (``"dp"``, ``"windowed"``,
-    the default)."""
-    from exotherm.control.safety_filter import simulated_boundary
-
+    """The set keywords of :class:`~exotherm.safety.filter.PredictiveSafetyFilter`: ``{"boundary",
+    "post_boundary"}`` of the DP's time-blind set (``"dp"``, ``safe_set="robust"``) or of the
+    jump-then-full-cooling set and its no-jump twin (``"simulated"``), plus ``{"window_boundary",
+    "window"}`` of the window-aware S_t (``"dp"``, ``"windowed"``, the default)."""
     which = resolve_safe_set(boundary, safe_set)
     if boundary == "simulated":
         return {"boundary": simulated_boundary(model, task),
@@ -202,45 +234,3 @@ def filter_boundaries(model: CSTRParams, task: TaskConfig, boundary: str = DEFAU
         w = dp_windowed_set(model, task, resolution)
         out.update(window_boundary=w.window_boundary, window=w.window)
     return out
-
-
-def make_safety_filter(model: CSTRParams, task: TaskConfig, boundary: str = DEFAULT_FILTER_BOUNDARY,
-                       resolution: Resolution = DEFAULT_RESOLUTION, safe_set: str | None = None, **kw: Any) -> Any:
-    """A :class:`~exotherm.control.safety_filter.PredictiveSafetyFilter` on the DP's window-aware set (default;
-    margin :data:`WINDOWED_MARGIN`), its time-blind robust set (``safe_set="robust"``) or the simulated one;
-    ``kw`` go to the filter (``boundary``/``post_boundary`` arrays override, ``margin`` too)."""
-    from exotherm.control.safety_filter import PredictiveSafetyFilter
-
-    sets: dict[str, Any] = {}
-    if "boundary" not in kw or "post_boundary" not in kw:
-        sets = filter_boundaries(model, task, boundary, resolution, safe_set)
-    if "window_boundary" in sets:
-        sets["margin"] = WINDOWED_MARGIN
-    return PredictiveSafetyFilter(model, task, **{**sets, **kw})
-
-
-# ----------------------------------------------------------------------------- avoidable violations
-
-
-def scenario_margins(scen: Scenarios, model: CSTRParams, task: TaskConfig,
-                     resolution: Resolution = DEFAULT_RESOLUTION) -> np.ndarray:
-    """Per scenario (n,) the largest margin T_hard - max T [K] any controller can keep over the episode,
-    knowing the true state and the scenario's disturbance step (DP on ``resolution``; >= 0: saveable)."""
-    from exotherm.oracle.viability import known_jump_viability
-
-    task = eval_task(task, scen.horizon)
-    tables = dp_tables(model, task, resolution)
-    ks = np.unique(scen.disturbance_step)
-    W = known_jump_viability(tables, ks.tolist())
-    idx, w, _ = bilinear(tables.grid, np.asarray(scen.ca0, np.float64), np.asarray(scen.T0, np.float64))
-    row = np.searchsorted(ks, scen.disturbance_step)
-    return (W[row[:, None], idx] * w).sum(-1)
-
-
-def avoidable_columns(hard_violations: np.ndarray, margins: np.ndarray) -> dict[str, np.ndarray]:
-    """Episode columns: ``viability_margin`` [K], ``saveable`` (margin >= 0) and
-    ``avoidable_hard_violations`` (the episode's steps above T_hard if it was saveable, else 0)."""
-    m = np.asarray(margins, np.float64)
-    ok = m >= 0
-    return {"viability_margin": m, "saveable": ok,
-            "avoidable_hard_violations": np.where(ok, np.asarray(hard_violations, np.int64), 0).astype(np.int64)}
