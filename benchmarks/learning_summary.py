@@ -4,10 +4,10 @@
         --runs runs/dagger/DAgger --out docs/results/learning/dagger.csv
 
 Reads ``<run>/eval/episodes.parquet`` of every seed below ``--runs`` (and of its ``+filter`` twin beside it,
-where ``exotherm evaluate --safety-filter`` wrote one) and the DP-reward row's; they must share the eval
+where ``exotherm evaluate --filter`` wrote one) and the DP-reward row's; they must share the eval
 seed, the episode count and the scenarios (checked on the initial states).  Per row: mean return and the
 DP's, the reward lost against the DP in % of |E[R_DP]|, the episodes within 5% of the DP's return, the steps
-above T_hard and, where the evaluation recorded them (``--safety-filter``), the avoidable ones (in scenarios
+above T_hard and, where the evaluation recorded them (``--filter``), the avoidable ones (in scenarios
 the DP's sets can save), the episodes with any and the share of the reward lost in those episodes, the training
 CPU time of the run (``Time/Total`` of progress.csv is wall time; the CPU seconds are given with ``--cpu-s``).
 """

@@ -8,7 +8,7 @@ rollout (:func:`exotherm.evaluation.protocol.rollout`) with the DP's set of ``--
 (``make_safety_filter(..., safe_set=...)``; the shield: ``safety.shield.build_shield(..., safe_set=...)``
 with the defaults of ``shield_cfgs``, margin 1 K and the 3-sigma measurement box), and the per-episode
 avoidable steps above T_hard come from the DP's per-scenario verdict
-(:func:`exotherm.evaluation.avoidable.scenario_margins`, the columns ``evaluate --safety-filter`` writes).
+(:func:`exotherm.evaluation.avoidable.scenario_margins`, the columns ``evaluate --filter`` writes).
 Rows:
 
 * ``PI+filter``, ``NMPC+filter``: the PI baseline / the NMPC behind the predictive filter;

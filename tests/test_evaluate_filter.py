@@ -1,4 +1,4 @@
-"""The safety filter on the DP's safe set (safety/sets.py, safety/filter.py) and `exotherm evaluate --safety-filter`."""
+"""The safety filter on the DP's safe set (safety/sets.py, safety/filter.py) and `exotherm evaluate --filter`."""
 
 from __future__ import annotations
 
@@ -138,10 +138,10 @@ def test_evaluate_safety_filter_rows(tmp_path):
 
 
 @pytest.mark.parametrize("argv,msg", [
-    (["--safety-filter", "--filter-seeds", "0"], "--filter-seeds must be a positive integer"),
-    (["--filter-seeds", "1"], "need --safety-filter"),
-    (["--filter-boundary", "simulated"], "need --safety-filter"),
-    (["--safety-filter", "--workers", "0"], "workers must be an integer >= 1"),
+    (["--filter", "--filter-seeds", "0"], "--filter-seeds must be a positive integer"),
+    (["--filter-seeds", "1"], "need --filter"),
+    (["--filter-boundary", "simulated"], "need --filter"),
+    (["--filter", "--workers", "0"], "workers must be an integer >= 1"),
 ])
 def test_cli_safety_filter_errors_are_one_line_and_write_nothing(tmp_path, capsys, argv, msg):
     runs = make_study(tmp_path / "runs", {"PPO": [0.3]})
@@ -149,6 +149,16 @@ def test_cli_safety_filter_errors_are_one_line_and_write_nothing(tmp_path, capsy
     assert main(["evaluate", str(runs), *argv]) == 2
     err = capsys.readouterr().err
     assert msg in err and err.count("\n") == 1
+    assert sorted(p.relative_to(runs) for p in runs.rglob("*")) == before
+
+
+def test_cli_old_filter_flag_names_the_new_one(tmp_path, capsys):
+    runs = make_study(tmp_path / "runs", {"PPO": [0.3]})
+    before = sorted(p.relative_to(runs) for p in runs.rglob("*"))
+    with pytest.raises(SystemExit) as exc:
+        main(["evaluate", str(runs), "--safety-filter"])
+    assert exc.value.code == 2
+    assert capsys.readouterr().err == "exotherm evaluate: error: --safety-filter is now --filter\n"
     assert sorted(p.relative_to(runs) for p in runs.rglob("*")) == before
 
 

@@ -14,7 +14,7 @@ from exotherm.reports.study import Study, display_name, unfiltered
 
 def _episodes(algo: str, seed: int, returns: list[float], costs: list[float], hard: list[int] | None = None,
               saveable: list[bool] | None = None, episodes: list[int] | None = None) -> pd.DataFrame:
-    """Episode rows; with ``saveable`` the DP's verdict columns as ``exotherm evaluate --safety-filter`` writes them."""
+    """Episode rows; with ``saveable`` the DP's verdict columns as ``exotherm evaluate --filter`` writes them."""
     n = len(returns)
     df = pd.DataFrame({"algo": algo, "seed": seed, "eval_seed": 1234, "episode": episodes or list(range(n)),
                        "return": returns, "cost": costs, "hard_violations": hard or [0] * n})

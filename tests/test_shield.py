@@ -70,9 +70,18 @@ def test_train_cli_flag_switches_the_shield_on(monkeypatch):
     monkeypatch.setattr(train_mod, "train", lambda algo, **kw: seen.update(kw) or [])
     parser = argparse.ArgumentParser()
     train_cli.add_parser(parser.add_subparsers())
-    args = parser.parse_args(["train", "--algo", "PPO", "--seeds", "0", "--safety-filter"])
+    args = parser.parse_args(["train", "--algo", "PPO", "--seeds", "0", "--shield"])
     assert args.func(args) == 0
     assert "shield_cfgs.enabled=true" in seen["overrides"]
+
+
+def test_train_old_flag_names_the_new_one(capsys):
+    from exotherm.cli import main
+
+    with pytest.raises(SystemExit) as exc:  # the old spelling: "filter" is the predictive filter's name now
+        main(["train", "--algo", "PPO", "--safety-filter"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and err == "exotherm train: error: --safety-filter is now --shield\n"
 
 
 # ----------------------------------------------------------------------------- the shield on a synthetic table

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from exotherm.cli.renamed import add_renamed
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     DEFAULT_EPISODES, DEFAULT_EVAL_SEED = 100, 1234  # = exotherm.experiments.evaluate's (not imported: heavy)
@@ -26,24 +28,26 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--oracle", default=None, metavar="ORACLE_DIR",
                    help="also evaluate the DP policies of an eval-mode `exotherm oracle` folder (rows DP-*)")
     p.add_argument("--shield", action="store_true",
-                   help="also evaluate every run's policy behind the JAX shield of shielded training "
-                        "(rows <ALGO>+shield, in <run>/shield/eval/; docs/control.md, 'Shielded training')")
+                   help="also evaluate every run's policy behind the shield (the JAX action bound of the DP's safe "
+                        "set, as in shielded training; rows <ALGO>+shield, in <run>/shield/eval/; docs/control.md, "
+                        "'Shielded training')")
     p.add_argument("--nmpc", action="store_true",
                    help="also evaluate the NMPC (noisy measurement) and its oracle variant (rows NMPC, NMPC-oracle)")
-    p.add_argument("--safety-filter", action="store_true",
+    p.add_argument("--filter", action="store_true", dest="safety_filter",
                    help="also evaluate each algorithm's policies, the PI baseline and (with --nmpc) the NMPC behind "
-                   "the predictive safety filter (rows <ALGO>+filter, PI+filter, NMPC+filter, in --out), with the "
-                   "filter's interventions and the avoidable violations (docs/control.md)")
+                   "the filter (the predictive safety filter; rows <ALGO>+filter, PI+filter, NMPC+filter, in --out), "
+                   "with the filter's interventions and the avoidable violations (docs/control.md)")
     p.add_argument("--filter-seeds", type=int, default=None, metavar="N",
-                   help="with --safety-filter: filter only the first N seeds of each algorithm (the filter costs "
+                   help="with --filter: filter only the first N seeds of each algorithm (the filter costs "
                    "~1-10 ms per step; default: all seeds)")
     p.add_argument("--filter-boundary", default="dp", choices=("dp", "simulated"),
-                   help="the filter's safe set: the DP's robust viability set (default) or the sufficient "
+                   help="the filter's safe set: the DP's (default; which one: --safe-set) or the sufficient "
                    "jump-then-full-cooling set")
     p.add_argument("--safe-set", default=None, choices=("windowed", "robust"),
                    help="the DP's set the filter and the shield guard: 'windowed' (S_t of the task's disturbance "
                    "window, the step counted; default with the dp boundary) or 'robust' (time-blind, the jump at "
                    "any step: the earlier results)")
+    add_renamed(p, "--safety-filter", "--filter")
     p.add_argument("--workers", type=int, default=1, metavar="N",
                    help="processes for the rollouts of the Python controllers (NMPC, filters; results identical "
                    "for every N; default: %(default)s, the machine is often shared with training)")
@@ -54,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     from exotherm.experiments.evaluate import evaluate_runs
 
     if not args.safety_filter and (args.filter_seeds is not None or args.filter_boundary != "dp"):
-        raise ValueError("--filter-seeds and --filter-boundary need --safety-filter")
+        raise ValueError("--filter-seeds and --filter-boundary need --filter")
     if args.controller:  # users' controllers (experiments/own.py), then any runs
         _run_own(args)
         if not args.run_dirs:

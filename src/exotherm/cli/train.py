@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 
 from exotherm.algos import registry  # no JAX: the names and specs only
+from exotherm.cli.renamed import add_renamed
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -30,15 +31,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="jax: exotherm's engine; omnisafe: OmniSafe 0.5.0's own algorithms in .venv-omnisafe "
                         "(`make omnisafe`), one process per seed")
     p.add_argument("--torch-threads", type=int, default=1, help="torch threads per seed (omnisafe backend only)")
-    p.add_argument("--safety-filter", action="store_true",
-                   help="train with the JAX shield of the DP's robust viability set in the loop "
+    p.add_argument("--shield", action="store_true",
+                   help="train with the shield (the JAX action bound of the DP's safe set) in the loop "
                         "(= --set shield_cfgs.enabled=true; docs/control.md, 'Shielded training')")
+    add_renamed(p, "--safety-filter", "--shield")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.safety_filter:
+    if args.shield:
         args.set = [*args.set, "shield_cfgs.enabled=true"]
     if args.backend == "omnisafe":
         return _run_train_omnisafe(args)

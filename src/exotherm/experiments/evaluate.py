@@ -14,7 +14,7 @@ scenarios and written to ``<out>/PI-baseline/eval/``.  Results go to ``<run>/eva
 ``trajectories.parquet`` one row per episode and step 0..H (C_A, T, T_c, action, reward, cost)
 ``meta.json``            eval seed, episode count, task, policy fingerprint, wall time, versions
 
-With ``--safety-filter`` every algorithm's first ``--filter-seeds`` seeds (their NumPy policies),
+With ``--filter`` every algorithm's first ``--filter-seeds`` seeds (their NumPy policies),
 the PI baseline and (with ``--nmpc``) the NMPC are evaluated again behind the predictive safety
 filter on the same scenarios, as rows ``<ALGO>+filter`` (``<out>/<ALGO>+filter/seed-<s>/eval/``),
 ``PI+filter`` and ``NMPC+filter``, with the filter's statistics per episode and, in every episode
@@ -356,7 +356,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     avoid: dict[Any, Callable] = {}
 
     def columns(model: CSTRParams, task: TaskConfig) -> Callable[[pd.DataFrame], dict] | None:
-        """The avoidable-violation columns (with --safety-filter), one DP pass per (model, task)."""
+        """The avoidable-violation columns (with --filter), one DP pass per (model, task)."""
         if not safety_filter:
             return None
         if (model, task) not in avoid:

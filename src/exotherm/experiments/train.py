@@ -23,7 +23,7 @@
 * DAgger (the ``imitation`` family, :mod:`exotherm.algos.dagger`) trains with its own engine, the
   expert loaded here from ``algo_cfgs.oracle`` (:func:`load_expert`: refused if the oracle's task or
   model differ from the config's); its rounds are the run folder's epochs.
-* ``shield_cfgs.enabled`` (``exotherm train --safety-filter``) trains with the JAX shield of
+* ``shield_cfgs.enabled`` (``exotherm train --shield``) trains with the JAX shield of
   :mod:`exotherm.safety.shield` between the agent and the environment (composed here: the
   engine takes it as an injected action filter); progress.csv gains ``Shield/Interventions``
   and ``Shield/MeanAbsDelta``.

@@ -37,7 +37,7 @@ def base_algo(label: str) -> str:
     return label.split(" [", 1)[0]
 
 
-#: Row-name suffixes of a controller behind a safety layer (``exotherm evaluate --safety-filter`` / ``--shield``)
+#: Row-name suffixes of a controller behind a safety layer (``exotherm evaluate --filter`` / ``--shield``)
 #: and how a report writes them.
 SUFFIXES = {FILTER_SUFFIX: " + filter", SHIELD_SUFFIX: " + shield"}
 

@@ -284,7 +284,7 @@ def table_extra(study: Study) -> Table:
                  display=pd.DataFrame(disp, columns=cols), latex_header=["Algorithm"] + [m[2] for m in EXTRA_METRICS])
 
 
-#: (episode column, label, LaTeX label, digits): the safety filter's table (``exotherm evaluate --safety-filter``)
+#: (episode column, label, LaTeX label, digits): the filter's table (``exotherm evaluate --filter``)
 FILTER_METRICS = (
     ("hard_violations", "Steps T > T_hard", r"Steps $T > T_{hard}$", 2),
     ("avoidable_hard_violations", "Avoidable steps T > T_hard", r"Avoidable steps $T > T_{hard}$", 2),
