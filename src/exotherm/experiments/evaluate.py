@@ -14,7 +14,7 @@ scenarios and written to ``<out>/PI-baseline/eval/``.  Results go to ``<run>/eva
 ``trajectories.parquet`` one row per episode and step 0..H (C_A, T, T_c, action, reward, cost)
 ``meta.json``            eval seed, episode count, task, policy fingerprint, wall time, versions
 
-With ``--safety-filter`` every algorithm's first ``--filter-seeds`` seeds (their NumPy policies),
+With ``--filter`` every algorithm's first ``--filter-seeds`` seeds (their NumPy policies),
 the PI baseline and (with ``--nmpc``) the NMPC are evaluated again behind the predictive safety
 filter on the same scenarios, as rows ``<ALGO>+filter`` (``<out>/<ALGO>+filter/seed-<s>/eval/``),
 ``PI+filter`` and ``NMPC+filter``, with the filter's statistics per episode and, in every episode
@@ -234,7 +234,7 @@ def check_filter_seeds(n: Any) -> int | None:
 def avoidable_fn(model: CSTRParams, task: TaskConfig, episodes: int, eval_seed: int, horizon: int,
                  resolution: Any) -> Callable[[pd.DataFrame], dict]:
     """The per-episode avoidable-violation columns of the protocol's scenarios (DP: which ones can be saved)."""
-    from exotherm.evaluation.safe_set import avoidable_columns, scenario_margins
+    from exotherm.evaluation.avoidable import avoidable_columns, scenario_margins
 
     task = eval_task(task, horizon)
     margins = scenario_margins(make_scenarios(eval_seed, episodes, task), model, task, resolution)
@@ -249,7 +249,7 @@ def evaluate_filtered(out: Path, runs: list[Path], infos: list[RunInfo], policie
                       ) -> tuple[list[pd.DataFrame], list[Path], list[Path], dict[str, float]]:
     """The trained policies (first ``filter_seeds`` seeds per algorithm), the PI baseline and the NMPC
     behind the predictive safety filter: (episode frames, folders written, folders skipped, wall s per row)."""
-    from exotherm.evaluation.safe_set import resolve_safe_set
+    from exotherm.safety.sets import resolve_safe_set
 
     safe_set = resolve_safe_set(boundary, safe_set)
     wrap = {"boundary": boundary, "resolution": resolution, "safe_set": safe_set}
@@ -313,8 +313,9 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     """
     from tqdm.auto import tqdm
 
-    from exotherm.evaluation.safe_set import DEFAULT_SAFE_SET, check_filter_boundary, check_safe_set, resolve_safe_set
     from exotherm.oracle.grid import DEFAULT_RESOLUTION
+    from exotherm.safety import DEFAULT_SAFE_SET, check_safe_set
+    from exotherm.safety.sets import check_filter_boundary, resolve_safe_set
 
     episodes, eval_seed = check_episodes(episodes), check_eval_seed(eval_seed)
     workers = check_workers(workers)
@@ -355,7 +356,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     avoid: dict[Any, Callable] = {}
 
     def columns(model: CSTRParams, task: TaskConfig) -> Callable[[pd.DataFrame], dict] | None:
-        """The avoidable-violation columns (with --safety-filter), one DP pass per (model, task)."""
+        """The avoidable-violation columns (with --filter), one DP pass per (model, task)."""
         if not safety_filter:
             return None
         if (model, task) not in avoid:
