@@ -46,6 +46,8 @@ import optax
 from exotherm.algos import common
 from exotherm.algos import networks as nets
 from exotherm.algos.normalize import STD_FLOOR, NormState, norm_apply, norm_init
+from exotherm.envs.jax_env import CSTRJaxEnv, EnvParams
+from exotherm.model import integrators
 from exotherm.task import jump
 
 Array = Any
@@ -118,9 +120,6 @@ class DAggerEngine:
     """Jitted, seed-vmapped DAgger rounds under one (static) config and one expert."""
 
     def __init__(self, cfg: Any, expert: Expert, env: Any = None):
-        from exotherm.envs.jax_env import CSTRJaxEnv, EnvParams
-        from exotherm.model import integrators
-
         cfg = dataclasses.replace(  # as the RL engine: seeds and logger files are not part of a round
             cfg, seed=0, train_cfgs=dataclasses.replace(cfg.train_cfgs, seeds=()),
             logger_cfgs=dataclasses.replace(cfg.logger_cfgs, save_model_freq=1, use_tensorboard=False, log_dir=""))

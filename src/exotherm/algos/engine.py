@@ -27,6 +27,7 @@ from exotherm.algos import networks as nets
 from exotherm.algos.gae import gae
 from exotherm.algos.normalize import norm_init, scalar_norm_init
 from exotherm.algos.rollout import EpWindow, Norms, rollout, window_init, window_means
+from exotherm.envs.jax_env import CSTRJaxEnv, EnvParams
 
 Array = Any
 
@@ -82,8 +83,6 @@ class Engine:
     def __init__(self, cfg: Any, env: Any = None, env_params: Any = None, action_filter: Any = None,
                  filter_data: Any = None):
         import dataclasses
-
-        from exotherm.envs.jax_env import CSTRJaxEnv, EnvParams
 
         # the seeds are not part of one epoch's computation: drop them from the static
         # config so that jobs over different seeds share compiled functions

@@ -15,7 +15,7 @@ from exotherm.envs.cstr_env import UnstableCSTREnv
 from exotherm.evaluation.catalogue import PI
 from exotherm.model.dynamics import action_from_coolant, steady_state
 from exotherm.runconfig.overrides import env_configs, env_sets, parse_sets
-from exotherm.rundir.atomic import atomic_write_bytes
+from exotherm.rundir.atomic import atomic_write_bytes, check_writable_dir
 
 
 @dataclass(frozen=True)
@@ -67,8 +67,6 @@ def simulate_episode(controller: str = "pi", coolant: float | None = None, gain:
     ``integral_time`` [min].
     """
     if out_dir is not None:  # before the episode: a bad out_dir is one line, nothing written
-        from exotherm.rundir.atomic import check_writable_dir
-
         check_writable_dir(out_dir, "out")
     if controller not in ("pi", "p", "open-loop"):
         raise ValueError(f"controller must be 'pi', 'p' or 'open-loop', got {controller!r}")

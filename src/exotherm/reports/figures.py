@@ -21,7 +21,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from exotherm.reports.claims import METRICS, metric_values
 from exotherm.reports.study import EP_COST, EP_LEN, EP_RET, ORDER, STEPS, Study, base_algo, display_name
+from exotherm.reports.tables import final_training
+from exotherm.task.config import TaskConfig
 
 SMOOTH_WINDOW = 100
 TC_SIGMA = 3.0
@@ -90,8 +93,6 @@ def smoothed_curves(study: Study, algo: str, column: str, window: int = SMOOTH_W
 
 def figure1(study: Study, window: int = SMOOTH_WINDOW):
     """Training curves (3 panels) and the final reward-cost trade-off (1 panel)."""
-    from exotherm.reports.tables import final_training
-
     plt = pyplot()
     with plt.rc_context(RC):
         fig, axes = plt.subplots(1, 4, figsize=(14.0, 3.4), constrained_layout=True)
@@ -228,8 +229,6 @@ def figure2(study: Study, sigma: float = TC_SIGMA):
 
 
 def _study_task(study: Study):
-    from exotherm.task.config import TaskConfig
-
     for e in study.evals:
         task = e.meta.get("task")
         if task:
@@ -241,8 +240,6 @@ def _study_task(study: Study):
 def figure_compare(studies: dict[str, Study]):
     """The metrics the paper's claims are about, per algorithm, one bar per study (e.g. with and without a
     termination penalty): the table's point value, +-1 std over seeds of the per-seed statistic, seeds as dots."""
-    from exotherm.reports.claims import METRICS, metric_values
-
     plt = pyplot()
     values = {name: metric_values(s) for name, s in studies.items()}
     algos = [a for a in ORDER if any((a, m) in v.point for v in values.values() for m in METRICS)]

@@ -20,7 +20,7 @@ import pandas as pd
 from matplotlib.ticker import SymmetricalLogLocator
 
 from exotherm.oracle import frontier
-from exotherm.reports.figures import RC, color, pyplot
+from exotherm.reports.figures import RC, color, pyplot, save_figure
 from exotherm.reports.study import Study, display_name
 from exotherm.reports.tables import Table, final_training, fmt
 from exotherm.rundir.oracle_file import SUMMARY_FILE
@@ -238,8 +238,6 @@ def write_frontier(study: Study, summaries: Mapping[str, Mapping], out_dir: str 
                    table: Table | None = None) -> dict[str, list[Path]]:
     """``{"figure_frontier": paths}`` of the study's frontiers with its algorithms, and with the distance
     ``table`` ``"figure_gap"`` (each controller's reward lost against the DP on the same scenarios)."""
-    from exotherm.reports.figures import save_figure
-
     algos = {m: algo_points(study, m) for m in summaries}
     fig = figure_frontier({m: points_of(s) for m, s in summaries.items()}, cost_limit=study.cost_limit, algos=algos)
     out = {"figure_frontier": save_figure(fig, out_dir, "figure_frontier")}

@@ -27,7 +27,7 @@ from exotherm.reports.frontier import load_frontiers, table_frontier, write_fron
 from exotherm.reports.per_step import table_per_step
 from exotherm.reports.study import Study, display_name, load_study
 from exotherm.rundir import layout
-from exotherm.rundir.atomic import atomic_write_bytes
+from exotherm.rundir.atomic import atomic_write_bytes, check_writable_dir
 from exotherm.rundir.versions import eval_versions as current_versions
 
 REPORT_FILE = "report.html"
@@ -145,8 +145,6 @@ def build_report(runs_dir: str | Path, out_dir: str | Path, reps: int = stats.DE
     measured wall times.
     """
     from tqdm.auto import tqdm
-
-    from exotherm.rundir.atomic import check_writable_dir
 
     t0 = time.perf_counter()
     out = check_writable_dir(out_dir, "report folder")

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from exotherm.evaluation.perturbations import UNITS
 from exotherm.reports.figures import RC, color, pyplot, save_figure
 from exotherm.reports.tables import Table
 from exotherm.rundir import layout
@@ -146,8 +147,6 @@ def _line_values(plan: dict, kind: str) -> list[tuple[Any, str]]:
 
 def figures(folder: str | Path, out_dir: str | Path) -> dict[str, list[Path]]:
     """The line figures (one per perturbation kind) and heat maps (one per grid); stem -> files."""
-    from exotherm.evaluation.perturbations import UNITS
-
     folder = Path(folder)
     plan = _plan(folder)
     df = summary_frame(folder)
