@@ -49,6 +49,7 @@ LINE_SEARCH_MODES = ("omnisafe", "corrected")
 COST_LIMIT_KEYS = ("lagrange_cfgs.cost_limit", "algo_cfgs.cost_limit")
 
 CLIP, FOCOPS, P3O, SECOND, IMIT = ("clip",), ("focops",), ("p3o",), ("second_order",), ("imitation",)
+APG = ("apg",)
 LAG, PID, BOTH = ("lagrange",), ("pid",), ("lagrange", "pid")
 _FVP_NULL = null("OmniSafe's fvp_obs is unused")
 
@@ -103,7 +104,11 @@ class AlgoCfgs:
     # and whether the policy's input has the jump detector's flag (exotherm.task.jump)
     oracle: str | None = key(_dir_or_null, None, only=IMIT)
     expert_rounds: int | None = key(integer(0), None, only=IMIT)
-    observe_jump: bool | None = key(boolean, None, only=IMIT)
+    observe_jump: bool | None = key(boolean, None, only=IMIT + APG)
+    # APG (exotherm.algos.apg): steps per window of the gradient (stopped between windows) and the RK4
+    # substeps of the integrator the gradient is taken through
+    truncation_length: int | None = key(integer(1), None, only=APG)
+    grad_substeps: int | None = key(integer(1), None, only=APG)
 
 
 @dataclass(frozen=True)

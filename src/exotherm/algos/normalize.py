@@ -76,6 +76,25 @@ def norm_push(state: NormState, x: Array) -> NormState:
     return NormState(mean=mean, sumsq=sumsq, std=std, count=count)
 
 
+def norm_push_batch(state: NormState, x: Array, weight: Array) -> NormState:
+    """Add the rows of ``x`` (n, *shape) whose ``weight`` (n,) is true, at once (Chan-Golub-LeVeque
+    parallel update): the statistics :func:`norm_push` reaches pushing them one by one, to rounding."""
+    x = jnp.asarray(x, jnp.float32)
+    w = jnp.asarray(weight, jnp.float32).reshape((-1,) + (1,) * (x.ndim - 1))
+    nb = jnp.sum(w)
+    mb = jnp.sum(w * x, axis=0) / jnp.maximum(nb, 1.0)
+    m2b = jnp.sum(w * (x - mb) ** 2, axis=0)
+    na = state.count.astype(jnp.float32)
+    n = na + nb
+    delta = mb - state.mean
+    mean = jnp.where(n > 0, state.mean + delta * nb / jnp.maximum(n, 1.0), state.mean)
+    sumsq = state.sumsq + m2b + delta * delta * na * nb / jnp.maximum(n, 1.0)
+    count = state.count + nb.astype(jnp.int32)
+    var = sumsq / jnp.maximum(n - 1.0, 1.0)
+    std = jnp.where(count > 1, jnp.maximum(jnp.sqrt(var), STD_FLOOR), STD_FLOOR)
+    return NormState(mean=mean, sumsq=sumsq, std=std, count=count)
+
+
 def norm_apply(state: NormState, x: Array, clip: float = CLIP) -> Array:
     """Normalise ``x`` with the current statistics (no update); identity while count <= 1."""
     y = jnp.clip((x - state.mean) / jnp.where(state.std > 0, state.std, 1.0), -clip, clip)

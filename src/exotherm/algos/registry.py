@@ -96,10 +96,12 @@ FAMILIES = {
     "trust-region": "a trust-region step with the linearised constraint (second_order)",
     "penalty": "an exact penalty of the cost surrogate (penalty_function)",
     "imitation": "supervised imitation of an expert controller on the learner's own states (beyond OmniSafe)",
+    "analytic-gradient": "the return's gradient through the differentiable simulator, a Lagrange multiplier "
+                         "on the cost (beyond OmniSafe)",
 }
 #: Groups of algorithm-specific ``algo_cfgs`` keys (see the ``only`` of the fields of
 #: :class:`exotherm.algos.config.AlgoCfgs`).
-ALGO_KEY_GROUPS = ("clip", "focops", "p3o", "second_order", "imitation")
+ALGO_KEY_GROUPS = ("clip", "focops", "p3o", "second_order", "imitation", "apg")
 #: Kinds of ``lagrange_cfgs`` section (:class:`exotherm.algos.config.LagrangeCfgs`).
 LAGRANGE_KINDS = ("lagrange", "pid")
 
@@ -161,9 +163,11 @@ SPECS: tuple[AlgoSpec, ...] = (
     AlgoSpec("CPPOPID", "exotherm.algos.cppo_pid", "CPPO-PID", "pid-lagrangian", None, ("clip",), "pid"),
 )
 #: Learners that are not OmniSafe's on-policy RL (no OmniSafe backend, not in ``reproduce``'s RL
-#: presets): each has its own engine in its module (DAgger: ``exotherm.algos.dagger.DAggerEngine``).
+#: presets): each has its own engine in its module (DAgger: ``exotherm.algos.dagger.DAggerEngine``,
+#: APG: ``exotherm.algos.apg.APGEngine``).
 OTHER_SPECS: tuple[AlgoSpec, ...] = (
     AlgoSpec("DAgger", "exotherm.algos.dagger", "DAgger", "imitation", None, ("imitation",)),
+    AlgoSpec("APG", "exotherm.algos.apg", "APG", "analytic-gradient", None, ("apg",), "lagrange"),
 )
 _BY_NAME = {s.name: s for s in SPECS + OTHER_SPECS}
 

@@ -22,7 +22,8 @@
   batches and the rerun says that their numbers may differ in the last digits.
 * DAgger (the ``imitation`` family, :mod:`exotherm.algos.dagger`) trains with its own engine, the
   expert loaded here from ``algo_cfgs.oracle`` (:func:`load_expert`: refused if the oracle's task or
-  model differ from the config's); its rounds are the run folder's epochs.
+  model differ from the config's); its rounds are the run folder's epochs.  APG (the
+  ``analytic-gradient`` family, :mod:`exotherm.algos.apg`) trains with its own engine too.
 * ``shield_cfgs.enabled`` (``exotherm train --safety-filter``) trains with the JAX shield of
   :mod:`exotherm.oracle.shield` between the agent and the environment (composed here: the
   engine takes it as an injected action filter); progress.csv gains ``Shield/Interventions``
@@ -311,6 +312,9 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
     imitation = registry.spec(algo).family == "imitation"
     if imitation and cfg.shield_cfgs.enabled:
         raise ValueError(f"shield_cfgs.enabled=true: {algo} imitates its expert without a shield in the loop")
+    analytic = registry.spec(algo).family == "analytic-gradient"
+    if analytic and cfg.shield_cfgs.enabled:
+        raise ValueError(f"shield_cfgs.enabled=true: {algo} differentiates the plain reactor, no shield in the loop")
     expert = load_expert(cfg) if imitation else None
     out = atomic.check_writable_dir(out, "out")
     todo, finished = _prepare(cfg, seeds, out)
@@ -336,6 +340,10 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
         from exotherm.algos.dagger import DAggerEngine
 
         engine: Any = DAggerEngine(cfg, expert)
+    elif analytic:
+        from exotherm.algos.apg import APGEngine
+
+        engine = APGEngine(cfg)
     else:
         engine = Engine(cfg, action_filter=action_filter, filter_data=filter_data)
     template = None
