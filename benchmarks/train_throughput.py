@@ -18,6 +18,9 @@ the process's CPU time instead of wall time (robust when other jobs share the co
 an idle machine wall-clock steps/s can exceed it when XLA uses both cores).  KL early stopping
 makes the cost per epoch data-dependent; the measured epochs are from the start of
 training, so the number of update passes is reported too (Train/StopIter).
+
+APG (``--algos PPO,APG``) runs its own engine (:mod:`exotherm.algos.apg`): its steps are simulated env
+steps, forward and backward (every window is simulated and differentiated), with APG.yaml's settings.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from typing import Any
 from unittest import mock
 
 import jax
@@ -39,7 +43,12 @@ PROTOCOL_STEPS = 5 * 9 * 6e6
 
 def measure(algo: str, n_seeds: int, epochs: int, overrides: dict) -> dict:
     cfg = resolve_config(algo, list(range(n_seeds)), None, overrides)
-    eng = Engine(cfg)
+    if registry.spec(algo).family == "analytic-gradient":
+        from exotherm.algos.apg import APGEngine
+
+        eng: Any = APGEngine(cfg)
+    else:
+        eng = Engine(cfg)
     t = time.perf_counter()
     carry = eng.init(list(range(n_seeds)))
     carry, m = eng.epoch(carry)
