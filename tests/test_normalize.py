@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from exotherm.algos.normalize import norm_apply, norm_apply_np, norm_init, norm_push_apply
+from exotherm.algos.normalize import norm_apply, norm_apply_np, norm_init, norm_push, norm_push_apply, norm_push_batch
 
 
 class OmniSafeNormalizer:
@@ -81,3 +81,18 @@ def test_apply_without_update_and_numpy_version():
     np.testing.assert_allclose(y, y_np, rtol=1e-6)
     assert y[1] == -5.0
     assert int(norm_apply(st, jnp.asarray(x)).shape[0]) == 2
+
+
+def test_batch_push_equals_pushing_one_by_one():
+    """norm_push_batch (APG's normaliser): the weighted rows at once = norm_push of each kept row in turn."""
+    rng = np.random.default_rng(0)
+    x = rng.normal([0.5, 360.0], [0.1, 5.0], size=(3, 40, 2)).astype(np.float32)
+    w = rng.random((3, 40)) > 0.3
+    a = b = norm_init((2,))
+    for xs, ws in zip(x, w, strict=True):
+        a = norm_push_batch(a, xs, ws)
+        for row in xs[ws]:
+            b = norm_push(b, row)
+    assert int(a.count) == int(b.count) == int(w.sum())
+    for u, v in zip(a, b, strict=True):
+        np.testing.assert_allclose(np.asarray(u, float), np.asarray(v, float), rtol=2e-4, atol=1e-3)
