@@ -200,3 +200,26 @@ def test_evaluate_runs_the_apg_policy(tmp_path):
     assert bool(read_policy(runs[0])["jump_detector"])
     s = evaluate_runs([tmp_path / "APG"], episodes=4, horizon=H, baseline=False, progress=False)
     assert set(s.episodes.algo) == {"APG"} and len(s.episodes) == 4 and np.isfinite(s.episodes["return"]).all()
+
+
+def test_config_and_refusals(tmp_path):
+    """APG's registry entry and config; settings it cannot run are refused in one line before anything is written."""
+    from exotherm.algos import registry
+    from exotherm.runconfig import cost_limit_key, load_config
+
+    s = registry.spec("APG")
+    assert "APG" in registry.all_names() and "APG" not in registry.names() and s.constrained
+    cfg = load_config("APG")
+    assert (cfg.algo_cfgs.truncation_length, cfg.algo_cfgs.grad_substeps, cfg.algo_cfgs.observe_jump) == (50, 8, True)
+    assert cost_limit_key("APG") == "lagrange_cfgs.cost_limit" and cfg.cost_limit == 80.0
+    assert cfg.algo_cfgs.clip is None and load_config("PPO").algo_cfgs.truncation_length is None
+    with pytest.raises(ValueError, match="truncation_length must divide the horizon"):
+        train("APG", seeds=[0], out=tmp_path, total_steps=E * H, overrides=_over(**{"algo_cfgs.truncation_length": 30}),
+              progress=False)
+    with pytest.raises(ValueError, match="steps_per_epoch must be a multiple of the horizon"):
+        train("APG", seeds=[0], out=tmp_path, total_steps=E * H, overrides=_over(**{"algo_cfgs.steps_per_epoch": 750}),
+              progress=False)
+    with pytest.raises(ValueError, match="no shield in the loop"):
+        train("APG", seeds=[0], out=tmp_path, total_steps=E * H, overrides=_over(**{"shield_cfgs.enabled": True}),
+              progress=False)
+    assert not (tmp_path / "APG").exists()
