@@ -30,11 +30,12 @@ observation and, with ``algo_cfgs.observe_jump``, the jump detector's flag).  On
 4. **Guarded step**: the gradient is clipped by global norm (``max_grad_norm``); a step whose loss
    or gradient is NaN/inf is refused (parameters and optimiser unchanged) and counted
    (``Train/RefusedSteps``).  The observation normaliser (``obs_normalize``) holds the statistics of
-   every policy input seen before the window (reset inputs of the epoch included), frozen in it.
+   every policy input seen before the window, from a prior of the task's ranges (:func:`norm_prior`),
+   frozen within the window.
 
 Logged per epoch: ``Metrics/EpRet|EpCost|EpLen`` of the epoch's episodes (under the policy as it
-learned through them), ``Loss/Loss_pi`` (mean window loss), ``Train/GradNorm`` (mean pre-clip
-norm), ``Train/RefusedSteps``, ``Metrics/LagrangeMultiplier`` (the lambda the epoch used).  The
+learned through them), ``Loss/Loss_pi`` (mean loss of the steps taken), ``Train/GradNorm`` (their
+mean pre-clip norm), ``Train/RefusedSteps``, ``Metrics/LagrangeMultiplier`` (the lambda the epoch used).  The
 carry has the fields the run folder's writer reads (``algo.params.actor``, ``norms.obs``).
 """
 
@@ -257,8 +258,8 @@ class APGEngine:
             "Train/Epoch": carry.epoch.astype(jnp.float32),
             "Train/LR": lr,
             "TotalEnvSteps": ((carry.epoch + 1) * a.steps_per_epoch).astype(jnp.float32),
-            "Loss/Loss_pi": jnp.mean(jnp.where(info["refused"], jnp.nan, info["loss"])),
-            "Train/GradNorm": jnp.mean(jnp.where(info["refused"], jnp.nan, info["grad_norm"])),
+            "Loss/Loss_pi": jnp.nanmean(jnp.where(info["refused"], jnp.nan, info["loss"])),
+            "Train/GradNorm": jnp.nanmean(jnp.where(info["refused"], jnp.nan, info["grad_norm"])),
             "Train/RefusedSteps": refused.astype(jnp.float32),
             "Train/Windows": jnp.float32(self.n_windows),
             "Metrics/LagrangeMultiplier": lam,
