@@ -170,7 +170,7 @@ def _final(run):
 @pytest.mark.slow
 def test_apg_learns_and_resumes_bit_identically(tmp_path):
     """`exotherm train --algo APG` over two vmapped seeds: the epoch return improves (the mean of the last
-    five epochs is at most half the first epoch's, measured: about a fifth); killed at epoch 12 and
+    five epochs is at most half the first epoch's, measured: 0.19 and 0.30 of it); killed at epoch 12 and
     rerun, the final parameters are those of the uninterrupted run, bit for bit."""
     a, b = tmp_path / "a", tmp_path / "b"
     runs = train("APG", seeds=[0, 1], out=a, total_steps=EPOCHS * E * H, overrides=_over(), progress=False)
