@@ -17,7 +17,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train a safe RL algorithm over seeds (vmapped), resumable",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--algo", required=True,
-                   help=f"algorithm, as OmniSafe spells it (DAgger: exotherm's): {', '.join(registry.all_names())}")
+                   help="algorithm, as OmniSafe spells it (DAgger, APG: exotherm's own): "
+                        f"{', '.join(registry.all_names())}")
     p.add_argument("--seeds", default=None,
                    help="seeds, e.g. 0-8 or 0,3,5 (default: the config's train_cfgs.seeds)")
     p.add_argument("--total-steps", default=None,
