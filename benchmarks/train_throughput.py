@@ -87,7 +87,7 @@ def measure_update(algo: str, n_seeds: int, epochs: int, overrides: dict, fused:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--algos", default=",".join(registry.names()))
+    ap.add_argument("--algos", default=",".join(registry.rl_names()))
     ap.add_argument("--seeds", default="1,9")
     ap.add_argument("--epochs", type=int, default=3, help="timed epochs after the first")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")

@@ -209,7 +209,7 @@ def test_config_and_refusals(tmp_path):
     from exotherm.runconfig import cost_limit_key, load_config
 
     s = registry.spec("APG")
-    assert "APG" in registry.all_names() and "APG" not in registry.names() and s.constrained
+    assert "APG" in registry.all_names() and "APG" not in registry.rl_names() and s.constrained
     cfg = load_config("APG")
     assert (cfg.algo_cfgs.truncation_length, cfg.algo_cfgs.grad_substeps, cfg.algo_cfgs.observe_jump) == (50, 8, True)
     assert cost_limit_key("APG") == "lagrange_cfgs.cost_limit" and cfg.cost_limit == 80.0

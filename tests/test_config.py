@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from exotherm.runconfig import (
-    ALGORITHMS,
+    RL_ALGORITHMS,
     config_dir,
     dump_yaml,
     from_dict,
@@ -20,7 +20,7 @@ from exotherm.runconfig import (
 REPO = Path(__file__).resolve().parent.parent
 
 
-@pytest.mark.parametrize("algo", ALGORITHMS)
+@pytest.mark.parametrize("algo", RL_ALGORITHMS)
 def test_table3_values(algo):
     c = load_config(algo)
     a, m = c.algo_cfgs, c.model_cfgs
@@ -50,7 +50,7 @@ OMNISAFE = {
 }
 
 
-@pytest.mark.parametrize("algo", ALGORITHMS)
+@pytest.mark.parametrize("algo", RL_ALGORITHMS)
 def test_omnisafe_defaults(algo):
     c = load_config(algo)
     a, m = c.algo_cfgs, c.model_cfgs
@@ -91,12 +91,12 @@ def test_omnisafe_defaults(algo):
 
 def test_configs_dir_at_repo_root_is_the_packaged_one():
     root = REPO / "configs"
-    for algo in ALGORITHMS:
+    for algo in RL_ALGORITHMS:
         assert (root / f"{algo}.yaml").read_text() == (config_dir() / f"{algo}.yaml").read_text()
         assert f"omnisafe/configs/on-policy/{algo}.yaml" in (root / f"{algo}.yaml").read_text()
 
 
-@pytest.mark.parametrize("algo", ALGORITHMS)
+@pytest.mark.parametrize("algo", RL_ALGORITHMS)
 def test_round_trip(algo, tmp_path):
     c = load_config(algo, {"algo_cfgs.update_iters": "7", "env_cfgs.task.horizon": "200", "seed": "3"})
     p = tmp_path / "config.yaml"
@@ -253,7 +253,7 @@ def _flat(d, prefix=""):
 
 
 @pytest.mark.skipif(not OMNI_VENV.exists(), reason="needs OmniSafe 0.5.0's YAMLs from .venv-omnisafe (make omnisafe)")
-@pytest.mark.parametrize("algo", ALGORITHMS)
+@pytest.mark.parametrize("algo", RL_ALGORITHMS)
 def test_defaults_equal_omnisafe_yaml(algo):
     """Every key not set by Table 3 has OmniSafe 0.5.0's value for this algorithm."""
     omni = _flat(yaml.safe_load((_omni_configs() / f"{algo}.yaml").read_text())["defaults"])
@@ -281,6 +281,6 @@ def test_default_cost_limit_is_the_yaml_files():
     """The algorithms' YAML files (OmniSafe's format) write d themselves; they agree with the one constant."""
     from exotherm.runconfig import DEFAULT_COST_LIMIT
 
-    limits = {algo: load_config(algo).cost_limit for algo in ALGORITHMS}
+    limits = {algo: load_config(algo).cost_limit for algo in RL_ALGORITHMS}
     assert {v for v in limits.values() if v is not None} == {DEFAULT_COST_LIMIT}
     assert limits["PPO"] is None

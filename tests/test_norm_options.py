@@ -23,7 +23,7 @@ from exotherm.algos.normalize import (
     scalar_push_apply,
     scale_init,
 )
-from exotherm.runconfig import ALGORITHMS, load_config, to_dict
+from exotherm.runconfig import RL_ALGORITHMS, load_config, to_dict
 
 
 def _feed(mode, xs, dones, gamma):
@@ -186,7 +186,7 @@ def test_rollout_default_mode_is_omnisafes_normaliser():
 
 
 def test_defaults_are_omnisafes_and_invisible():
-    for algo in ALGORITHMS:
+    for algo in RL_ALGORITHMS:
         cfg = load_config(algo)
         a = cfg.algo_cfgs
         assert a.reward_normalize_mode == "omnisafe" and a.cost_normalize_mode == "omnisafe"
@@ -219,7 +219,7 @@ def test_override_keys_are_to_dicts_keys_plus_the_additions():
             out |= flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}"}
         return out
 
-    for algo in ALGORITHMS:
+    for algo in RL_ALGORITHMS:
         extra = {"algo_cfgs.reward_normalize_mode", "algo_cfgs.cost_normalize_mode",
                  *(f"shield_cfgs.{k}" for k in ("enabled", "margin", "noise_sigmas", "penalty", "safe_set"))}
         if algo in ("PCPO", "CPO"):

@@ -8,11 +8,11 @@ import sys
 import pytest
 
 from exotherm.algos import registry
-from exotherm.runconfig import ALGORITHMS, config_dir, cost_limit_key, load_config, resolve_alias
+from exotherm.runconfig import RL_ALGORITHMS, config_dir, cost_limit_key, load_config, resolve_alias
 
 
 def test_every_spec_has_its_module_and_config_file():
-    assert ALGORITHMS == registry.names() == tuple(s.name for s in registry.SPECS)
+    assert RL_ALGORITHMS == registry.rl_names() == tuple(s.name for s in registry.SPECS)
     for s in registry.SPECS:
         mod = registry.get(s.name)
         assert callable(mod.init) and callable(mod.update), s.name
@@ -32,7 +32,7 @@ def test_the_paper_groups_and_the_report_order():
     assert study.sort_algos(["CPPOPID", "PI", "PCPO", "PPO"]) == ["PPO", "PCPO", "CPPOPID", "PI"]
 
 
-@pytest.mark.parametrize("algo", registry.names())
+@pytest.mark.parametrize("algo", registry.rl_names())
 def test_config_sections_follow_the_spec(algo):
     s = registry.spec(algo)
     cfg = load_config(algo)

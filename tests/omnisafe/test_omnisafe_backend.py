@@ -25,7 +25,7 @@ from exotherm.envs.cstr_env import UnstableCSTREnv
 from exotherm.omnisafe.config import check_against_omnisafe, omnisafe_defaults, to_omnisafe
 from exotherm.omnisafe.env import OMNISAFE_ENV_ID, CSTROmniSafeEnv, set_default_env
 from exotherm.omnisafe.train import train_run
-from exotherm.runconfig import ALGORITHMS, dump_yaml, load_config, to_dict
+from exotherm.runconfig import RL_ALGORITHMS, dump_yaml, load_config, to_dict
 from exotherm.task.config import TaskConfig
 
 PAPER_FIVE = ("PPO", "PPOLag", "PCPO", "FOCOPS", "P3O")
@@ -144,7 +144,7 @@ def _leaves(d: dict, prefix: str = "") -> dict:
     return out
 
 
-@pytest.mark.parametrize("algo", ALGORITHMS)
+@pytest.mark.parametrize("algo", RL_ALGORITHMS)
 def test_translation_accepted_key_for_key(algo: str, tmp_path: Path) -> None:
     from omnisafe.utils.config import Config, check_all_configs
     from omnisafe.utils.tools import recursive_check_config

@@ -172,7 +172,7 @@ OTHER_SPECS: tuple[AlgoSpec, ...] = (
 _BY_NAME = {s.name: s for s in SPECS + OTHER_SPECS}
 
 
-def names() -> tuple[str, ...]:
+def rl_names() -> tuple[str, ...]:
     """The RL algorithms' names (OmniSafe's), in registry order."""
     return tuple(s.name for s in SPECS)
 

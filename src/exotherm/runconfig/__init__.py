@@ -7,8 +7,8 @@ algorithms' own are :mod:`exotherm.algos.config`'s) and :mod:`~exotherm.runconfi
 """
 
 from exotherm.runconfig.config import (
-    ALGORITHMS,
     EXTENSIONS,
+    RL_ALGORITHMS,
     SECTIONS,
     Config,
     apply_sets,
@@ -26,7 +26,7 @@ from exotherm.runconfig.overrides import COST_LIMIT_ALIAS, env_sets, expand, par
 from exotherm.runconfig.sections import DEFAULT_COST_LIMIT, EnvCfgs, LoggerCfgs, ShieldCfgs, TrainCfgs
 
 __all__ = [
-    "ALGORITHMS", "COST_LIMIT_ALIAS", "DEFAULT_COST_LIMIT", "EXTENSIONS", "SECTIONS", "Config", "EnvCfgs",
+    "RL_ALGORITHMS", "COST_LIMIT_ALIAS", "DEFAULT_COST_LIMIT", "EXTENSIONS", "SECTIONS", "Config", "EnvCfgs",
     "LoggerCfgs", "ShieldCfgs", "TrainCfgs", "apply_sets", "config_dir", "cost_limit_in", "cost_limit_key",
     "dump_yaml", "env_sets", "expand", "from_dict", "load_config", "override_keys", "parse_sets", "parse_value",
     "resolve_alias", "to_dict",

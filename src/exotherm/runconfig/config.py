@@ -38,7 +38,7 @@ from exotherm.runconfig.overrides import COST_LIMIT_ALIAS, parse_sets
 from exotherm.runconfig.sections import ENV_SECTIONS, EnvCfgs, LoggerCfgs, ShieldCfgs, TrainCfgs
 from exotherm.schema import build, check_section, choice, field_meta, integer, keys_of, number, plain
 
-ALGORITHMS = registry.names()  # exotherm.algos.registry owns the list
+RL_ALGORITHMS = registry.rl_names()  # exotherm.algos.registry owns the list
 SECTIONS = ("train_cfgs", "algo_cfgs", "model_cfgs", "lagrange_cfgs", "logger_cfgs", "env_cfgs", "shield_cfgs")
 
 #: The OmniSafe release whose configs/on-policy/*.yaml the defaults come from.

@@ -47,7 +47,7 @@ class Preset:
 #: machine with nothing else running -- the README's main job.
 PRESETS: dict[str, Preset] = {
     "paper": Preset(
-        name="paper", algorithms=registry.names(), seeds=tuple(range(9)), total_steps=6_000_000,
+        name="paper", algorithms=registry.rl_names(), seeds=tuple(range(9)), total_steps=6_000_000,
         budget="the paper's protocol: 7 algorithms (the paper's five + CPO, CPPO-PID) x 9 seeds x 6e6 env steps, "
                "Table 3 configs (5000 steps per epoch), 100 evaluation episodes per seed; about 7 h of CPU time on "
                "this 2-core machine, extrapolated from the engine's 3-seed throughput (see the quick preset), "
@@ -65,7 +65,7 @@ PRESETS: dict[str, Preset] = {
     # policies evaluated (2026-12-15): 13 min 25 s wall (train 557 s, oracle 173 s, evaluate 33 s,
     # report 43 s), load average 1.5 at the start with a CI run of the test suite beside it.
     "quick": Preset(
-        name="quick", algorithms=registry.names(), seeds=(0, 1, 2), total_steps=400_000, steps_per_epoch=5000,
+        name="quick", algorithms=registry.rl_names(), seeds=(0, 1, 2), total_steps=400_000, steps_per_epoch=5000,
         save_model_freq=10, oracle="coarse",
         budget="7 algorithms x 3 seeds x 4e5 env steps (80 epochs of 5000 steps, Table 3 configs otherwise), "
                "100 evaluation episodes per seed, the DP frontier on a coarse grid in train and eval mode; "
