@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gymnasium as gym
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -16,9 +17,15 @@ from exotherm.model.params import CSTRParams  # noqa: E402
 from exotherm.oracle import robust_set as rs  # noqa: E402
 from exotherm.oracle.grid import Resolution  # noqa: E402
 from exotherm.safety import DEFAULT_SAFE_SET, SAFE_SETS  # noqa: E402
-from exotherm.safety.filter import WINDOWED_MARGIN, FilteredController, make_safety_filter  # noqa: E402
+from exotherm.safety.filter import (  # noqa: E402
+    CAPPED_MAX_ITER,
+    WINDOWED_MARGIN,
+    FilteredController,
+    make_safety_filter,
+)
 from exotherm.safety.gym import SafetyFilter  # noqa: E402
 from exotherm.safety.sets import resolve_safe_set  # noqa: E402
+from exotherm.safety.shield import Shield, ShieldState  # noqa: E402
 from exotherm.task.config import TaskConfig  # noqa: E402
 from fake_controllers import ConstController, as_controller  # noqa: E402
 
@@ -94,3 +101,54 @@ def test_always_heating_behind_the_windowed_filter_stays_below_t_hard_where_save
     assert ok.sum() >= 2
     assert np.all(heat["T"][ok].max(axis=1) > task.hard_limit)
     assert np.all(filt["T"][ok].max(axis=1) <= task.hard_limit), filt["T"].max(axis=1)
+
+
+def test_a_capped_solve_that_fails_applies_the_shields_bound_of_the_same_set():
+    """Behind the shield fallback (the default on the DP's set) a solve that does not converge applies
+    min(a_RL, a_max) of the shield's table of the filter's own set, with no second solve; the old fallback stays."""
+    f = make_safety_filter(P, TASK, resolution=COARSE, horizon=5, max_iter=0, backup_check=False)
+    assert f.shield_table is not None and f.shield_table.a_max.shape[0] == TASK.eval_disturbance_steps[1] + 3
+    assert make_safety_filter(P, TASK, resolution=COARSE, horizon=5).max_iter == CAPPED_MAX_ITER
+    obs = np.array([0.5, 350.0, 0.0])
+    bound = f.shield_bound(obs)
+    table = f.shield_table
+    state = ShieldState(jnp.int32(0), jnp.bool_(False), jnp.float32(jnp.inf))
+    assert bound == float(Shield(P, TASK, 3.0).a_max(table.data(), state, jnp.asarray(obs[:2], jnp.float32)))
+    assert -1.0 < bound < 1.0  # a bound that binds: heating is cut, cooling passes
+    for a_rl in (1.0, -1.0):
+        a, rec = f.filter(obs, a_rl)
+        assert rec["fallback"] and a == min(a_rl, bound)
+    assert f.record.iterations == [0, 0] and f.record.n_fallbacks == 2  # one solve per step, no rescue
+    f._t = TASK.eval_disturbance_steps[1] + 1  # past the window the jump counts as come: the shield's last row
+    state = ShieldState(jnp.int32(f._t), jnp.bool_(True), jnp.float32(jnp.inf))
+    assert f.shield_bound(obs) == float(Shield(P, TASK, 3.0).a_max(table.data(), state, jnp.asarray(obs[:2],
+                                                                                               jnp.float32)))
+    old = make_safety_filter(P, TASK, resolution=COARSE, horizon=5, max_iter=0, backup_check=False, fallback="plan")
+    assert old.shield_table is None and old.filter(obs, 1.0)[0] == -1.0  # full cooling, as before
+    assert make_safety_filter(P, TASK, "simulated", horizon=5).shield_table is None  # no DP table to read
+    for kw, msg in (({"fallback": "dp"}, "fallback must be one of"),
+                    ({"fallback": "shield", "safe_set": "robust", "boundary": "simulated"}, "reads the DP's table"),
+                    ({"shield_table": table, "safe_set": "robust"}, "shield_table must be of the filter's safe set"),
+                    ({"shield_sigmas": -1.0}, "shield_sigmas must be")):
+        kw = {"boundary": "dp", **kw}
+        with pytest.raises(ValueError, match=msg) as e:
+            make_safety_filter(P, TASK, kw.pop("boundary"), resolution=COARSE, horizon=5, **kw)
+        assert "\n" not in str(e.value)
+
+
+def test_always_heating_behind_the_shield_fallback_alone_stays_below_t_hard_where_saveable():
+    """Every solve fails (max_iter=0): the backup check and the shield's bound alone keep an always-heating
+    policy below T_hard in the scenarios the DP can save (the fallback is safe by the DP, not by the solver)."""
+    res = Resolution(n_ca=21, dT=2.0, dT_hot=10.0, n_actions=17)
+    task = TaskConfig(mode="eval", horizon=40, eval_disturbance_steps=(15, 25))
+    rng = np.random.default_rng(3)
+    sc = pinned_scenarios([0.6, 0.8, 0.7], [345.0, 350.0, 360.0], [15, 20, 25], rng.standard_normal((3, 41, 2)))
+    ok = scenario_margins(sc, P, task, res) >= 0
+    f = FilteredController(ConstController(1.0), make_safety_filter(P, task, resolution=res, horizon=10, max_iter=0),
+                           name="heat+filter")
+    filt = rollout_python(f, sc, P, task)
+    heat = rollout_python(as_controller(ConstController(1.0), "heat"), sc, P, task)
+    assert ok.sum() >= 2 and f.record.n_fallbacks > 0
+    assert np.all(heat["T"][ok].max(axis=1) > task.hard_limit)
+    assert np.all(filt["T"][ok].max(axis=1) <= task.hard_limit), filt["T"].max(axis=1)
+    assert (filt["action"][ok] > -1.0).any()  # it lets some heating through: not full cooling throughout

@@ -391,12 +391,14 @@ class ShootingController:
 
     def _solve(self, p: np.ndarray, cold_guess: Callable[[], np.ndarray],
                rescue_guess: Callable[[], np.ndarray] | None = None,
-               needs_rescue: Callable[[np.ndarray], bool] | None = None) -> tuple[bool, np.ndarray | None, str]:
+               needs_rescue: Callable[[np.ndarray], bool] | None = None,
+               rescue_failed: bool = True) -> tuple[bool, np.ndarray | None, str]:
         """Solve from the shifted previous solution (or ``cold_guess``); record status, iterations, time.
 
         The NLP is non-convex (an ignited and a quenched trajectory are separate local optima).  When
-        ``needs_rescue(w)`` says the solution is doubtful (e.g. it predicts a limit violation), the NLP
-        is solved again from ``rescue_guess`` (full cooling) and the better of the two is kept.
+        ``needs_rescue(w)`` says the solution is doubtful (e.g. it predicts a limit violation), or the
+        solve failed (unless ``rescue_failed`` is False), the NLP is solved again from ``rescue_guess``
+        (full cooling) and the better of the two is kept.
         """
         tr = self.tr
         t0, c0 = time.perf_counter(), time.process_time()
@@ -407,7 +409,8 @@ class ShootingController:
             w0 = cold_guess()
             res = self._nlp(w0, np.zeros_like(w0), np.zeros(tr.g.numel()), p)
         iters = max(res["iters"], 0)
-        if rescue_guess is not None and (not res["ok"] or (needs_rescue is not None and needs_rescue(res["w"]))):
+        if rescue_guess is not None and ((not res["ok"] and rescue_failed)
+                                         or (res["ok"] and needs_rescue is not None and needs_rescue(res["w"]))):
             w0 = rescue_guess()
             alt = self._nlp(w0, np.zeros_like(w0), np.zeros(tr.g.numel()), p)
             iters += max(alt["iters"], 0)

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import casadi as cs
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from exotherm.control.mpc import T_SCALE, ShootingController, Transcription, check_pos
@@ -31,7 +33,8 @@ from exotherm.model.dynamics import coolant_temperature
 from exotherm.model.integrators import adaptive_sample_scalar
 from exotherm.model.params import CSTRParams
 from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution
-from exotherm.safety.sets import DEFAULT_FILTER_BOUNDARY, filter_boundaries, simulated_boundary
+from exotherm.safety.sets import DEFAULT_FILTER_BOUNDARY, filter_boundaries, resolve_safe_set, simulated_boundary
+from exotherm.safety.shield import Shield, ShieldState, ShieldTable, build_shield
 from exotherm.task.config import TaskConfig
 
 BACKUP_OK = "backup_ok"  # status of a step settled by the backup check, without an NLP solve
@@ -132,7 +135,13 @@ class PredictiveSafetyFilter(ShootingController):
                          env's integrator; if that plan needs no slack, a_RL is the NLP's optimum and
                          is applied without solving (status ``backup_ok``).
       untouched_tol      |a_0 - a_RL| below which a slack-free plan counts as no intervention.
-      integrator, degree, elements, substeps, solver, max_iter, tol: as :class:`~exotherm.control.mpc.NMPC`.
+      shield_table       the shield's table (:func:`exotherm.safety.shield.build_shield`) of the same safe set
+                         (R = hi + 3 rows for the window-aware set, 2 for the time-blind one): a solve that
+                         does not converge applies the shield's bound min(a_RL, a_max(C_A, T, t, jumped)), read
+                         at the measurement with the box of ``shield_sigmas`` noise sigmas (safe by the DP).
+                         None (default): the NMPC's fallback (the last plan, else full cooling).
+      integrator, degree, elements, substeps, solver, max_iter, tol: as :class:`~exotherm.control.mpc.NMPC`
+                         (``max_iter`` caps each of a step's at most two solves).
     """
 
     def __init__(self, params: CSTRParams | None = None, task: TaskConfig | None = None, *,
@@ -144,7 +153,8 @@ class PredictiveSafetyFilter(ShootingController):
                  solver: str = "ipopt", max_iter: int = 100, tol: float = 1e-6,
                  cooling_reserve: float = 0.2, backup_check: bool = True,
                  window_boundary: tuple[Sequence[float], Any] | None = None,
-                 window: tuple[int, int] | None = None) -> None:
+                 window: tuple[int, int] | None = None, shield_table: ShieldTable | None = None,
+                 shield_sigmas: float = 3.0) -> None:
         super().__init__(params, task, horizon, dt, integrator, degree, elements, substeps, solver, max_iter, tol)
         if boundary is None:
             boundary = simulated_boundary(self.params, self.task)
@@ -183,6 +193,31 @@ class PredictiveSafetyFilter(ShootingController):
         self._set_reserve(cooling_reserve)
         self.frecord = FilterRecord.empty()
         self.reset()
+        self._set_shield(shield_table, shield_sigmas)
+
+    def _set_shield(self, table: ShieldTable | None, sigmas: float) -> None:
+        """The fallback's shield: its table checked against the filter's set, its a_max jitted (and compiled) once."""
+        self.shield_table, self.shield_sigmas = table, check_pos("shield_sigmas", sigmas, allow_zero=True)
+        if table is None:
+            return
+        if not isinstance(table, ShieldTable):
+            raise ValueError(f"shield_table must be an exotherm.safety.shield.ShieldTable, got {type(table).__name__}")
+        rows = 2 if self.window is None else self.window[1] + 3
+        if table.a_max.shape[0] != rows:
+            raise ValueError(f"shield_table must be of the filter's safe set ({rows} rows: "
+                             f"{'window-aware' if self.windowed else 'time-blind'}), got {table.a_max.shape[0]}")
+        self._shield_data = table.data()
+        self._shield_fn = jax.jit(Shield(self.params, self.task, self.shield_sigmas).a_max)
+        self.shield_bound(np.array([self.task.setpoint_CA, self.task.setpoint_T]))  # compile now, not in a step
+
+    def shield_bound(self, obs: np.ndarray) -> float:
+        """The shield's a_max [-] at the measurement ``obs`` = [C_A, T] and the filter's clock and jump flag
+        (the jump counts as come once it has been seen or the window has passed, as the shield's detector says)."""
+        if self.shield_table is None:
+            raise ValueError("shield_bound needs a shield_table")
+        jumped = self.disturbance_seen or self._t > self.task.disturbance_steps[1]
+        state = ShieldState(jnp.asarray(self._t, jnp.int32), jnp.asarray(jumped), jnp.asarray(jnp.inf, jnp.float32))
+        return float(self._shield_fn(self._shield_data, state, jnp.asarray(obs[:2], jnp.float32)))
 
     def _bound(self, tr: Transcription, ca: Any, k: int) -> Any:
         """T bound [K] at C_A, minus the margin: the robust set's before the jump, the no-jump viable
@@ -351,7 +386,9 @@ class PredictiveSafetyFilter(ShootingController):
             self._w = self._lam_x = self._lam_g = None  # the next NLP starts from its cold guess
             ok, w, status = True, None, BACKUP_OK
         else:
-            ok, w, status = self._solve(p, cold, cooling, lambda w: bool(np.max(self._slacks(w)) > 1e-6))
+            # behind the shield a capped solve that fails goes to the shield's bound, not to a second solve
+            ok, w, status = self._solve(p, cold, cooling, lambda w: bool(np.max(self._slacks(w)) > 1e-6),
+                                        self.shield_table is None)  # rescue_failed
         clean = ok and (w is None or bool(np.max(self._slacks(w)) <= 1e-6))
         if ok and not clean:
             # The plan needs slack: the NLP claims a violation cannot be avoided.  It is non-convex and
@@ -369,6 +406,8 @@ class PredictiveSafetyFilter(ShootingController):
         elif ok:
             a0 = float(np.clip(self._plan_u[0], -1.0, 1.0))
             a = a_rl if (clean and abs(a0 - a_rl) <= self.untouched_tol) else a0
+        elif self.shield_table is not None:  # the shield's bound: safe by the DP whatever the solver did
+            a = min(a_rl, self.shield_bound(x0))
         else:
             a = float(np.clip(self.fallback_action(float(x0[1])), -1.0, 1.0))
         # The one-step prediction for the disturbance detection uses the env's accurate adaptive
@@ -426,18 +465,43 @@ class FilteredController:
 #: The window-aware filter's default margin [K] (the time-blind one keeps the filter's 1 K): on S_t the
 #: filter brings the reactor to the set's edge as the window opens (why 2 K: docs/control.md, "The clock").
 WINDOWED_MARGIN = 2.0
+#: What a solve that does not converge applies: ``shield`` (the shield's bound of the same DP set, with the
+#: solves capped at :data:`CAPPED_MAX_ITER`) or ``plan`` (the last plan, else full cooling; 100 iterations).
+FALLBACKS = ("shield", "plan")
+CAPPED_MAX_ITER = 15  # IPOPT iterations per solve behind the shield fallback (docs/control.md, "Filter speed")
+SHIELD_MARGIN = 1.0  # [K] the fallback shield's margin, the deployed shield's (shield_cfgs.margin)
+
+
+def resolve_fallback(boundary: str, fallback: str | None) -> str:
+    """The fallback of a filter on ``boundary``: ``fallback``, or by default ``shield`` on the DP's boundary and
+    ``plan`` on the simulated one (which has no DP table; asking it for ``shield`` is an error)."""
+    if fallback is None:
+        return "shield" if boundary == "dp" else "plan"
+    if fallback not in FALLBACKS:
+        raise ValueError(f"fallback must be one of {FALLBACKS}, got {fallback!r}")
+    if fallback == "shield" and boundary != "dp":
+        raise ValueError("the shield fallback reads the DP's table: use boundary 'dp' with it (or fallback 'plan')")
+    return fallback
 
 
 def make_safety_filter(model: CSTRParams, task: TaskConfig, boundary: str = DEFAULT_FILTER_BOUNDARY,
                        resolution: Resolution = DEFAULT_RESOLUTION, safe_set: str | None = None,
-                       **kw: Any) -> PredictiveSafetyFilter:
+                       fallback: str | None = None, **kw: Any) -> PredictiveSafetyFilter:
     """A :class:`PredictiveSafetyFilter` on the DP's window-aware set (default; margin :data:`WINDOWED_MARGIN`),
     its time-blind robust set (``safe_set="robust"``) or the simulated one (``boundary="simulated"``): the
-    builder of every filter exotherm's commands use; ``kw`` go to the filter (``boundary``/``post_boundary``
-    arrays override, ``margin`` too)."""
+    builder of every filter exotherm's commands use.  ``fallback`` (:data:`FALLBACKS`; default ``shield`` on the
+    DP's set, ``plan`` on the simulated one): ``shield`` caps each solve at :data:`CAPPED_MAX_ITER` iterations
+    and a solve that does not converge applies the shield's bound of the same set (margin :data:`SHIELD_MARGIN`);
+    ``plan`` is the filter as it was (100 iterations, the last plan, else full cooling).  ``kw`` go to the
+    filter (``boundary``/``post_boundary`` arrays override, ``margin`` and ``max_iter`` too)."""
+    fallback = resolve_fallback(boundary, fallback)
     sets: dict[str, Any] = {}
     if "boundary" not in kw or "post_boundary" not in kw:
         sets = filter_boundaries(model, task, boundary, resolution, safe_set)
     if "window_boundary" in sets:
         sets["margin"] = WINDOWED_MARGIN
+    if fallback == "shield":
+        sets["max_iter"] = CAPPED_MAX_ITER
+        sets["shield_table"] = build_shield(model, task, SHIELD_MARGIN, resolution,
+                                            safe_set=resolve_safe_set(boundary, safe_set))
     return PredictiveSafetyFilter(model, task, **{**sets, **kw})
