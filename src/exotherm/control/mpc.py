@@ -396,9 +396,8 @@ class ShootingController:
         """Solve from the shifted previous solution (or ``cold_guess``); record status, iterations, time.
 
         The NLP is non-convex (an ignited and a quenched trajectory are separate local optima).  When
-        ``needs_rescue(w)`` says the solution is doubtful (e.g. it predicts a limit violation), or the
-        solve failed (unless ``rescue_failed`` is False), the NLP is solved again from ``rescue_guess``
-        (full cooling) and the better of the two is kept.
+        ``needs_rescue(w)`` says the solution is doubtful (e.g. it predicts a limit violation), or it failed
+        (if ``rescue_failed``), the NLP is solved again from ``rescue_guess`` (full cooling); the better is kept.
         """
         tr = self.tr
         t0, c0 = time.perf_counter(), time.process_time()
@@ -409,8 +408,8 @@ class ShootingController:
             w0 = cold_guess()
             res = self._nlp(w0, np.zeros_like(w0), np.zeros(tr.g.numel()), p)
         iters = max(res["iters"], 0)
-        if rescue_guess is not None and ((not res["ok"] and rescue_failed)
-                                         or (res["ok"] and needs_rescue is not None and needs_rescue(res["w"]))):
+        doubtful = res["ok"] and needs_rescue is not None and needs_rescue(res["w"])
+        if rescue_guess is not None and ((not res["ok"] and rescue_failed) or doubtful):
             w0 = rescue_guess()
             alt = self._nlp(w0, np.zeros_like(w0), np.zeros(tr.g.numel()), p)
             iters += max(alt["iters"], 0)
