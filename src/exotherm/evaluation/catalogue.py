@@ -280,13 +280,15 @@ class Filtered(ControllerSpec):
 
 
 def filter_fingerprint(policy: str, boundary: str, resolution: Any, safe_set: str | None = None) -> str:
-    """What a filtered evaluation is keyed on (re-run when the policy, the set or its grid changes; the
-    time-blind set keeps the key of the evaluations made before the window-aware one existed)."""
+    """What a filtered evaluation is keyed on (re-run when the policy, the set, its grid or the filter's
+    fallback changes; the simulated boundary keeps the key of the evaluations made before the shield fallback)."""
+    from exotherm.safety.filter import resolve_fallback
     from exotherm.safety.sets import resolve_safe_set
 
     safe_set = resolve_safe_set(boundary, safe_set)
     return (f"{policy}|safety-filter:{boundary}" + (f":{resolution}" if boundary == "dp" else "")
-            + (":windowed" if safe_set == "windowed" else ""))
+            + (":windowed" if safe_set == "windowed" else "")
+            + (":shield-fallback" if resolve_fallback(boundary, None) == "shield" else ""))
 
 
 @dataclass(frozen=True)
