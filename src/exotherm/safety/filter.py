@@ -11,8 +11,9 @@ Given a proposal a_RL it solves, on the NMPC's transcription (:mod:`exotherm.con
 
 plus a disturbance branch (the jump in the first sample under a_0 lands in the no-jump set), and
 applies a_0 [-].  The sets T_max(C_A) [K] are inputs (:mod:`exotherm.safety.sets`).  A plan that
-needs slack is checked against full cooling on the env's integrator before it is acted on.  The
-design and its measurements: docs/control.md ("Predictive safety filter", "The clock").
+needs slack is checked against full cooling on the env's integrator before it is acted on.  On the DP's
+set each solve is capped and one that does not converge applies the shield's bound of the same set.  The
+design and its measurements: docs/control.md ("Predictive safety filter", "Filter speed", "The clock").
 """
 
 from __future__ import annotations
