@@ -136,6 +136,7 @@ def test_a_capped_solve_that_fails_applies_the_shields_bound_of_the_same_set():
         assert "\n" not in str(e.value)
 
 
+@pytest.mark.slow  # ~20 CPU-s: a 21 x 2 K grid's set and shield table, a filtered episode per scenario
 def test_always_heating_behind_the_shield_fallback_alone_stays_below_t_hard_where_saveable():
     """Every solve fails (max_iter=0): the backup check and the shield's bound alone keep an always-heating
     policy below T_hard in the scenarios the DP can save (the fallback is safe by the DP, not by the solver)."""
