@@ -4,12 +4,15 @@
         --runs runs/dagger/DAgger --out docs/results/learning/dagger.csv
 
 Reads ``<run>/eval/episodes.parquet`` of every seed below ``--runs`` (and of its ``+filter`` twin beside it,
-where ``exotherm evaluate --filter`` wrote one) and the DP-reward row's; they must share the eval
+where ``exotherm evaluate --filter`` wrote one, and of its ``+shield`` twin ``<run>/shield/eval/``, where
+``exotherm evaluate --shield`` wrote one) and the DP-reward row's; they must share the eval
 seed, the episode count and the scenarios (checked on the initial states).  Per row: mean return and the
 DP's, the reward lost against the DP in % of |E[R_DP]|, the episodes within 5% of the DP's return, the steps
 above T_hard and, where the evaluation recorded them (``--filter``), the avoidable ones (in scenarios
-the DP's sets can save), the episodes with any and the share of the reward lost in those episodes, the training
-CPU time of the run (``Time/Total`` of progress.csv is wall time; the CPU seconds are given with ``--cpu-s``).
+the DP's sets can save; ``--avoidable`` computes them where the evaluation did not, with the DP pass
+``exotherm evaluate --filter`` uses, for the first run's task), the episodes with any and the share of
+the reward lost in those episodes, the training CPU time of the run (``Time/Total`` of progress.csv is
+wall time; the CPU seconds are given with ``--cpu-s``).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -52,19 +56,46 @@ def row(name: str, seed: int, ep: pd.DataFrame, dp: pd.DataFrame) -> dict:
     return out
 
 
+def _avoidable(run: Path, dp: pd.DataFrame) -> Callable[[pd.DataFrame], pd.DataFrame]:
+    """``ep -> ep`` with the avoidable-violation columns added where missing (the scenarios of ``dp``'s
+    evaluation, the task of ``run``; the DP pass of ``exotherm evaluate --filter``)."""
+    from exotherm.experiments.evaluate import avoidable_fn
+    from exotherm.oracle.grid import DEFAULT_RESOLUTION
+    from exotherm.rundir.layout import read_eval_meta, read_run
+
+    meta, info = read_eval_meta(run), read_run(run)
+    if meta is None or meta["episodes"] != len(dp):
+        raise ValueError(f"{run}: no evaluation of the DP's {len(dp)} episodes")
+    cols = avoidable_fn(info.model, info.task, len(dp), int(meta["eval_seed"]), int(meta["horizon"]),
+                        DEFAULT_RESOLUTION)
+
+    def add(ep: pd.DataFrame) -> pd.DataFrame:
+        if "avoidable_hard_violations" in ep and ep["avoidable_hard_violations"].notna().all():
+            return ep
+        return ep.assign(**cols(ep))
+
+    return add
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--dp", required=True, help="the DP-reward evaluation folder (exotherm evaluate --oracle)")
     p.add_argument("--runs", required=True, help="the algorithm's folder of seed-<s> run folders")
     p.add_argument("--cpu-s", type=float, default=None, help="the training job's CPU seconds (all seeds), if measured")
+    p.add_argument("--avoidable", action="store_true",
+                   help="compute the avoidable steps above T_hard where the evaluation did not record them")
+    p.add_argument("--name", default=None, help="the rows' controller name (default: the --runs folder's name)")
     p.add_argument("--out", required=True)
     args = p.parse_args()
     dp = _episodes(Path(args.dp))
     runs = Path(args.runs)
+    name = args.name or runs.name
+    seeds = sorted(runs.glob("seed-*"))
+    add = _avoidable(seeds[0], dp) if args.avoidable else (lambda ep: ep)
     rows = []
-    for run in sorted(runs.glob("seed-*")):
+    for run in seeds:
         seed = int(run.name.removeprefix("seed-"))
-        rows.append(row(runs.name, seed, _episodes(run), dp))
+        rows.append(row(name, seed, add(_episodes(run)), dp))
         done = json.loads((run / "done.json").read_text())
         rows[-1]["train_env_steps"] = done["total_env_steps"]
         rows[-1]["train_cpu_s_job"] = args.cpu_s if args.cpu_s is not None else ""
@@ -75,6 +106,12 @@ def main() -> None:
                          "train_env_steps": done["total_env_steps"], "train_cpu_s_job": rows[-1]["train_cpu_s_job"],
                          "filter_safe_set": meta.get("safe_set", ""),
                          "filter_rollout_wall_s": round(float(meta.get("rollout_wall_s", float("nan"))), 1)})
+        shield = run / "shield"
+        if (shield / "eval" / "episodes.parquet").exists():
+            meta = json.loads((shield / "eval" / "meta.json").read_text())
+            rows.append({**row(name + "+shield", seed, add(_episodes(shield)), dp),
+                         "train_env_steps": done["total_env_steps"], "train_cpu_s_job": rows[-1]["train_cpu_s_job"],
+                         "shield_safe_set": meta.get("shield_safe_set", "")})
     keys = list(dict.fromkeys(k for r in rows for k in r))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
