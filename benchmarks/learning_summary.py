@@ -85,6 +85,7 @@ def main() -> None:
     p.add_argument("--avoidable", action="store_true",
                    help="compute the avoidable steps above T_hard where the evaluation did not record them")
     p.add_argument("--name", default=None, help="the rows' controller name (default: the --runs folder's name)")
+    p.add_argument("--append", action="store_true", help="keep the rows already in --out (the columns joined)")
     p.add_argument("--out", required=True)
     args = p.parse_args()
     dp = _episodes(Path(args.dp))
@@ -112,8 +113,11 @@ def main() -> None:
             rows.append({**row(name + "+shield", seed, add(_episodes(shield)), dp),
                          "train_env_steps": done["total_env_steps"], "train_cpu_s_job": rows[-1]["train_cpu_s_job"],
                          "shield_safe_set": meta.get("shield_safe_set", "")})
-    keys = list(dict.fromkeys(k for r in rows for k in r))
     out = Path(args.out)
+    if args.append and out.exists():
+        with open(out, newline="") as fh:
+            rows = list(csv.DictReader(fh)) + rows
+    keys = list(dict.fromkeys(k for r in rows for k in r))
     out.parent.mkdir(parents=True, exist_ok=True)
     with open(out, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=keys)
