@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -208,6 +209,29 @@ def test_cli_cost_objective_writes_summary(tmp_path):
     assert s["solutions"]["cost"]["expected_reward"] == pytest.approx(cost.expected_reward, rel=1e-6)
     assert 0 < cost.expected_cost <= reward.expected_cost
     assert (out / "policy_cost.npz").exists() and (out / "frontier.csv").exists()
+    # the DP's value is what its policy gets: a Monte-Carlo rollout of the reward-optimal policy on the
+    # NumPy vector env (noise off) from 200 drawn initial states against the DP's value at those states
+    # (this policy ends every episode within a few steps: termination stops the all-negative reward;
+    # the slow test below checks the cost-optimal policy over the whole horizon)
+    noiseless = task.replace(obs_noise_std=(0.0, 0.0))
+    pol = DPPolicy.from_solution(tables, reward)
+    ev = jax.jit(pol.evaluate)
+    n = 200
+    env = CSTRVectorEnv(n, task=noiseless)
+    _, info = env.reset(seed=3)
+    st, k = info["state"], info["disturbance_step"]
+    _, _, r_pred, c_pred = ev(st[:, 0], st[:, 1], np.zeros(n, np.int32), np.zeros(n, bool))
+    R, C, alive = np.zeros(n), np.zeros(n), np.ones(n, bool)
+    for t in range(task.horizon):
+        a = np.asarray(ev(st[:, 0], st[:, 1], np.full(n, t, np.int32), np.asarray(t > k))[0])
+        _, r, term, trunc, info = env.step(a[:, None])
+        R, C = R + r * alive, C + info["cost"] * alive
+        alive &= ~(term | trunc)
+        st = info["state"]
+        if not alive.any():
+            break
+    assert R.mean() == pytest.approx(float(np.mean(r_pred)), rel=0.02)
+    assert C.mean() == pytest.approx(float(np.mean(c_pred)), rel=0.02)
 
 
 @pytest.mark.slow
