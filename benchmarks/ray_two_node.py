@@ -6,8 +6,9 @@
 2. ``ray start --head --num-cpus 1`` and ``ray start --address HEAD --num-cpus 1``, each with its
    own ``--temp-dir`` (and its own ``EXOTHERM_SWEEP_SCRATCH``), then ``exotherm sweep --address
    HEAD`` as a subprocess.
-3. As soon as a unit has trained one epoch, the worker node's raylet is killed by its pid (found by
-   the worker's temp dir in its command line).
+3. As soon as a unit on the worker has recorded its attempt and trained one epoch (its ``.attempts``
+   file and a progress.csv row on disk), the worker node's raylet is killed by its pid (found by the
+   worker's temp dir in its command line).
 4. The sweep must end with exit status 0, every unit complete, and results identical to the
    reference: progress.csv (timings aside), policy.npz, the final checkpoint and the evaluation's
    episodes.parquet of every run folder, bit for bit.
@@ -41,8 +42,8 @@ SPEC = {
     "seeds": [0, 1, 2, 3],
     "seeds_per_unit": 1,  # four units: each node gets one at a time
     # 100 epochs: a unit runs for seconds even with a warm compile cache on an idle machine, so the kill
-    # (1.5 s after a unit is seen running on the worker) lands in the middle of one (10 epochs finished
-    # in under 3 s on an idle CI machine: the raylet then died after the sweep and nothing was retried)
+    # (once a unit on the worker has its attempt and an epoch on disk) lands in the middle of one (10 epochs
+    # finished in under 3 s on an idle CI machine: the raylet then died after the sweep and nothing was retried)
     "total_steps": 20000,
     "set": {"algo_cfgs.steps_per_epoch": 200, "algo_cfgs.update_iters": 2, "logger_cfgs.save_model_freq": 1},
     "grid": {"lagrange_cfgs.cost_limit": [40]},
@@ -84,16 +85,36 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-def _running_unit(raylet: int) -> bool:
-    """Whether a worker process of this raylet is training a sweep unit (Ray titles it ray::<unit uid>)."""
+def _running_unit(raylet: int) -> str | None:
+    """The uid (``<algo>-<hash>/seeds-<..>``) of the sweep unit a worker process of this raylet runs (Ray
+    titles it ray::<unit uid>), or None."""
     for pid in _children(raylet):
         try:
-            title = Path(f"/proc/{pid}/cmdline").read_bytes()
-            if title.startswith(b"ray::") and b"/seeds-" in title:
-                return True
+            title = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[0].decode(errors="replace").strip()
         except OSError:
             continue
-    return False
+        if title.startswith("ray::") and "/seeds-" in title:
+            return title[len("ray::"):].split()[0]
+    return None
+
+
+def _trained_an_epoch(out: Path, uid: str) -> bool:
+    """Whether unit ``uid`` has recorded its attempt and written an epoch of every seed's progress.csv.
+
+    Killing the node before the attempt is on disk would make Ray's retry count itself as attempt 1 (on a
+    loaded machine the imports alone take longer than a fixed delay)."""
+    folder, _, unit = uid.partition("/")
+    seeds = unit.removeprefix("seeds-").split("_")
+    if not (out / "runs" / folder / "units" / f"{unit}.attempts").exists():
+        return False
+    for seed in seeds:
+        progress = list((out / "runs" / folder).glob(f"*/seed-{seed}/progress.csv"))
+        try:
+            if not progress or len(progress[0].read_text().splitlines()) < 2:
+                return False
+        except OSError:
+            return False
+    return True
 
 
 def _kill(pids: list[int], sig: int = signal.SIGKILL) -> None:
@@ -203,11 +224,10 @@ def _kill_worker_and_check(work: Path, out: Path, worker_tmp: Path, sweep: subpr
     # 3. kill the worker's raylet once a unit has trained an epoch
     raylets = [p for p in _pids_with(str(worker_tmp))
                if Path(f"/proc/{p}/cmdline").read_bytes().split(b"\0")[0].endswith(b"/raylet")]
-    killed, busy_since, deadline = None, None, time.time() + 1200
+    killed, deadline = None, time.time() + 1200
     while killed is None and sweep.poll() is None and time.time() < deadline and raylets:
-        if busy_since is None and _running_unit(raylets[0]):
-            busy_since = time.time()
-        if busy_since is not None and time.time() - busy_since > 1.5:  # a unit in the middle of training
+        uid = _running_unit(raylets[0])
+        if uid is not None and _trained_an_epoch(out, uid):  # a unit in the middle of training
             _kill(raylets)
             killed = time.time() - t1
         time.sleep(0.2)
