@@ -9,6 +9,7 @@ missing install step can never pass as a skip.
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -30,6 +31,10 @@ if _cache != "0":
 # suite: a test never reads or writes the user's ~/.cache/exotherm/oracle (the cache's own tests point it
 # at tmp_path). Set before any test (and any Ray worker the tests start) reads it.
 os.environ["EXOTHERM_ORACLE_CACHE"] = "0"
+
+# Stable-Baselines3's logger makes a new /tmp/SB3-<date-time> folder for every learn() without one: the SB3
+# tests share one fixed folder instead (SB3_LOGDIR), so a run of the suite leaves no trail of empty folders.
+os.environ.setdefault("SB3_LOGDIR", os.path.join(tempfile.gettempdir(), "exotherm-tests-sb3"))
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
