@@ -26,10 +26,11 @@ def run(args: argparse.Namespace) -> int:
 
     if not 0.0 < args.alpha < 1.0:
         raise ValueError(f"--alpha must lie in (0, 1), got {args.alpha}")
-    studies, committed = {}, {}
+    studies, committed, order = {}, {}, []
     for item in args.runs_dirs:
         name, sep, path = item.partition("=")
         name, path = (name, path) if sep else (Path(item).name or item, item)
+        order.append(name)
         if name in studies or name in committed:
             raise ValueError(f"two studies are named {name!r}; name them NAME=RUNS_DIR")
         if Path(path).is_file() and path.endswith(".csv"):
@@ -40,9 +41,6 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"{path}: not a folder of runs or a table_claims.csv")
     if not studies and len(committed) < 2:
         raise ValueError("give a folder of runs, or at least two committed claims tables to compare")
-    order = [*studies, *committed]
-    order.sort(key=[(item.partition("=")[0] if "=" in item else (Path(item).name or item)) for item in
-                    args.runs_dirs].index)
     several = len(order) > 1
     per, pairs = {}, []
     for name, study in studies.items():
