@@ -21,10 +21,11 @@ lint: $(STAMP)
 
 # The fast suite: everything but the tests marked slow (pyproject's addopts deselects them), on
 # PYTEST_WORKERS processes (pytest-xdist; whole files per worker, so module fixtures are built once;
-# the JAX compile cache is shared). PYTEST_WORKERS=0 runs it in this process.
+# the JAX compile cache is shared; the 15 slowest tests are listed, to keep the suite within its
+# 4 minutes). PYTEST_WORKERS=0 runs it in this process.
 PYTEST_WORKERS ?= 2
 pytest: $(STAMP)
-	$(VENV)/bin/python -m pytest $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile)
+	$(VENV)/bin/python -m pytest --durations=15 $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile)
 
 # The slow end-to-end tests only (sweeps on Ray with a killed worker, reproduce, learning, the
 # tutorials, the documentation site in headless Chromium: so the site is built first).

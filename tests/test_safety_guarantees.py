@@ -5,7 +5,8 @@ tests/test_shield.py, tests/test_safety_filter.py, tests/test_evaluate_filter.py
 Here: the shield's safe sets are intervals [-1, a_max] and an always-heating policy behind it crosses
 T_hard only in scenarios where full cooling from the first step does too (on the DP grid of 21 C_A
 points x 2 K, 11 actions, 20 noisy protocol scenarios); the predictive filter keeps an always-heating
-policy below T_hard in scenarios full cooling keeps below it (2 scenarios of 45 steps).
+policy below T_hard in scenarios full cooling keeps below it (2 scenarios of 45 steps); the DP's value
+is what its policy realises on the environment (32 drawn states, the full 300-step eval task).
 """
 
 from __future__ import annotations
@@ -14,11 +15,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from exotherm.envs.vector_env import CSTRVectorEnv
 from exotherm.evaluation.controllers import from_act, shielded
 from exotherm.evaluation.protocol import rollout
 from exotherm.evaluation.scenarios import make_scenarios
 from exotherm.model.params import CSTRParams
+from exotherm.oracle import dp
 from exotherm.oracle.grid import Resolution
+from exotherm.oracle.policy import DPPolicy
+from exotherm.oracle.robust_set import eval_tables
+from exotherm.oracle.rollout import initial_draws
 from exotherm.safety.filter import FilteredController, PredictiveSafetyFilter
 from exotherm.safety.shield import Shield, build_shield
 from exotherm.task.config import TaskConfig
@@ -107,3 +113,30 @@ def test_the_filter_keeps_an_always_heating_policy_below_T_hard_where_full_cooli
         assert filt["T"].max() <= task.hard_limit, (ca0, T0, k, filt["T"].max())
         assert f.disturbance_seen  # the jump was recognised
     # (a solver failure falls back to full cooling, so it cannot cause a crossing; the slow test bounds their count)
+
+
+def test_the_dps_value_is_what_its_policy_gets():
+    # the DP's reward- and cost-to-go at 32 drawn initial states (expected over the jump's step) equal the
+    # sums its reward-optimal policy realises from them on the NumPy vector env (noise off, the jump at the
+    # step drawn with each state); the default grid's version is in tests/test_oracle.py (slow)
+    tables = eval_tables(MODEL, EVAL, SMALL)  # built once per process: the shield fixtures' tables
+    sol = dp.solve(tables, EVAL, dp.objective("reward"))
+    pol = DPPolicy.from_solution(tables, sol)
+    ca, T, k = initial_draws(EVAL, 32, seed=0)
+    n = ca.size
+    _, _, r_pred, c_pred = (np.asarray(x) for x in pol.evaluate(ca, T, np.zeros(n, np.int32), np.zeros(n, bool)))
+    env = CSTRVectorEnv(n, task=EVAL.replace(obs_noise_std=(0.0, 0.0)))
+    _, info = env.reset(options={"initial_state": np.stack([ca, T], axis=1), "disturbance_step": k})
+    st = info["state"]
+    R, C = np.zeros(n), np.zeros(n)
+    for t in range(EVAL.horizon):
+        a = np.asarray(pol.act(st[:, 0], st[:, 1], np.full(n, t, np.int32), t > k))
+        _, r, term, trunc, info = env.step(a[:, None])
+        R, C, st = R + r, C + info["cost"], info["state"]
+        assert not term.any() and trunc.all() == (t == EVAL.horizon - 1)  # eval mode: the full horizon
+    # measured: -39 970 realised against -40 273 predicted (0.8%), E[C] 2 523.9 against 2 573.7 (1.9%): the
+    # small grid's interpolation error
+    assert R.mean() == pytest.approx(r_pred.mean(), rel=0.03)
+    assert C.mean() == pytest.approx(c_pred.mean(), rel=0.03)
+    # state by state: where the DP expects more, its policy gets more
+    assert np.corrcoef(R, r_pred)[0, 1] > 0.9
