@@ -12,7 +12,7 @@ import pytest
 from exotherm.cli import main
 from exotherm.evaluation import avoidable
 from exotherm.evaluation.protocol import rollout_python
-from exotherm.evaluation.scenarios import pinned_scenarios
+from exotherm.evaluation.scenarios import make_scenarios, pinned_scenarios
 from exotherm.experiments.evaluate import evaluate_runs
 from exotherm.model.dynamics import steady_state
 from exotherm.model.params import CSTRParams
@@ -135,6 +135,20 @@ def test_evaluate_safety_filter_rows(tmp_path):
     again = evaluate_runs([runs], episodes=2, horizon=100, out=out, safety_filter=True, filter_seeds=1,
                           filter_resolution=COARSE, progress=False)
     assert out / "PPO+filter" / "seed-0" in again.skipped  # already evaluated with this set and grid
+
+
+@pytest.mark.slow  # the shield's table on the default grid: ~40 s cold, then read from the disk cache
+def test_evaluate_shield_rows_carry_the_avoidable_violations(tmp_path):
+    runs = make_study(tmp_path / "runs", {"PPO": [0.3]})
+    s = evaluate_runs([runs], episodes=2, out=tmp_path / "out", shield=True, filter_resolution=COARSE,
+                      progress=False)
+    eps = s.episodes
+    assert {"PPO", "PPO+shield", "PI"} <= set(eps.algo) and eps["saveable"].notna().all()
+    shielded = eps[eps.algo == "PPO+shield"]
+    assert len(shielded) == 2
+    assert (shielded.avoidable_hard_violations == shielded.hard_violations.where(shielded.saveable, 0)).all()
+    margins = avoidable.scenario_margins(make_scenarios(1234, 2, TASK), P, TASK, COARSE)
+    assert shielded.saveable.tolist() == (margins >= 0).tolist()  # the DP's verdict of the same scenarios
 
 
 @pytest.mark.parametrize("argv,msg", [

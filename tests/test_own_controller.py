@@ -114,6 +114,12 @@ def test_evaluate_own_gives_the_gap_to_the_dp_and_the_wrapped_rows(tmp_path, mym
     assert res.gap_dp_pct["mine"] == pytest.approx(
         100 * (dp["return"].mean() - mine["return"].mean()) / abs(dp["return"].mean()))
     assert (res.episodes.loc[res.episodes.algo == "mine+filter", "interventions"] >= 0).all()
+    # behind a safety layer every row carries the DP's verdict: avoidable steps are steps above T_hard in
+    # scenarios some controller can save, the same scenarios for every row
+    eps = res.episodes
+    assert eps["avoidable_hard_violations"].notna().all()
+    assert (eps.avoidable_hard_violations == eps.hard_violations.where(eps.saveable, 0)).all()
+    assert eps.groupby("episode").saveable.nunique().eq(1).all()
 
 
 def test_an_object_from_python_is_evaluated_like_a_spec(tmp_path):

@@ -306,10 +306,10 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     ``safety_filter``: also the first ``filter_seeds`` seeds of every algorithm (all if None), the
     PI baseline and (with ``nmpc``) the NMPC behind the predictive safety filter on the
     ``filter_boundary`` set (``"dp"``: the DP's sets on ``filter_resolution``, default the oracle's grid;
-    ``"simulated"``), rows ``<ALGO>+filter``; every episode table written then gets the avoidable-violation
-    columns.  ``safe_set``: the DP's ``"windowed"`` S_t (default on ``"dp"``: the filter and the shield count
-    the episode's steps) or the time-blind ``"robust"`` set.  ``workers``: processes for the Python
-    controllers' rollouts.
+    ``"simulated"``), rows ``<ALGO>+filter``.  With either, every episode table written gets the
+    avoidable-violation columns.  ``safe_set``: the DP's ``"windowed"`` S_t (default on ``"dp"``: the
+    filter and the shield count the episode's steps) or the time-blind ``"robust"`` set.  ``workers``:
+    processes for the Python controllers' rollouts.
     """
     from tqdm.auto import tqdm
 
@@ -356,8 +356,8 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     avoid: dict[Any, Callable] = {}
 
     def columns(model: CSTRParams, task: TaskConfig) -> Callable[[pd.DataFrame], dict] | None:
-        """The avoidable-violation columns (with --filter), one DP pass per (model, task)."""
-        if not safety_filter:
+        """The avoidable-violation columns (with --filter or --shield), one DP pass per (model, task)."""
+        if not (safety_filter or shield):
             return None
         if (model, task) not in avoid:
             bar.set_postfix_str("which scenarios can be saved (DP)")
@@ -403,7 +403,8 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
             bar.set_postfix_str(f"{infos[idx[0]].algo}{SHIELD_SUFFIX}")
             frames += _evaluate_shielded([runs[i] for i in idx], [infos[i] for i in idx], [policies[i] for i in idx],
                                          episodes, eval_seed, horizon, summary, progress,
-                                         safe_set=safe_set or DEFAULT_SAFE_SET)
+                                         safe_set=safe_set or DEFAULT_SAFE_SET,
+                                         columns=columns(infos[idx[0]].model, eval_task(infos[idx[0]].task, horizon)))
     if baseline:
         envs: list[tuple[CSTRParams, TaskConfig]] = []
         for info in infos:
@@ -458,9 +459,10 @@ def shield_settings(info: RunInfo) -> tuple[float, float]:
 
 def _evaluate_shielded(runs: list[Path], infos: list[RunInfo], policies: list[JaxPolicy], episodes: int,
                        eval_seed: int, horizon: int, summary: EvalSummary, progress: bool,
-                       safe_set: str = "windowed") -> list[pd.DataFrame]:
+                       safe_set: str = "windowed", columns: Callable[[pd.DataFrame], dict] | None = None
+                       ) -> list[pd.DataFrame]:
     """One group's policies (stacked where they can be) behind the shield of ``safe_set``, into
-    ``<run>/shield/eval/``."""
+    ``<run>/shield/eval/``; ``columns``: extra per-episode columns (the avoidable violations)."""
     t0 = time.perf_counter()
     info0 = infos[0]
     task = eval_task(info0.task, horizon)
@@ -485,7 +487,7 @@ def _evaluate_shielded(runs: list[Path], infos: list[RunInfo], policies: list[Ja
                                      infos[j].algo + SHIELD_SUFFIX, infos[j].seed,
                                      {"policy": policies[j].fingerprint, "run": str(runs[j]), "shield_margin": margin,
                                       "shield_noise_sigmas": sigmas, "shield_safe_set": safe_set,
-                                      "policy_epoch": policies[j].epoch}))
+                                      "policy_epoch": policies[j].epoch}, columns))
     name = info0.algo + SHIELD_SUFFIX
     summary.wall_s[name] = summary.wall_s.get(name, 0.0) + time.perf_counter() - t0
     return frames

@@ -26,6 +26,7 @@ from exotherm.evaluation import catalogue as cat
 from exotherm.evaluation.scenarios import DEFAULT_EPISODES, DEFAULT_EVAL_SEED, DEFAULT_HORIZON, eval_task
 from exotherm.evaluation.user import Checked
 from exotherm.model.params import CSTRParams
+from exotherm.oracle.grid import DEFAULT_RESOLUTION
 from exotherm.task.config import TaskConfig
 
 
@@ -87,7 +88,13 @@ def evaluate_own(controller: Any, out: str | Path, name: str | None = None, mode
     ``safety_filter``/``shield``: also behind the predictive safety filter on the DP's set / the JAX shield,
     ``safe_set`` ``"windowed"`` (default) or ``"robust"``.  ``workers``: processes for the rollout.
     """
-    from exotherm.experiments.evaluate import dp_policies, evaluate_controller, evaluate_oracle, oracle_evaluated
+    from exotherm.experiments.evaluate import (
+        avoidable_fn,
+        dp_policies,
+        evaluate_controller,
+        evaluate_oracle,
+        oracle_evaluated,
+    )
     from exotherm.reports.frontier import DP_REFERENCE, dp_gap_pct
     from exotherm.rundir.atomic import check_writable_dir
 
@@ -102,13 +109,15 @@ def evaluate_own(controller: Any, out: str | Path, name: str | None = None, mode
     if shield:
         specs.append(cat.Shielded(inner=base, safe_set=safe_set or "windowed", progress=progress))
     dp = None if oracle is None else dp_policies(oracle, model, task)
+    # behind a safety layer every row gets the avoidable steps above T_hard (the DP's per-scenario verdict)
+    columns = avoidable_fn(model, task, episodes, eval_seed, horizon, DEFAULT_RESOLUTION) if len(specs) > 1 else None
     frames, folders = [], []
     for spec in specs:
         ctrl = spec.build_python(model, task)
         folder = out / spec.name
         frames.append(evaluate_controller(folder, ctrl, model, task, episodes, eval_seed, horizon,
                                           {"policy": spec.fingerprint, "kind": "baseline", "own": True},
-                                          workers, progress))
+                                          workers, progress, columns))
         folders.append(folder)
     eps = pd.concat(frames, ignore_index=True)
     gaps: dict[str, float] = {}
