@@ -7,27 +7,25 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-pytest.importorskip("casadi")
-
-from exotherm.evaluation.avoidable import scenario_margins  # noqa: E402
-from exotherm.evaluation.protocol import rollout_python  # noqa: E402
-from exotherm.evaluation.scenarios import pinned_scenarios  # noqa: E402
-from exotherm.model.dynamics import action_from_coolant, steady_state  # noqa: E402
-from exotherm.model.params import CSTRParams  # noqa: E402
-from exotherm.oracle import robust_set as rs  # noqa: E402
-from exotherm.oracle.grid import Resolution  # noqa: E402
-from exotherm.safety import DEFAULT_SAFE_SET, SAFE_SETS  # noqa: E402
-from exotherm.safety.filter import (  # noqa: E402
+from exotherm.evaluation.avoidable import scenario_margins
+from exotherm.evaluation.protocol import rollout_python
+from exotherm.evaluation.scenarios import pinned_scenarios
+from exotherm.model.dynamics import action_from_coolant, steady_state
+from exotherm.model.params import CSTRParams
+from exotherm.oracle import robust_set as rs
+from exotherm.oracle.grid import Resolution
+from exotherm.safety import DEFAULT_SAFE_SET, SAFE_SETS
+from exotherm.safety.filter import (
     CAPPED_MAX_ITER,
     WINDOWED_MARGIN,
     FilteredController,
     make_safety_filter,
 )
-from exotherm.safety.gym import SafetyFilter  # noqa: E402
-from exotherm.safety.sets import resolve_safe_set  # noqa: E402
-from exotherm.safety.shield import Shield, ShieldState  # noqa: E402
-from exotherm.task.config import TaskConfig  # noqa: E402
-from fake_controllers import ConstController, as_controller  # noqa: E402
+from exotherm.safety.gym import SafetyFilter
+from exotherm.safety.sets import resolve_safe_set
+from exotherm.safety.shield import Shield, ShieldState
+from exotherm.task.config import TaskConfig
+from fake_controllers import ConstController, as_controller
 
 P = CSTRParams()
 COARSE = Resolution(n_ca=11, dT=4.0, dT_hot=10.0, n_actions=9)  # seconds to build
