@@ -297,8 +297,8 @@ FILTER_METRICS = (
 
 
 def table_filter(study: Study) -> Table | None:
-    """Behind the safety filter and without it: reward, cost, violations, avoidable T_hard steps, the
-    filter's interventions (None unless the episodes carry the avoidable-violation columns)."""
+    """Behind the safety filter or the shield and without it: reward, cost, violations, avoidable T_hard
+    steps, the layer's interventions (None unless the episodes carry the avoidable-violation columns)."""
     eps = study.episodes
     if eps.empty or "saveable" not in eps:
         return None
@@ -329,8 +329,9 @@ def table_filter(study: Study) -> Table | None:
     latex = ["Algorithm", "Reward", "Cost", "Violation Count"] + [m[2] for m in FILTER_METRICS] + [
         r"Episodes with avoidable $T > T_{hard}$"]
     unsave, n_scen = num[0]["unsaveable_scenarios"], num[0]["scenarios"]
-    return Table(name="table_safety_filter", caption="Behind the predictive safety filter (rows +filter) and "
-                 "without it: median reward and cost, means per episode otherwise", numeric=pd.DataFrame(num),
+    return Table(name="table_safety_filter", caption="Behind a safety layer (rows +filter: the predictive "
+                 "safety filter; +shield: the shield) and without it: median reward and cost, means per "
+                 "episode otherwise", numeric=pd.DataFrame(num),
                  display=pd.DataFrame(disp, columns=cols), latex_header=latex,
                  notes=f"Avoidable = in a scenario from which some controller (told the true state and the "
                        f"disturbance step) keeps T <= T_hard (DP); {unsave} of {n_scen} scenarios are not "
