@@ -15,7 +15,9 @@ controllers:
   nmpc: true            # NMPC on the noisy measurement, nominal model
   filter: [PPOLag]      # algorithms also evaluated behind the safety filter (nominal model)
   filter_seeds: 1       # seeds per filtered algorithm (the first ones)
-  python_episodes: 30   # episodes of the NMPC and filtered rows (the first ones of the same scenarios)
+  python_episodes: 30   # episodes of the Python rows: NMPC, filtered (the first ones of the same scenarios)
+  # shield: [PPOLag, PI] # also behind the JAX shield (rows <name>+shield; JAX: every seed, all episodes)
+  # safe_set: windowed   # the DP's set of the filter and the shield: windowed (S_t, the nominal window) or robust
 perturbations:
   - {kind: UA, values: [-30, -20, -10, 10, 20, 30]}        # % of the nominal UA (less UA: less cooling)
   - {kind: k0, values: [-30, -10, 10, 30]}                 # % of the pre-exponential factor

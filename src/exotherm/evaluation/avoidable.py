@@ -13,6 +13,7 @@ from exotherm.evaluation.scenarios import Scenarios, eval_task
 from exotherm.model.params import CSTRParams
 from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution, bilinear
 from exotherm.oracle.robust_set import eval_tables
+from exotherm.oracle.tables import Tables
 from exotherm.oracle.viability import known_jump_viability
 from exotherm.task.config import TaskConfig
 
@@ -22,7 +23,11 @@ def scenario_margins(scen: Scenarios, model: CSTRParams, task: TaskConfig,
     """Per scenario (n,) the largest margin T_hard - max T [K] any controller can keep over the episode,
     knowing the true state and the scenario's disturbance step (DP on ``resolution``; >= 0: saveable)."""
     task = eval_task(task, scen.horizon)
-    tables = eval_tables(model, task, resolution)
+    return tables_margins(eval_tables(model, task, resolution), scen)
+
+
+def tables_margins(tables: Tables, scen: Scenarios) -> np.ndarray:
+    """:func:`scenario_margins` on eval-mode ``tables`` already built (their task's horizon and jump) [K]."""
     ks = np.unique(scen.disturbance_step)
     W = known_jump_viability(tables, ks.tolist())
     idx, w, _ = bilinear(tables.grid, np.asarray(scen.ca0, np.float64), np.asarray(scen.T0, np.float64))

@@ -158,12 +158,13 @@ class SolvedDP(ControllerSpec):
 
         return Resolution(n_ca=self.n_ca, dT=self.dT, dT_hot=3 * self.dT, n_actions=self.n_actions)
 
-    def build(self, model: CSTRParams, task: TaskConfig) -> Any:
+    def build(self, model: CSTRParams, task: TaskConfig, tables: Any = None) -> Any:
+        """The policy solved on ``tables`` (default: built for (model, task) on this grid)."""
         from exotherm.oracle import dp
         from exotherm.oracle.policy import DPPolicy
         from exotherm.oracle.tables import build_tables
 
-        tables = build_tables(model, task, self.resolution())
+        tables = build_tables(model, task, self.resolution()) if tables is None else tables
         pol = DPPolicy.from_solution(tables, dp.solve(tables, task, dp.objective("reward")))
         return ctl.dp_controller(self.name, pol, ctl.OBSERVES_STATE)
 
@@ -294,8 +295,9 @@ def filter_fingerprint(policy: str, boundary: str, resolution: Any, safe_set: st
 @dataclass(frozen=True)
 class Shielded(ControllerSpec):
     """``inner`` behind the JAX shield of ``safe_set`` with ``margin`` [K] and ``noise_sigmas`` (see
-    ``shield_cfgs``): a JAX controller when ``inner`` has one, else
-    :class:`~exotherm.evaluation.controllers.ShieldedPython`."""
+    ``shield_cfgs``), its table on the DP's grid ``resolution``: a JAX controller when ``inner`` has one,
+    else :class:`~exotherm.evaluation.controllers.ShieldedPython`.  ``info``: the JAX form records the
+    shield's interventions per step too (``controllers.shielded(info=True)``; the same actions)."""
 
     name: str = ""
     inner: ControllerSpec = field(default_factory=PI)
@@ -303,6 +305,8 @@ class Shielded(ControllerSpec):
     noise_sigmas: float = 3.0
     safe_set: str = "windowed"
     progress: bool = field(default=False, compare=False)
+    resolution: Any = DEFAULT_RESOLUTION
+    info: bool = False
 
     def __post_init__(self) -> None:
         if not self.name:
@@ -310,14 +314,15 @@ class Shielded(ControllerSpec):
 
     @property
     def fingerprint(self) -> str:
-        return f"{self.inner.fingerprint}|shield:{self.margin}:{self.noise_sigmas}:{self.safe_set}"
+        grid = "" if self.resolution == DEFAULT_RESOLUTION else f":{self.resolution}"
+        return f"{self.inner.fingerprint}|shield:{self.margin}:{self.noise_sigmas}:{self.safe_set}{grid}"
 
     def shield(self, model: CSTRParams, task: TaskConfig) -> tuple[Any, Any]:
         """(Shield, its data) for (model, task), built once per process."""
         from exotherm.safety.shield import run_shield
 
         flt, data, _ = run_shield(model, task, self.margin, self.noise_sigmas, progress=self.progress,
-                                  safe_set=self.safe_set)
+                                  safe_set=self.safe_set, res=self.resolution)
         return flt, data
 
     def build(self, model: CSTRParams, task: TaskConfig, inner: Any = None) -> Any:
@@ -325,7 +330,7 @@ class Shielded(ControllerSpec):
         inner = self.inner.build(model, task) if inner is None else inner
         flt, data = self.shield(model, task)
         if isinstance(inner, ctl.JaxController):
-            return ctl.shielded(inner, flt, data, name=self.name)
+            return ctl.shielded(inner, flt, data, name=self.name, info=self.info)
         return ctl.ShieldedPython(inner, flt, data, self.name)
 
     def build_python(self, model: CSTRParams, task: TaskConfig) -> Any:

@@ -73,8 +73,10 @@ class JaxController:
 
     ``step(params, carry, obs) -> (action (act_dim,), carry)`` acts on ONE observation
     (the evaluator vmaps it); ``carry0`` is the per-episode initial internal state (``()``
-    for a memoryless policy).  ``params`` carries a leading seed axis when ``n_seeds`` is
-    not None (policies of several seeds stacked and vmapped together).
+    for a memoryless policy).  A step may return ``(action, carry, info)`` with ``info`` a dict of
+    the protocol's ``STEP_INFO_KEYS`` (scalars): the rollout keeps them as rows ``info_<key>``.
+    ``params`` carries a leading seed axis when ``n_seeds`` is not None (policies of several seeds
+    stacked and vmapped together).
     """
 
     name: str
@@ -264,21 +266,35 @@ def _shielded_step(inner: Callable, shield: Any, params: Any, carry: Any, obs: A
     return a, (c, s)
 
 
-def shielded(controller: JaxController, shield: Any, data: Any, name: str | None = None) -> JaxController:
+def _shielded_step_info(inner: Callable, shield: Any, params: Any, carry: Any, obs: Array):
+    import jax.numpy as jnp
+
+    p, data = params
+    c, s = carry
+    a, c = inner(p, c, obs)
+    a, s, delta = shield.apply(data, s, obs, a)
+    return a, (c, s), {"intervened": (delta > 0).astype(jnp.float32), "delta": delta,
+                       "fallback": jnp.zeros((), jnp.float32)}
+
+
+def shielded(controller: JaxController, shield: Any, data: Any, name: str | None = None,
+             info: bool = False) -> JaxController:
     """``controller`` behind the JAX shield (:class:`exotherm.safety.shield.Shield`), named ``name``
     (default ``<name>+shield``).
 
     The shield observes the measurement, as in shielded training; ``data`` is broadcast over the
-    controller's stacked seeds.
+    controller's stacked seeds.  ``info``: the step also returns the shield's record (intervened,
+    delta = |a - a_inner|, fallback 0), which the JAX rollout keeps as ``info_*`` rows: the episode
+    table then has the Python rollout's interventions columns (the actions are the same).
     """
     import jax
     import jax.numpy as jnp
 
     if controller.observes != OBSERVES_MEASUREMENT:
         raise ValueError(f"controller {controller.name!r}: the shield acts on the measurement, not the true state")
-    key = (controller.step, shield)
+    key = (controller.step, shield, info)
     if key not in _STEP_CACHE:
-        _STEP_CACHE[key] = partial(_shielded_step, controller.step, shield)
+        _STEP_CACHE[key] = partial(_shielded_step_info if info else _shielded_step, controller.step, shield)
     state0 = shield.init(data)  # the initial carry is shared by the seeds (not stacked)
     if controller.n_seeds is not None:
         data = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (controller.n_seeds, *x.shape)), data)

@@ -77,12 +77,15 @@ def _episode(step: Callable, observes: str, env: Any, act: tuple | None, params:
 
     def body(c, noise_t):
         ep, carry = c
-        a, carry = step(params, carry, ep.obs)
+        a, carry, *info = step(params, carry, ep.obs)  # info: a step's own record (the shield's), if any
         a = jnp.reshape(a, (-1,))[0].astype(dtype)
         if act is not None:  # decided at trace time: without an actuator the program is unchanged
             a = actuate(a, ep.state.prev_action, ep.state.t == 0, act[0], act[1], jnp)
         ep, out = episode.step(ep, a, noise_t, integrate, model, task, jnp, observe)
-        return (ep, carry), _row(out, a, jnp)
+        row = _row(out, a, jnp)
+        for k, v in (info[0] if info else {}).items():
+            row[f"info_{k}"] = v
+        return (ep, carry), row
 
     _, rows = jax.lax.scan(body, (ep0, carry0), noise[1:])
     return rows

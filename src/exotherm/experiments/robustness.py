@@ -2,16 +2,20 @@
 
     exotherm robustness docs/examples/robustness.yaml --runs runs/study --episodes 30
 
-The spec (:func:`load_spec`, validated; errors name the field) lists perturbations of the plant
+The spec (:func:`~exotherm.experiments.robustness_spec.load_spec`, validated; errors name the field)
+lists perturbations of the plant
 (:mod:`exotherm.evaluation.perturbations`): one-at-a-time lines (``kind`` + ``values``) and
 two-axis grids (``grid: [{kind, values}, {kind, values}]``, the full product).  At every point
 the SAME scenarios (common random numbers of the point's task, :mod:`~exotherm.evaluation.scenarios`)
 are rolled out by the protocol (:func:`exotherm.evaluation.protocol.rollout`) for every trained
 run below ``--runs`` (the seeds of an algorithm stacked, as ``exotherm evaluate`` does), the PI
-baseline and, when the spec asks for them, the NMPC and the trained policies behind the
-predictive safety filter -- all built for the NOMINAL plant -- and, with ``controllers.dp``, the DP of
-each point's own plant (``DP-plant``: what was achievable there; none at an actuator point, whose lag
-or bias the DP's state does not hold) beside the nominal plant's DP (``DP-nominal``).  The JAX
+baseline and, when the spec asks for them, the NMPC and controllers behind the predictive safety
+filter or the JAX shield (``<name>+filter``, ``<name>+shield``, guarding the DP's set of the NOMINAL
+task: under ``disturbance_window`` they keep assuming the nominal window) -- all built for the NOMINAL
+plant -- and, with ``controllers.dp``, the DP of each point's own plant (``DP-plant``: what was
+achievable there, its episodes carrying the DP's per-scenario verdict of that plant, from which the
+summary counts every row's avoidable steps above T_hard; none at an actuator point, whose lag or
+bias the DP's state does not hold) beside the nominal plant's DP (``DP-nominal``).  The JAX
 rollouts take the perturbed plant as data (one compiled function for all points); the nominal point
 is rolled out exactly as ``exotherm evaluate`` does, so its numbers are those of the protocol.
 
@@ -19,7 +23,7 @@ Output (``--out``, default ``<runs>/robustness``; see ``docs/evaluation.md``)::
 
     plan.json                               the validated spec and its points
     points/<point>/<controller>.parquet     one row per episode (the protocol's columns + point, controller)
-    points/<point>/<controller>.json        settings, wall time, solver/filter counts; written last
+    points/<point>/<controller>.json        settings, wall time, solver/filter/shield counts; written last
     robustness.{md,csv,tex}, figures/       summary table and figures (:mod:`exotherm.reports.robustness`)
 
 Resumable: a (point, controller) whose ``.json`` records the same settings is skipped; one that
@@ -48,171 +52,13 @@ import pandas as pd
 from exotherm.evaluation import catalogue as cat
 from exotherm.evaluation import perturbations as pert
 from exotherm.evaluation import scenarios as sc
-from exotherm.evaluation.controllers import FILTER_SUFFIX
+from exotherm.evaluation.controllers import FILTER_SUFFIX, SHIELD_SUFFIX, ShieldedPython
 from exotherm.evaluation.store import parquet_bytes, task_dict
+from exotherm.experiments.robustness_spec import RobustnessSpec, load_spec, spec_dict, spec_error
+from exotherm.oracle.grid import DEFAULT_RESOLUTION
 from exotherm.rundir import layout
 from exotherm.rundir.atomic import atomic_write_bytes, atomic_write_json, check_writable_dir
-
-SPEC_KEYS = ("episodes", "eval_seed", "horizon", "controllers", "perturbations")
-CONTROLLER_KEYS = ("runs", "pi", "nmpc", "own", "filter", "filter_seeds", "python_episodes", "dp", "dp_grid")
-DP_GRID_KEYS = ("n_ca", "dT", "n_actions")
-DEFAULT_EPISODES = 30  # per point and controller: 30 paired episodes resolve a violation rate of ~10 %
-
-
-Axis = tuple[str, tuple[Any, ...]]  # (kind, values)
-
-
-@dataclass(frozen=True)
-class RobustnessSpec:
-    """A validated robustness spec (see the module docstring and docs/evaluation.md)."""
-
-    lines: tuple[Axis, ...] = ()  # one-at-a-time sweeps
-    grids: tuple[tuple[Axis, Axis], ...] = ()  # two-axis sweeps (full product)
-    episodes: int = DEFAULT_EPISODES
-    eval_seed: int = sc.DEFAULT_EVAL_SEED
-    horizon: int = sc.DEFAULT_HORIZON
-    runs: bool = True  # the trained runs below --runs
-    pi: bool = True  # the PI baseline
-    nmpc: bool = False  # the NMPC on the noisy measurement (a few ms per step: Python)
-    own: tuple[str, ...] = ()  # users' controllers: MODULE:FACTORY or PATH.zip (evaluation.catalogue.parse_controller)
-    filter: tuple[str, ...] = ()  # rows (algorithms, PI, NMPC, own) also evaluated behind the predictive safety filter
-    filter_seeds: int = 1  # seeds per filtered algorithm (the first ones: ~ms per step too)
-    python_episodes: int | None = None  # episodes of the NMPC and filtered rows (the first ones); None: episodes
-    dp: bool = False  # rows DP-plant (the DP solved for each point's plant) and DP-nominal (solved for the nominal)
-    dp_grid: cat.SolvedDP = cat.SolvedDP()  # their grid (n_ca, dT [K], n_actions)
-
-    def episodes_of(self, kind: str) -> int:
-        """Episodes of a controller of ``kind``: the Python ones may take the first ``python_episodes``."""
-        if kind == "python" and self.python_episodes is not None:
-            return min(self.python_episodes, self.episodes)
-        return self.episodes
-
-    def points(self, task: Any) -> tuple[pert.Point, ...]:
-        """Every point, the nominal one first; each line with its nominal value (of the eval ``task``)."""
-        pts: list[pert.Point] = [()]
-        for kind, values in self.lines:
-            nominal = pert.nominal_value(kind, task)
-            pts += [((kind, v),) for v in sorted({*values, nominal})]
-        for (kx, vx), (ky, vy) in self.grids:
-            pts += [((kx, x), (ky, y)) for y in vy for x in vx]
-        return tuple(dict.fromkeys(pts))
-
-
-def _err(field: str, msg: str) -> ValueError:
-    return ValueError(f"robustness spec: {field}: {msg}")
-
-
-def _bool(d: Mapping, key: str, default: bool, where: str) -> bool:
-    v = d.get(key, default)
-    if not isinstance(v, bool):
-        raise _err(f"{where}{key}", f"must be true or false, got {v!r}")
-    return v
-
-
-def _int(d: Mapping, key: str, default: int, where: str, lo: int) -> int:
-    v = d.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-        raise _err(f"{where}{key}", f"must be an integer >= {lo}, got {v!r}")
-    return v
-
-
-def _positive(d: Mapping, key: str, default: float, where: str) -> float:
-    v = d.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 or v != v or v == float("inf"):
-        raise _err(f"{where}{key}", f"must be a positive number, got {v!r}")
-    return float(v)
-
-
-def _axis(entry: Any, where: str, horizon: int) -> tuple[str, tuple]:
-    if not isinstance(entry, Mapping):
-        raise _err(where, f"must be a mapping with kind and values, got {entry!r}")
-    unknown = set(entry) - {"kind", "values"}
-    if unknown:
-        raise _err(f"{where}.{sorted(unknown)[0]}", "unknown key (kind, values)")
-    kind = entry.get("kind")
-    if kind not in pert.KINDS:
-        raise _err(f"{where}.kind", f"must be one of {', '.join(pert.KINDS)}, got {kind!r}")
-    values = entry.get("values")
-    if not isinstance(values, list) or not values:
-        raise _err(f"{where}.values", f"must be a non-empty list, got {values!r}")
-    out = []
-    for j, v in enumerate(values):
-        try:
-            out.append(pert.check_value(kind, v, horizon))
-        except ValueError as e:
-            raise _err(f"{where}.values[{j}]", str(e)) from None
-    if len(set(out)) != len(out):
-        raise _err(f"{where}.values", f"repeats a value: {values!r}")
-    return kind, tuple(out)
-
-
-def load_spec(source: str | Path | Mapping[str, Any]) -> RobustnessSpec:
-    """Read (YAML) and validate a robustness spec; ``ValueError`` naming the field otherwise."""
-    from exotherm.experiments.sweep.spec import read_spec_file
-
-    data = read_spec_file(source, "robustness spec")
-    unknown = set(data) - set(SPEC_KEYS)
-    if unknown:
-        raise _err(sorted(unknown)[0], f"unknown key; the keys are {', '.join(SPEC_KEYS)}")
-    episodes = _int(data, "episodes", DEFAULT_EPISODES, "", 1)
-    eval_seed = _int(data, "eval_seed", sc.DEFAULT_EVAL_SEED, "", 0)
-    horizon = _int(data, "horizon", sc.DEFAULT_HORIZON, "", 1)
-    ctl = data.get("controllers") or {}
-    if not isinstance(ctl, Mapping):
-        raise _err("controllers", f"must be a mapping, got {ctl!r}")
-    unknown = set(ctl) - set(CONTROLLER_KEYS)
-    if unknown:
-        raise _err(f"controllers.{sorted(unknown)[0]}", f"unknown key; the keys are {', '.join(CONTROLLER_KEYS)}")
-    filt = ctl.get("filter") or []
-    if not isinstance(filt, list) or not all(isinstance(a, str) and a for a in filt):
-        raise _err("controllers.filter", f"must be a list of algorithm names, got {filt!r}")
-    own = ctl.get("own") or []
-    if not isinstance(own, list) or not all(isinstance(a, str) and a for a in own):
-        raise _err("controllers.own", f"must be a list of MODULE:FACTORY or PATH.zip, got {own!r}")
-    grid = ctl.get("dp_grid") or {}
-    if not isinstance(grid, Mapping) or set(grid) - set(DP_GRID_KEYS):
-        raise _err("controllers.dp_grid", f"must be a mapping with keys among {', '.join(DP_GRID_KEYS)}, got {grid!r}")
-    default = cat.SolvedDP()
-    try:
-        dp_grid = cat.SolvedDP(n_ca=_int(grid, "n_ca", default.n_ca, "controllers.dp_grid.", 2),
-                               dT=_positive(grid, "dT", default.dT, "controllers.dp_grid."),
-                               n_actions=_int(grid, "n_actions", default.n_actions, "controllers.dp_grid.", 2))
-        dp_grid.resolution()
-    except ValueError as e:
-        raise _err("controllers.dp_grid", str(e)) from None
-    perts = data.get("perturbations")
-    if not isinstance(perts, list) or not perts:
-        raise _err("perturbations", f"must be a non-empty list, got {perts!r}")
-    lines: list[Axis] = []
-    grids: list[tuple[Axis, Axis]] = []
-    for i, entry in enumerate(perts):
-        where = f"perturbations[{i}]"
-        if isinstance(entry, Mapping) and "grid" in entry:
-            if set(entry) != {"grid"}:
-                raise _err(where, "a grid entry holds only grid: [{kind, values}, {kind, values}]")
-            axes = entry["grid"]
-            if not isinstance(axes, list) or len(axes) != 2:
-                raise _err(f"{where}.grid", f"must be a list of two axes, got {axes!r}")
-            ax, ay = (_axis(a, f"{where}.grid[{j}]", horizon) for j, a in enumerate(axes))
-            if ax[0] == ay[0]:
-                raise _err(f"{where}.grid[1].kind", f"must differ from grid[0].kind ({ax[0]})")
-            grids.append((ax, ay))
-        else:
-            lines.append(_axis(entry, where, horizon))
-    return RobustnessSpec(lines=tuple(lines), grids=tuple(grids), episodes=episodes, eval_seed=eval_seed,
-                          horizon=horizon, runs=_bool(ctl, "runs", True, "controllers."),
-                          pi=_bool(ctl, "pi", True, "controllers."), nmpc=_bool(ctl, "nmpc", False, "controllers."),
-                          own=tuple(own), filter=tuple(filt),
-                          filter_seeds=_int(ctl, "filter_seeds", 1, "controllers.", 1),
-                          python_episodes=None if ctl.get("python_episodes") is None else _int(
-                              ctl, "python_episodes", 1, "controllers.", 1),
-                          dp=_bool(ctl, "dp", False, "controllers."), dp_grid=dp_grid)
-
-
-def spec_dict(spec: RobustnessSpec) -> dict:
-    """The spec as JSON-able data (tuples as lists)."""
-    return json.loads(json.dumps(dataclasses.asdict(spec)))
-
+from exotherm.safety import DEFAULT_SAFE_SET
 
 # ----------------------------------------------------------------------------- controllers
 
@@ -221,10 +67,11 @@ def spec_dict(spec: RobustnessSpec) -> dict:
 class SuiteRow:
     """One controller of the table, as data (picklable: it travels to a Ray worker, which builds it).
 
-    ``kind``: ``policy`` (trained runs' JAX policies, seeds stacked), ``jax`` (PI, DP-nominal), ``python``
-    (NMPC, a user's controller, anything behind the predictive safety filter) or ``plant`` (DP-plant: built
-    for each point's plant, not the nominal one); ``specs``: its catalogue
-    entries (:mod:`exotherm.evaluation.catalogue`), one per seed of ``seeds``.
+    ``kind``: ``policy`` (trained runs' JAX policies, seeds stacked), ``jax`` (PI, DP-nominal, JAX
+    controllers behind the shield), ``python`` (NMPC, a user's controller, anything behind the predictive
+    safety filter, Python controllers behind the shield) or ``plant`` (DP-plant: built for each point's
+    plant, not the nominal one); ``specs``: its catalogue entries (:mod:`exotherm.evaluation.catalogue`),
+    one per seed of ``seeds`` or, behind the shield, one per stack of seeds.
     """
 
     name: str
@@ -236,19 +83,24 @@ class SuiteRow:
     runs: tuple[str, ...] = ("",)
 
 
+#: What the ``DP-plant`` row's key adds: its episodes carry the DP's per-scenario verdict of the point's plant.
+VERDICT_SUFFIX = "+verdict"
+
+
 def _row(spec: cat.ControllerSpec, kind: str, **kw: Any) -> SuiteRow:
     return SuiteRow(spec.name, kind, (spec,), spec.fingerprint, **kw)
 
 
 def _controllers(spec: RobustnessSpec, runs: list[Path]) -> list[SuiteRow]:
+    from exotherm.experiments.evaluate import shield_settings
     from exotherm.rundir.layout import read_run
     from exotherm.rundir.policy_file import load_jax_policy
 
     out: list[SuiteRow] = []
-    by_config: dict[tuple[str, Path], list[tuple[Path, Any, str]]] = {}
+    by_config: dict[tuple[str, Path], list[tuple[Path, Any, Any]]] = {}
     for r in runs:  # one controller per algorithm and config folder (<config>/<ALGO>/seed-N)
         info = read_run(r)
-        by_config.setdefault((info.algo, r.parent), []).append((r, info, load_jax_policy(r).fingerprint))
+        by_config.setdefault((info.algo, r.parent), []).append((r, info, load_jax_policy(r)))
     n_configs: dict[str, int] = {}
     for algo, _ in by_config:
         n_configs[algo] = n_configs.get(algo, 0) + 1
@@ -257,32 +109,55 @@ def _controllers(spec: RobustnessSpec, runs: list[Path]) -> list[SuiteRow]:
     for name, members in groups.items():
         members.sort(key=lambda m: m[1].seed)
         algo, paths = members[0][1].algo, tuple(str(m[0]) for m in members)
-        out.append(SuiteRow(name, "policy", (cat.Run(name, paths, algo),), ",".join(m[2] for m in members),
+        out.append(SuiteRow(name, "policy", (cat.Run(name, paths, algo),), ",".join(m[2].fingerprint for m in members),
                             algo=algo, seeds=tuple(m[1].seed for m in members), runs=paths))
     if spec.pi:
         out.append(_row(cat.PI(), "jax"))
     if spec.nmpc:
         out.append(_row(cat.NMPC(), "python"))
+    res = spec.dp_grid.resolution()  # one grid for the DP: its rows, the verdict, the filter's and shield's sets
     if spec.dp:
         g = spec.dp_grid
-        out.append(_row(cat.SolvedDP("DP-plant", g.n_ca, g.dT, g.n_actions), "plant"))
+        plant_dp = cat.SolvedDP("DP-plant", g.n_ca, g.dT, g.n_actions)
+        out.append(SuiteRow(plant_dp.name, "plant", (plant_dp,), plant_dp.fingerprint + VERDICT_SUFFIX))
         out.append(_row(cat.SolvedDP("DP-nominal", g.n_ca, g.dT, g.n_actions), "jax"))
     own = [cat.parse_controller(t) for t in spec.own]
     out += [_row(o, "python") for o in own]
     singles = {c.name: c for c in (cat.PI(), cat.NMPC(), *own)}
+    settings = "" if (spec.safe_set, res) == (DEFAULT_SAFE_SET, DEFAULT_RESOLUTION) else f"|{spec.safe_set}:{res}"
     for i, name in enumerate(spec.filter):  # an algorithm of one config, ALGO@CONFIG as in the table, PI, NMPC, own
+        wrap = {"resolution": res, "safe_set": spec.safe_set}
         if name in groups:
             members = groups[name][:spec.filter_seeds]
-            specs = tuple(cat.Filtered(f"{name}{FILTER_SUFFIX}", cat.Run(name, (str(m[0]),), m[1].algo))
+            specs = tuple(cat.Filtered(f"{name}{FILTER_SUFFIX}", cat.Run(name, (str(m[0]),), m[1].algo), **wrap)
                           for m in members)
             out.append(SuiteRow(f"{name}{FILTER_SUFFIX}", "python", specs,
-                                "filter:" + ",".join(m[2] for m in members), algo=members[0][1].algo,
-                                seeds=tuple(m[1].seed for m in members), runs=tuple(str(m[0]) for m in members)))
+                                "filter:" + ",".join(m[2].fingerprint for m in members) + settings,
+                                algo=members[0][1].algo, seeds=tuple(m[1].seed for m in members),
+                                runs=tuple(str(m[0]) for m in members)))
         elif name in singles:
-            out.append(_row(cat.Filtered(inner=singles[name]), "python"))
+            out.append(_row(cat.Filtered(inner=singles[name], **wrap), "python"))
         else:
-            raise _err(f"controllers.filter[{i}]", f"no trained runs of {name!r} below --runs and no such "
-                       f"controller (found: {', '.join([*groups, *singles]) or 'none'})")
+            raise spec_error(f"controllers.filter[{i}]", f"no trained runs of {name!r} below --runs and no such "
+                             f"controller (found: {', '.join([*groups, *singles]) or 'none'})")
+    for i, name in enumerate(spec.shield):  # the same names; JAX where the inner controller is (seeds stacked)
+        wrap = {"resolution": res, "safe_set": spec.safe_set, "info": True}
+        if name in groups:
+            members = groups[name]
+            margin, sigmas = shield_settings(members[0][1])  # a shielded run's own shield_cfgs, else the defaults
+            algo, pols = members[0][1].algo, [m[2] for m in members]
+            parts = [members] if len(members) == 1 or cat.stackable(pols) else [[m] for m in members]
+            specs = tuple(cat.Shielded(f"{name}{SHIELD_SUFFIX}", cat.Run(name, tuple(str(m[0]) for m in part), algo),
+                                       margin=margin, noise_sigmas=sigmas, **wrap) for part in parts)
+            out.append(SuiteRow(f"{name}{SHIELD_SUFFIX}", "jax", specs, "|".join(s.fingerprint for s in specs),
+                                algo=algo, seeds=tuple(m[1].seed for m in members),
+                                runs=tuple(str(m[0]) for m in members)))
+        elif name in singles:
+            inner = singles[name]
+            out.append(_row(cat.Shielded(inner=inner, **wrap), "jax" if isinstance(inner, cat.PI) else "python"))
+        else:
+            raise spec_error(f"controllers.shield[{i}]", f"no trained runs of {name!r} below --runs and no such "
+                             f"controller (found: {', '.join([*groups, *singles]) or 'none'})")
     return out
 
 
@@ -306,6 +181,8 @@ def _counts(ctrls: Any) -> dict:
     """Cumulative solves, solver fallbacks and filter interventions of Python controllers (for the meta)."""
     out: dict[str, int] = {}
     for ctrl in ctrls or ():
+        if isinstance(ctrl, ShieldedPython):  # its interventions are in the episodes (shield_counts)
+            ctrl = ctrl.policy
         inner = getattr(ctrl, "controller", ctrl)  # a ModelBasedController's solver, or a FilteredController
         rec = getattr(inner, "record", None)
         counts = {}
@@ -317,6 +194,11 @@ def _counts(ctrls: Any) -> dict:
         for k, v in counts.items():
             out[k] = out.get(k, 0) + v
     return out
+
+
+def shield_counts(df: pd.DataFrame) -> dict:
+    """The shield's steps and interventions (steps it lowered the action) over a row's episodes (the meta)."""
+    return {"shield_steps": int(df["length"].sum()), "interventions": int(df["interventions"].sum())}
 
 
 # ----------------------------------------------------------------------------- the command
@@ -412,24 +294,41 @@ class PointJob:
         scen = _scenarios(spec.eval_seed, spec.episodes_of(c.kind), plant.task)
         t0 = time.perf_counter()
         ptask = sc.eval_task(plant.task, spec.horizon)
-        # DP-plant is solved for this point's plant; every other controller is built for the nominal one
-        built = [c.specs[0].build(plant.model, ptask)] if c.kind == "plant" else build_controllers(c, self.model,
-                                                                                                    self.task)
+        verdict: dict = {}
+        if c.kind == "plant":  # DP-plant is solved for this point's plant, and its tables give the verdict
+            from exotherm.evaluation.avoidable import tables_margins
+            from exotherm.oracle.tables import build_tables
+
+            tables = build_tables(plant.model, ptask, c.specs[0].resolution())
+            built = [c.specs[0].build(plant.model, ptask, tables=tables)]
+            verdict["margins"] = tables_margins(tables, scen)
+        else:  # every other controller is built for the nominal one
+            built = build_controllers(c, self.model, self.task)
         before = _counts(built) if c.kind == "python" else {}
         if c.kind == "policy":
             per_seed = rollout_policies(c.algo, built, scen, plant.model, ptask, actuator=plant.actuator,
                                         plant_as_data=not nominal)
         else:
-            per_seed = [rollout(x, scen, plant.model, ptask, actuator=plant.actuator, plant_as_data=not nominal)
-                        for x in built]
+            per_seed = []
+            for x in built:  # a JAX controller behind the shield may hold stacked seeds
+                rows = rollout(x, scen, plant.model, ptask, actuator=plant.actuator, plant_as_data=not nominal)
+                n = getattr(x, "n_seeds", None)
+                per_seed += [rows] if n is None else [{k: v[j] for k, v in rows.items()} for j in range(n)]
         frames = [episodes_frame(rows, scen, ptask, c.name, seed, Path(run).name if run else "")
                   for rows, seed, run in zip(per_seed, c.seeds, c.runs, strict=True)]
         df = pd.concat(frames, ignore_index=True)
         df.insert(0, "point", self.point)
         df.insert(1, "controller", c.name)
+        if verdict:
+            from exotherm.evaluation.avoidable import avoidable_columns
+
+            for k, v in avoidable_columns(df["hard_violations"].to_numpy(), verdict["margins"]).items():
+                df[k] = v
         parquet, meta = self.paths(work)
         atomic_write_bytes(parquet, parquet_bytes(df))
         counts = {k: v - before.get(k, 0) for k, v in _counts(built).items()} if c.kind == "python" else {}
+        if c.name.endswith(SHIELD_SUFFIX):
+            counts.update(shield_counts(df))
         atomic_write_json(meta, {**self.key(), "wall_s": time.perf_counter() - t0, "seeds": list(c.seeds),
                                  "runs": list(c.runs), "plant_as_data": not nominal, **counts})
 
@@ -469,7 +368,7 @@ def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[s
         raise ValueError("--address and --num-cpus are Ray options: give --ray as well")
     run_dirs: list[Path] = []
     singles = {cat.PI().name, cat.NMPC().name, *(cat.parse_controller(t).name for t in spec.own)}
-    needs_runs = spec.runs or any(name not in singles for name in spec.filter)  # a filtered algorithm
+    needs_runs = spec.runs or any(name not in singles for name in (*spec.filter, *spec.shield))  # a wrapped algorithm
     if needs_runs:
         if not runs:
             raise ValueError("--runs: give the folder of the trained runs (or set controllers.runs: false)")

@@ -5,7 +5,9 @@ Reads a robustness folder (``plan.json`` and ``points/<point>/<controller>.parqu
 
 * ``robustness.{md,csv,tex}``: per perturbation, value and controller the episodes, median
   return, mean violations (steps T > T_soft) per episode, the share of episodes with any
-  violation, mean steps above T_hard and the median peak T;
+  violation, mean steps above T_hard and the median peak T; where the spec has ``controllers.dp``,
+  the reward lost against the point's own DP and the avoidable steps above T_hard per episode
+  (the DP's per-scenario verdict of the point's plant);
 * ``figures/robustness_<kind>.{png,pdf}``: violations and median return vs each one-at-a-time
   perturbation, one line per controller; ``figures/robustness_<kx>_x_<ky>``: heat maps of a
   two-axis grid, one column per controller.
@@ -75,7 +77,7 @@ def summary_frame(folder: str | Path) -> pd.DataFrame:
         episodes=("return", "size"), median_return=("return", "median"), mean_violations=("violations", "mean"),
         violating_pct=("violations", lambda v: 100.0 * float(np.mean(np.asarray(v) > 0))),
         mean_hard_violations=("hard_violations", "mean"), median_max_T=("max_T", "median")).reset_index()
-    gaps = _plant_dp_gaps(eps)
+    gaps, avoid = _plant_dp_gaps(eps), _avoidable(eps)
     order = plan["controllers"]
     rows = []
     for p in plan["points"]:
@@ -92,7 +94,8 @@ def summary_frame(folder: str | Path) -> pd.DataFrame:
             if len(r):
                 rows.append({"perturbation": kind, "value": value, "controller": c, "point": p["name"],
                              **{k: r.iloc[0][k] for k in ("episodes",) + tuple(m[0] for m in METRICS)},
-                             **({GAP: gaps.get((p["name"], c), np.nan)} if gaps else {})})
+                             **({GAP: gaps.get((p["name"], c), np.nan)} if gaps else {}),
+                             **({AVOID: avoid.get((p["name"], c), np.nan)} if avoid else {})})
     return pd.DataFrame(rows)
 
 
@@ -115,6 +118,26 @@ def _plant_dp_gaps(eps: pd.DataFrame) -> dict[tuple[str, str], float]:
     return out
 
 
+AVOID = "mean_avoidable_hard_violations"
+AVOID_LABEL = "avoidable steps > T_hard / episode"
+
+
+def _avoidable(eps: pd.DataFrame) -> dict[tuple[str, str], float]:
+    """(point, controller) -> mean steps above T_hard per episode in the scenarios the point's plant can be
+    kept below T_hard in (the DP's per-scenario verdict, carried by the point's ``DP-plant`` episodes;
+    :mod:`exotherm.evaluation.avoidable`); no entry for a point without that row (an actuator point)."""
+    if "saveable" not in eps:
+        return {}
+    dp = eps[(eps.controller == "DP-plant") & eps["saveable"].notna()]
+    ok = dp.set_index(["point", "episode"])["saveable"].astype(bool)
+    out: dict[tuple[str, str], float] = {}
+    for (point, c), g in eps.groupby(["point", "controller"], sort=False):
+        s = ok.reindex(pd.MultiIndex.from_arrays([g["point"], g["episode"]]))
+        if len(s) and not s.isna().any():
+            out[point, c] = float(np.mean(np.where(s.to_numpy(bool), g["hard_violations"].to_numpy(), 0)))
+    return out
+
+
 def table(folder: str | Path) -> Table | None:
     df = summary_frame(folder)
     if df.empty:
@@ -124,17 +147,30 @@ def table(folder: str | Path) -> Table | None:
         disp[label] = [f.format(v) for v in df[col]]
     if GAP in df:
         disp[GAP_LABEL] = ["–" if not np.isfinite(v) else f"{v:.1f}" for v in df[GAP]]
+    if AVOID in df:
+        disp[AVOID_LABEL] = ["–" if not np.isfinite(v) else f"{v:.2f}" for v in df[AVOID]]
     plan = _plan(Path(folder))
     spec = plan["spec"]
-    python = (f" (NMPC and filtered rows: the first {spec['python_episodes']} of them)"
+    python = (f" (the Python rows -- NMPC, own controllers, the filter's, Python controllers behind the shield: "
+              f"the first {spec['python_episodes']} of them)"
               if spec.get("python_episodes") and spec["python_episodes"] < spec["episodes"] else "")
+    safety = ""
+    if spec.get("filter") or spec.get("shield"):
+        safety = (" +filter and +shield rows guard the DP's "
+                  f"{spec.get('safe_set', 'windowed')} set of the NOMINAL task (its disturbance window, whatever the "
+                  "point's).")
+    if AVOID in df:
+        safety += (" Avoidable steps: steps above T_hard in the scenarios the point's own plant can be kept below "
+                   "T_hard in (the DP's verdict, the jump's step known; – at a point without DP-plant).")
+    elif spec.get("filter") or spec.get("shield"):
+        safety += " Avoidable steps need the DP's verdict per point: set controllers.dp: true."
     notes = (f"{spec['episodes']} episodes per point and controller{python} on common random numbers (eval seed "
              f"{spec['eval_seed']}; the scenarios of each point's task), the protocol's eval mode, horizon "
              f"{spec['horizon']}. Each perturbation changes the plant only; every controller keeps the nominal "
              "model (DP-plant: the DP solved for the point's own plant, the reference of the gap column; "
              "DP-nominal: the nominal plant's DP). Model parameters: % change; disturbance magnitude: K; "
              "noise: x nominal sigma; initial ranges: widening on both sides; actuator bias: action units; "
-             "lag: time constant [min].")
+             "lag: time constant [min]." + safety)
     return Table(name=layout.ROBUSTNESS_SUMMARY, caption="Robustness: every controller on perturbed plants",
                  numeric=df, display=disp.rename(columns={"perturbation": "Perturbation", "value": "Value",
                                                           "controller": "Controller", "episodes": "Episodes"}),

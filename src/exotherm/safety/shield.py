@@ -234,20 +234,23 @@ def jump_seen(t: Array, jumped: Array, T_pred: Array, T_meas: Array, task: TaskC
 
 
 def run_shield(model: CSTRParams, task: TaskConfig, margin: float, noise_sigmas: float,
-               progress: bool = True, safe_set: str = "windowed") -> tuple[Any, Any, Any]:
-    """(Shield guarding ``task``, its data, its table) for the DP's default grid; progress on stderr.
+               progress: bool = True, safe_set: str = "windowed",
+               res: Resolution = DEFAULT_RESOLUTION) -> tuple[Any, Any, Any]:
+    """(Shield guarding ``task``, its data, its table) for the DP's grid ``res`` (default: the oracle's);
+    progress on stderr.
 
     ``margin`` [K] and ``noise_sigmas``: see ``shield_cfgs`` (docs/control.md, "Shielded training");
     ``safe_set``: ``"windowed"`` (a_max(C_A, T, t, jumped) of ``task``'s own disturbance window) or
     ``"robust"`` (time-blind).
     """
     t0 = time.perf_counter()
-    fresh = not is_cached(model, task, margin, safe_set=safe_set)
+    fresh = not is_cached(model, task, margin, res, safe_set=safe_set)
     bar = None
     if progress and fresh:
         from tqdm.auto import tqdm
 
-        print("shield: the DP's tables and robust viability set on the default grid (about a minute of CPU), once "
+        grid = "the default grid (about a minute of CPU)" if res == DEFAULT_RESOLUTION else str(res)
+        print(f"shield: the DP's tables and robust viability set on {grid}, once "
               "(then in the oracle's disk cache, docs/oracle.md)", file=sys.stderr)
         bar = tqdm(total=None, desc="shield: DP tables", unit="state", unit_scale=True, dynamic_ncols=True,
                    mininterval=1.0, file=sys.stderr)
@@ -258,7 +261,8 @@ def run_shield(model: CSTRParams, task: TaskConfig, margin: float, noise_sigmas:
             bar.update(done - bar.n)
 
     try:
-        table = build_shield(model, task, float(margin), progress=None if bar is None else report, safe_set=safe_set)
+        table = build_shield(model, task, float(margin), res, progress=None if bar is None else report,
+                             safe_set=safe_set)
     finally:
         if bar is not None:
             bar.close()
