@@ -1,4 +1,4 @@
-"""The package's house rules, checked on its source: module size, private names, import circles.
+"""The package's house rules, checked on its source: module size, private names, import circles, skips.
 
 The layer contract (import-linter, ``make lint``) says which package may import which; these say what
 it does not: no module over 600 lines, no private (underscored) name used across modules, and no
@@ -125,3 +125,28 @@ def test_no_import_circle() -> None:
     for mod in graph:
         graph[mod] = {t for t in graph[mod] if not (t.startswith(mod + ".") or mod.startswith(t + "."))}
     assert not _cycles(graph), f"import circles: {_cycles(graph)}"
+
+
+def _importorskips(tree: ast.AST) -> list[int]:
+    """Lines of ``pytest.importorskip(...)`` / ``importorskip(...)`` calls."""
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call):
+            f = node.func
+            name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", None)
+            if name == "importorskip":
+                out.append(node.lineno)
+    return out
+
+
+def test_no_test_skips_on_a_missing_dependency() -> None:
+    # every library the tests use is a dependency (pyproject's, dev extras included): a missing one is a
+    # broken install and must fail, not pass as skips; OmniSafe and Chromium have conftest's REQUIRE gates
+    tests = Path(__file__).resolve().parent
+    found = [f"{p.relative_to(tests.parent)}:{line}" for p in sorted(tests.rglob("*.py"))
+             for line in _importorskips(ast.parse(p.read_text(encoding="utf-8")))]
+    assert not found, "importorskip of a dependency (import it; a missing one must fail):\n" + "\n".join(found)
+
+
+def test_importorskip_finder_finds_a_call() -> None:
+    assert _importorskips(ast.parse('import pytest\n\ncasadi = pytest.importorskip("casadi")\n')) == [3]
