@@ -259,11 +259,8 @@ FILTER_SUFFIX = "+filter"
 
 
 def _shielded_step(inner: Callable, shield: Any, params: Any, carry: Any, obs: Array):
-    p, data = params
-    c, s = carry
-    a, c = inner(p, c, obs)
-    a, s, _ = shield.apply(data, s, obs, a)
-    return a, (c, s)
+    a, carry, _ = _shielded_step_info(inner, shield, params, carry, obs)  # the record is traced away
+    return a, carry
 
 
 def _shielded_step_info(inner: Callable, shield: Any, params: Any, carry: Any, obs: Array):
