@@ -138,8 +138,7 @@ def _controllers(spec: RobustnessSpec, runs: list[Path]) -> list[SuiteRow]:
         elif name in singles:
             out.append(_row(cat.Filtered(inner=singles[name], **wrap), "python"))
         else:
-            raise spec_error(f"controllers.filter[{i}]", f"no trained runs of {name!r} below --runs and no such "
-                             f"controller (found: {', '.join([*groups, *singles]) or 'none'})")
+            raise _no_such(f"controllers.filter[{i}]", name, [*groups, *singles])
     for i, name in enumerate(spec.shield):  # the same names; JAX where the inner controller is (seeds stacked)
         wrap = {"resolution": res, "safe_set": spec.safe_set, "info": True}
         if name in groups:
@@ -156,9 +155,14 @@ def _controllers(spec: RobustnessSpec, runs: list[Path]) -> list[SuiteRow]:
             inner = singles[name]
             out.append(_row(cat.Shielded(inner=inner, **wrap), "jax" if isinstance(inner, cat.PI) else "python"))
         else:
-            raise spec_error(f"controllers.shield[{i}]", f"no trained runs of {name!r} below --runs and no such "
-                             f"controller (found: {', '.join([*groups, *singles]) or 'none'})")
+            raise _no_such(f"controllers.shield[{i}]", name, [*groups, *singles])
     return out
+
+
+def _no_such(field: str, name: str, known: list[str]) -> ValueError:
+    """The spec error of a wrapped controller ``name`` that is neither a trained algorithm nor built in."""
+    return spec_error(field, f"no trained runs of {name!r} below --runs and no such controller "
+                             f"(found: {', '.join(known) or 'none'})")
 
 
 @functools.lru_cache(maxsize=16)
@@ -294,14 +298,14 @@ class PointJob:
         scen = _scenarios(spec.eval_seed, spec.episodes_of(c.kind), plant.task)
         t0 = time.perf_counter()
         ptask = sc.eval_task(plant.task, spec.horizon)
-        verdict: dict = {}
+        margins = None  # DP-plant's per-scenario verdict of this point's plant
         if c.kind == "plant":  # DP-plant is solved for this point's plant, and its tables give the verdict
             from exotherm.evaluation.avoidable import tables_margins
             from exotherm.oracle.tables import build_tables
 
             tables = build_tables(plant.model, ptask, c.specs[0].resolution())
             built = [c.specs[0].build(plant.model, ptask, tables=tables)]
-            verdict["margins"] = tables_margins(tables, scen)
+            margins = tables_margins(tables, scen)
         else:  # every other controller is built for the nominal one
             built = build_controllers(c, self.model, self.task)
         before = _counts(built) if c.kind == "python" else {}
@@ -319,10 +323,10 @@ class PointJob:
         df = pd.concat(frames, ignore_index=True)
         df.insert(0, "point", self.point)
         df.insert(1, "controller", c.name)
-        if verdict:
+        if margins is not None:
             from exotherm.evaluation.avoidable import avoidable_columns
 
-            for k, v in avoidable_columns(df["hard_violations"].to_numpy(), verdict["margins"]).items():
+            for k, v in avoidable_columns(df["hard_violations"].to_numpy(), margins).items():
                 df[k] = v
         parquet, meta = self.paths(work)
         atomic_write_bytes(parquet, parquet_bytes(df))
