@@ -53,6 +53,8 @@ from exotherm.algos import common, lagrange
 from exotherm.algos import networks as nets
 from exotherm.algos.dagger import LearnerParams, Norms, input_dim, policy_input
 from exotherm.algos.normalize import STD_FLOOR, NormState, norm_apply, norm_push_batch
+from exotherm.envs.jax_env import CSTRJaxEnv, EnvParams
+from exotherm.model import integrators
 from exotherm.model.step_kernels import rk4_sample
 from exotherm.task import core, episode, jump
 
@@ -144,9 +146,6 @@ class APGEngine:
     """Jitted, seed-vmapped APG epochs under one (static) config."""
 
     def __init__(self, cfg: Any, env: Any = None):
-        from exotherm.envs.jax_env import CSTRJaxEnv, EnvParams
-        from exotherm.model import integrators
-
         cfg = dataclasses.replace(  # as the RL engine: seeds and logger files are not part of an epoch
             cfg, seed=0, train_cfgs=dataclasses.replace(cfg.train_cfgs, seeds=()),
             logger_cfgs=dataclasses.replace(cfg.logger_cfgs, save_model_freq=1, use_tensorboard=False, log_dir=""))

@@ -16,6 +16,7 @@ program is the one above, unchanged.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any, NamedTuple
 
@@ -82,8 +83,6 @@ class Engine:
 
     def __init__(self, cfg: Any, env: Any = None, env_params: Any = None, action_filter: Any = None,
                  filter_data: Any = None):
-        import dataclasses
-
         # the seeds are not part of one epoch's computation: drop them from the static
         # config so that jobs over different seeds share compiled functions
         # (nor are the logger's file settings; window_lens is)

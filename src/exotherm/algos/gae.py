@@ -19,6 +19,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 Array = Any
 
@@ -54,8 +55,6 @@ def gae(rewards: Array, values: Array, bootstrap: Array, path_end: Array, gamma:
 
 def gae_reference(rewards, values, bootstrap, path_end, gamma, lam):
     """Path-by-path NumPy transcription of OmniSafe's ``finish_path`` (float64), for tests."""
-    import numpy as np
-
     rewards, values = np.asarray(rewards, float), np.asarray(values, float)
     adv = np.zeros_like(rewards)
     target = np.zeros_like(rewards)

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from exotherm.cli.renamed import add_renamed
+from exotherm.rundir import layout
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -73,10 +75,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_own(args: argparse.Namespace) -> None:
-    from pathlib import Path
-
     from exotherm.experiments.own import evaluate_own
-    from exotherm.rundir import layout
 
     if args.name is not None and len(args.controller) > 1:
         raise ValueError("--name names one --controller; give one --controller per call to name each")

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from exotherm.oracle.frontier import DEFAULT_LAMBDAS
+from exotherm.oracle.grid import Resolution
 from exotherm.runconfig import DEFAULT_COST_LIMIT
 
 
@@ -31,8 +33,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from exotherm.experiments.oracle import run_oracle
-    from exotherm.oracle.frontier import DEFAULT_LAMBDAS
-    from exotherm.oracle.grid import Resolution
 
     lambdas = DEFAULT_LAMBDAS
     if args.lambdas is not None:

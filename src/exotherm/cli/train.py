@@ -8,6 +8,7 @@ Only argparse is imported at parser-build time; JAX loads when a job starts.
 from __future__ import annotations
 
 import argparse
+import sys
 
 from exotherm.algos import registry  # no JAX: the names and specs only
 from exotherm.cli.renamed import add_renamed
@@ -66,8 +67,6 @@ def _run_train_omnisafe(args: argparse.Namespace) -> int:
         runs = train_omnisafe(args.algo, seeds=args.seeds, out=args.out or DEFAULT_OUT, total_steps=args.total_steps,
                               overrides=args.set, progress=not args.no_progress, torch_threads=args.torch_threads)
     except RuntimeError as exc:  # a seed's OmniSafe process failed: its log tail is in the message
-        import sys
-
         print(f"exotherm train: error: {exc}", file=sys.stderr)
         return 1
     for r in runs:

@@ -29,8 +29,11 @@ from pathlib import Path
 from typing import Any
 
 from exotherm.evaluation import controllers as ctl
+from exotherm.evaluation.protocol import stack_params
+from exotherm.evaluation.user import file_digest, from_factory, from_sb3
 from exotherm.model.params import CSTRParams
-from exotherm.oracle.grid import DEFAULT_RESOLUTION
+from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution
+from exotherm.rundir import policy_file
 from exotherm.task.config import TaskConfig
 
 #: What ``meta.json`` records as the PI baseline's policy.
@@ -154,8 +157,6 @@ class SolvedDP(ControllerSpec):
         return f"solved-dp:reward:{self.n_ca}x{self.dT:g}K:{self.n_actions}"
 
     def resolution(self) -> Any:
-        from exotherm.oracle.grid import Resolution
-
         return Resolution(n_ca=self.n_ca, dT=self.dT, dT_hot=3 * self.dT, n_actions=self.n_actions)
 
     def build(self, model: CSTRParams, task: TaskConfig, tables: Any = None) -> Any:
@@ -182,7 +183,6 @@ def policy_controller(algo: str, policies: Sequence[Any]) -> Any:
     if len(policies) > 1:
         if pol.stack_key is None or any(p.stack_key != pol.stack_key for p in policies):
             raise ValueError(f"{algo}: these policies cannot be stacked (different networks)")
-        from exotherm.evaluation.protocol import stack_params
 
         params, n_seeds = stack_params([p.params for p in policies]), len(policies)
     if pol.step is not None:
@@ -209,19 +209,15 @@ class Run(ControllerSpec):
         return ",".join(p.fingerprint for p in self.policies())
 
     def policies(self) -> list[Any]:
-        from exotherm.rundir.policy_file import load_jax_policy
-
-        return [load_jax_policy(Path(r)) for r in self.runs]
+        return [policy_file.load_jax_policy(Path(r)) for r in self.runs]
 
     def build(self, model: CSTRParams | None = None, task: TaskConfig | None = None) -> Any:
         return policy_controller(self.algo or self.name, self.policies())
 
     def build_python(self, model: CSTRParams | None = None, task: TaskConfig | None = None) -> Any:
-        from exotherm.rundir.policy_file import load_policy
-
         if len(self.runs) != 1:
             raise ValueError(f"{self.name}: a Python controller is one run, got {len(self.runs)}")
-        return ctl.from_numpy_policy(self.algo or self.name, load_policy(self.runs[0]))
+        return ctl.from_numpy_policy(self.algo or self.name, policy_file.load_policy(self.runs[0]))
 
 
 @dataclass(frozen=True)
@@ -238,13 +234,9 @@ class Own(ControllerSpec):
 
     @property
     def fingerprint(self) -> str:
-        from exotherm.evaluation.user import file_digest
-
         return f"sb3:{file_digest(self.target)}" if self.is_sb3 else f"own:{self.target}"
 
     def build_python(self, model: CSTRParams, task: TaskConfig) -> Any:
-        from exotherm.evaluation.user import from_factory, from_sb3
-
         if self.is_sb3:
             return from_sb3(self.target, self.name, task)
         return from_factory(self.target, self.name, model, task)

@@ -24,6 +24,7 @@ Either kind says what it observes with ``observes``:
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
@@ -32,6 +33,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from exotherm.control.pid import PIController
 from exotherm.model.params import CSTRParams
 from exotherm.task import core
 from exotherm.task.config import TaskConfig
@@ -150,8 +152,6 @@ def _pi_step(pi: Any, params: Any, integral: Array, obs: Array):
 
 
 def _pi(model: CSTRParams, task: TaskConfig, **tuning: float) -> Any:
-    from exotherm.control.pid import PIController
-
     return PIController.tuned(model, task.setpoint_T, task.dt, **tuning)
 
 
@@ -349,8 +349,6 @@ class ShieldedPython:
         self.policy.reset(*args)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        import time
-
         a_in = np.asarray(self.policy.act(obs), np.float32).reshape(1)
         t0 = time.perf_counter()
         a, self.state, delta = self._apply(self.data, self.state, np.asarray(obs, np.float32), a_in)

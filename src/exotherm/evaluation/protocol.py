@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import warnings
 from collections.abc import Callable
 from functools import partial
@@ -21,11 +22,12 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from tqdm.auto import tqdm
 
 from exotherm.evaluation import controllers as ctl
 from exotherm.evaluation.actuator import Actuator, actuate
 from exotherm.evaluation.scenarios import Scenarios, eval_task
-from exotherm.model import integrators
+from exotherm.model import integrators, scalar_math
 from exotherm.model.params import CSTRParams
 from exotherm.task import core, episode
 from exotherm.task.config import TaskConfig
@@ -185,8 +187,6 @@ def _python_episode(controller: Any, i: int, scen: Scenarios, model: CSTRParams,
     """Episode ``i`` of ``scen``: arrays (H,) per ROW_KEYS (+ ``info_<key>`` when ``info``).
 
     ``act``: the actuator's (bias, alpha) in front of the plant, or None."""
-    from exotherm.model import scalar_math
-
     H = scen.horizon
     keys = ROW_KEYS + (tuple(f"info_{k}" for k in STEP_INFO_KEYS) if info else ())
     out = {k: np.zeros(H, bool if k in ("valid", "diverged") else np.float64) for k in keys}
@@ -244,7 +244,6 @@ def rollout_python(controller: Any, scen: Scenarios, model: CSTRParams, task: Ta
     ``reset``, so the rows are those of ``workers=1`` (tested).  ``progress``: a bar over episodes.
     """
     global _FORK_JOB
-    from tqdm.auto import tqdm
 
     workers = check_workers(workers)
     task = eval_task(task, scen.horizon)
@@ -260,8 +259,6 @@ def rollout_python(controller: Any, scen: Scenarios, model: CSTRParams, task: Ta
             eps.append(_python_episode(controller, i, *job[1:]))
             bar.update(1)
     else:
-        import multiprocessing as mp
-
         _FORK_JOB = job
         try:  # fork: the workers inherit the controller (CasADi solvers do not pickle) ...
             with warnings.catch_warnings():

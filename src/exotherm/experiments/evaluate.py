@@ -25,6 +25,7 @@ See ``docs/evaluation.md``.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -32,9 +33,11 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
+from tqdm.auto import tqdm
 
 from exotherm.evaluation import catalogue as cat
-from exotherm.evaluation.controllers import BASELINE_ALGO, FILTER_SUFFIX, SHIELD_SUFFIX
+from exotherm.evaluation.avoidable import avoidable_columns, scenario_margins
+from exotherm.evaluation.controllers import BASELINE_ALGO, DP_ALGOS, FILTER_SUFFIX, SHIELD_SUFFIX
 from exotherm.evaluation.protocol import check_workers, rollout
 from exotherm.evaluation.scenarios import (
     DEFAULT_EPISODES,
@@ -47,10 +50,16 @@ from exotherm.evaluation.scenarios import (
 )
 from exotherm.evaluation.store import read_episodes, write_eval
 from exotherm.model.params import CSTRParams
+from exotherm.oracle.grid import DEFAULT_RESOLUTION
+from exotherm.reports.study import sort_algos
+from exotherm.runconfig import ShieldCfgs
 from exotherm.rundir import layout
 from exotherm.rundir.atomic import check_writable_dir
 from exotherm.rundir.layout import RunInfo, find_run_dirs, read_eval_meta, read_run
+from exotherm.rundir.oracle_file import load_policy
 from exotherm.rundir.policy_file import JaxPolicy, load_jax_policy
+from exotherm.safety import DEFAULT_SAFE_SET, check_safe_set
+from exotherm.safety.sets import check_filter_boundary, resolve_safe_set
 from exotherm.task.config import TaskConfig
 
 # ----------------------------------------------------------------------------- the command
@@ -69,8 +78,6 @@ class EvalSummary:
     def summary(self) -> str:
         lines = [f"evaluated {len(self.runs)} run(s), skipped {len(self.skipped)} already evaluated"]
         if not self.episodes.empty:
-            from exotherm.reports.study import sort_algos
-
             g = dict(list(self.episodes.groupby("algo", sort=False)))
             for algo in sort_algos(g):
                 df = g[algo]
@@ -159,11 +166,6 @@ def evaluate_baseline(folder: Path, model: CSTRParams, task: TaskConfig, episode
 
 def dp_policies(oracle: str | Path, model: CSTRParams | None = None, task: TaskConfig | None = None) -> dict[str, Any]:
     """The DP controllers of an eval-mode ``exotherm oracle`` folder (checked against (model, task) if given)."""
-    import dataclasses
-
-    from exotherm.evaluation.controllers import DP_ALGOS
-    from exotherm.rundir.oracle_file import load_policy
-
     out = {}
     for algo, (name, _) in DP_ALGOS.items():
         pol = load_policy(oracle, name)
@@ -190,8 +192,6 @@ def evaluate_oracle(oracle: str | Path, out: str | Path, episodes: int = DEFAULT
                     eval_seed: int = DEFAULT_EVAL_SEED, horizon: int = DEFAULT_HORIZON, progress: bool = True,
                     policies: dict[str, Any] | None = None) -> list[pd.DataFrame]:
     """The DP controllers of an eval-mode oracle folder on the protocol's scenarios, into ``<out>/DP-*/eval``."""
-    from tqdm.auto import tqdm
-
     policies = policies if policies is not None else dp_policies(oracle)
     check_writable_dir(out, "--out")
     frames = []
@@ -234,8 +234,6 @@ def check_filter_seeds(n: Any) -> int | None:
 def avoidable_fn(model: CSTRParams, task: TaskConfig, episodes: int, eval_seed: int, horizon: int,
                  resolution: Any) -> Callable[[pd.DataFrame], dict]:
     """The per-episode avoidable-violation columns of the protocol's scenarios (DP: which ones can be saved)."""
-    from exotherm.evaluation.avoidable import avoidable_columns, scenario_margins
-
     task = eval_task(task, horizon)
     margins = scenario_margins(make_scenarios(eval_seed, episodes, task), model, task, resolution)
     return lambda eps: avoidable_columns(eps["hard_violations"].to_numpy(), margins)
@@ -249,8 +247,6 @@ def evaluate_filtered(out: Path, runs: list[Path], infos: list[RunInfo], policie
                       ) -> tuple[list[pd.DataFrame], list[Path], list[Path], dict[str, float]]:
     """The trained policies (first ``filter_seeds`` seeds per algorithm), the PI baseline and the NMPC
     behind the predictive safety filter: (episode frames, folders written, folders skipped, wall s per row)."""
-    from exotherm.safety.sets import resolve_safe_set
-
     safe_set = resolve_safe_set(boundary, safe_set)
     wrap = {"boundary": boundary, "resolution": resolution, "safe_set": safe_set}
     jobs: list[tuple[Path, int, cat.Filtered, CSTRParams, TaskConfig, dict]] = []  # folder, seed, spec, ...
@@ -311,12 +307,6 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     filter and the shield count the episode's steps) or the time-blind ``"robust"`` set.  ``workers``:
     processes for the Python controllers' rollouts.
     """
-    from tqdm.auto import tqdm
-
-    from exotherm.oracle.grid import DEFAULT_RESOLUTION
-    from exotherm.safety import DEFAULT_SAFE_SET, check_safe_set
-    from exotherm.safety.sets import check_filter_boundary, resolve_safe_set
-
     episodes, eval_seed = check_episodes(episodes), check_eval_seed(eval_seed)
     workers = check_workers(workers)
     if safety_filter:
@@ -451,8 +441,6 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
 
 def shield_settings(info: RunInfo) -> tuple[float, float]:
     """(margin [K], noise sigmas) of a run's ``shield_cfgs`` (the defaults for a run trained without a shield)."""
-    from exotherm.runconfig import ShieldCfgs
-
     cfg, default = info.config.get("shield_cfgs") or {}, ShieldCfgs()
     return float(cfg.get("margin", default.margin)), float(cfg.get("noise_sigmas", default.noise_sigmas))
 

@@ -25,6 +25,7 @@ Nothing here imports torch or OmniSafe.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import os
 import subprocess
@@ -34,6 +35,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from exotherm.experiments import train
+from exotherm.experiments.train import parse_seeds
+from exotherm.runconfig import dump_yaml
 from exotherm.rundir import atomic, layout
 
 VENV_DIR = ".venv-omnisafe"
@@ -63,15 +67,10 @@ def omnisafe_python() -> Path:
 def resolve_config(algo: str, seeds: list[int], total_steps: Any = None,
                    overrides: Mapping[str, Any] | list[str] | None = None) -> Any:
     """The validated job config (as the JAX engine's, but without needing the JAX algorithm)."""
-    from exotherm.experiments import train
-
     return train.resolve_config(algo, seeds, total_steps, overrides, engine=False)
 
 
 def _prepare(cfg: Any, seeds: list[int], out: Path) -> tuple[list[tuple[int, Path]], list[Path]]:
-    from exotherm.experiments import train
-    from exotherm.runconfig import dump_yaml
-
     todo, finished = [], []
     for s in seeds:
         path = layout.run_path(out, cfg.algo, s)
@@ -101,8 +100,6 @@ def train_omnisafe(algo: str, seeds: Any = (0,), out: str | Path = DEFAULT_OUT, 
                    overrides: Mapping[str, Any] | list[str] | None = None, progress: bool = True,
                    torch_threads: int = 1, jobs: int = 1, python: str | Path | None = None) -> list[Path]:
     """Train ``algo`` with OmniSafe 0.5.0 for each seed (None: the config's); return the run folders."""
-    from exotherm.experiments.train import parse_seeds
-
     seeds = None if seeds is None else parse_seeds(seeds)
     if not isinstance(torch_threads, int) or isinstance(torch_threads, bool) or torch_threads < 1:
         raise ValueError(f"torch_threads must be an integer >= 1, got {torch_threads!r}")
@@ -164,8 +161,6 @@ def train_omnisafe(algo: str, seeds: Any = (0,), out: str | Path = DEFAULT_OUT, 
 
 
 def _main() -> int:  # a thin entry point for scripts: python -m exotherm.experiments.omnisafe_backend ...
-    import argparse
-
     p = argparse.ArgumentParser()
     p.add_argument("--algo", required=True)
     p.add_argument("--seeds", default="0")

@@ -22,8 +22,9 @@ from typing import Any
 import numpy as np
 
 from exotherm.model.params import CSTRParams
-from exotherm.oracle import dp, frontier
+from exotherm.oracle import dp, frontier, rollout
 from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution, make_grid
+from exotherm.oracle.policy import DPPolicy
 from exotherm.oracle.tables import Tables, build_tables, check_memory, n_candidates
 from exotherm.runconfig import DEFAULT_COST_LIMIT
 from exotherm.runconfig.overrides import env_configs, env_sets
@@ -166,9 +167,6 @@ def same_oracle(out: str | Path, task: TaskConfig, model: CSTRParams, resolution
 
 def _rollouts(tables: Tables, solutions: dict[str, dp.Solution], n: int, say: Callable[[str], None]) -> dict:
     """Realised episodes of the cost- and reward-optimal policies (true state, noise off)."""
-    from exotherm.oracle import rollout
-    from exotherm.oracle.policy import DPPolicy
-
     ca0, T0, k = rollout.initial_draws(tables.task, n, ROLLOUT_SEED)
     out = {}
     for name in ("cost", "reward"):

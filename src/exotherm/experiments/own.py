@@ -24,9 +24,18 @@ import pandas as pd
 
 from exotherm.evaluation import catalogue as cat
 from exotherm.evaluation.scenarios import DEFAULT_EPISODES, DEFAULT_EVAL_SEED, DEFAULT_HORIZON, eval_task
+from exotherm.evaluation.store import read_episodes
 from exotherm.evaluation.user import Checked
+from exotherm.experiments.evaluate import (
+    avoidable_fn,
+    dp_policies,
+    evaluate_controller,
+    evaluate_oracle,
+    oracle_evaluated,
+)
 from exotherm.model.params import CSTRParams
 from exotherm.oracle.grid import DEFAULT_RESOLUTION
+from exotherm.rundir.atomic import check_writable_dir
 from exotherm.task.config import TaskConfig
 
 
@@ -88,15 +97,7 @@ def evaluate_own(controller: Any, out: str | Path, name: str | None = None, mode
     ``safety_filter``/``shield``: also behind the predictive safety filter on the DP's set / the JAX shield,
     ``safe_set`` ``"windowed"`` (default) or ``"robust"``.  ``workers``: processes for the rollout.
     """
-    from exotherm.experiments.evaluate import (
-        avoidable_fn,
-        dp_policies,
-        evaluate_controller,
-        evaluate_oracle,
-        oracle_evaluated,
-    )
     from exotherm.reports.frontier import DP_REFERENCE, dp_gap_pct
-    from exotherm.rundir.atomic import check_writable_dir
 
     t0 = time.perf_counter()
     out = check_writable_dir(out, "--out")
@@ -124,7 +125,6 @@ def evaluate_own(controller: Any, out: str | Path, name: str | None = None, mode
     if dp is not None:
         if not oracle_evaluated(oracle, out, episodes, eval_seed, horizon):
             evaluate_oracle(oracle, out, episodes, eval_seed, horizon, progress=progress, policies=dp)
-        from exotherm.evaluation.store import read_episodes
 
         ref = read_episodes(out / DP_REFERENCE)
         gaps = {str(algo): dp_gap_pct(ref, rows) for algo, rows in eps.groupby("algo", sort=False)}

@@ -48,17 +48,26 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
+from tqdm.auto import tqdm
 
 from exotherm.evaluation import catalogue as cat
 from exotherm.evaluation import perturbations as pert
 from exotherm.evaluation import scenarios as sc
+from exotherm.evaluation.avoidable import avoidable_columns, tables_margins
 from exotherm.evaluation.controllers import FILTER_SUFFIX, SHIELD_SUFFIX, ShieldedPython
+from exotherm.evaluation.protocol import episodes_frame, rollout
 from exotherm.evaluation.store import parquet_bytes, task_dict
 from exotherm.experiments.robustness_spec import RobustnessSpec, load_spec, spec_dict, spec_error
+from exotherm.experiments.sweep.ray_driver import run_jobs
+from exotherm.model.params import CSTRParams
 from exotherm.oracle.grid import DEFAULT_RESOLUTION
+from exotherm.oracle.tables import build_tables
 from exotherm.rundir import layout
 from exotherm.rundir.atomic import atomic_write_bytes, atomic_write_json, check_writable_dir
+from exotherm.rundir.layout import read_run
+from exotherm.rundir.policy_file import load_jax_policy
 from exotherm.safety import DEFAULT_SAFE_SET
+from exotherm.task.config import TaskConfig
 
 # ----------------------------------------------------------------------------- controllers
 
@@ -93,8 +102,6 @@ def _row(spec: cat.ControllerSpec, kind: str, **kw: Any) -> SuiteRow:
 
 def _controllers(spec: RobustnessSpec, runs: list[Path]) -> list[SuiteRow]:
     from exotherm.experiments.evaluate import shield_settings
-    from exotherm.rundir.layout import read_run
-    from exotherm.rundir.policy_file import load_jax_policy
 
     out: list[SuiteRow] = []
     by_config: dict[tuple[str, Path], list[tuple[Path, Any, Any]]] = {}
@@ -288,7 +295,6 @@ class PointJob:
 
     def run(self, work: Path, report: Any = None) -> None:
         """Roll out the controller on the point's scenarios; write the Parquet, then the meta, under ``work``."""
-        from exotherm.evaluation.protocol import episodes_frame, rollout
         from exotherm.experiments.evaluate import rollout_policies
 
         if report is not None:
@@ -300,8 +306,6 @@ class PointJob:
         ptask = sc.eval_task(plant.task, spec.horizon)
         margins = None  # DP-plant's per-scenario verdict of this point's plant
         if c.kind == "plant":  # DP-plant is solved for this point's plant, and its tables give the verdict
-            from exotherm.evaluation.avoidable import tables_margins
-            from exotherm.oracle.tables import build_tables
 
             tables = build_tables(plant.model, ptask, c.specs[0].resolution())
             built = [c.specs[0].build(plant.model, ptask, tables=tables)]
@@ -324,7 +328,6 @@ class PointJob:
         df.insert(0, "point", self.point)
         df.insert(1, "controller", c.name)
         if margins is not None:
-            from exotherm.evaluation.avoidable import avoidable_columns
 
             for k, v in avoidable_columns(df["hard_violations"].to_numpy(), margins).items():
                 df[k] = v
@@ -359,11 +362,6 @@ def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[s
     ``max_retries``, ``niceness`` as ``exotherm sweep``); the same files as the local run.  A job that
     fails is reported in ``failed`` (the others go on) and no summary is written.
     """
-    from tqdm.auto import tqdm
-
-    from exotherm.model.params import CSTRParams
-    from exotherm.task.config import TaskConfig
-
     t_start = time.perf_counter()
     spec = spec if isinstance(spec, RobustnessSpec) else load_spec(spec)
     if episodes is not None:
@@ -425,8 +423,6 @@ def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[s
     done = skipped = 0
     failed: dict[str, str] = {}
     if ray:
-        from exotherm.experiments.sweep.ray_driver import run_jobs
-
         ran = run_jobs(jobs, out, address=address, num_cpus=num_cpus, storage=storage, max_retries=max_retries,
                        progress=progress, niceness=niceness, desc="robustness")
         done, skipped, failed = len(ran.completed), len(ran.skipped), dict(ran.failed)

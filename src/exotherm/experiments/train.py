@@ -33,6 +33,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 import sys
@@ -41,10 +42,22 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
+import yaml
+from tqdm.auto import tqdm
 
+from exotherm.algos import registry
+from exotherm.algos.apg import APGEngine
+from exotherm.algos.dagger import DAggerEngine, Expert
+from exotherm.algos.engine import Engine, check_supported
 from exotherm.experiments import checkpoint as ckpt
+from exotherm.experiments.tensorboard import EventWriter
+from exotherm.runconfig import dump_yaml, load_config, parse_sets
 from exotherm.rundir import atomic, layout, versions
+from exotherm.rundir.oracle_file import load_policy
+from exotherm.rundir.policy_file import policy_arrays, write_policy
+from exotherm.safety.shield import run_shield
 
 _SEED_RANGE = re.compile(r"^\s*(\d+)\s*-\s*(\d+)\s*$")
 
@@ -101,9 +114,6 @@ def resolve_config(algo: str, seeds: list[int] | None, total_steps: Any = None,
     ``engine=False`` skips the JAX engine's own checks (the algorithm module and the
     settings it supports), for a config that another backend (OmniSafe) runs.
     """
-    from exotherm.algos import registry
-    from exotherm.runconfig import load_config, parse_sets
-
     registry.check_name(algo)
     ov = parse_sets(overrides)
     if total_steps is not None:
@@ -112,8 +122,6 @@ def resolve_config(algo: str, seeds: list[int] | None, total_steps: Any = None,
     if not engine and cfg.shield_cfgs.enabled:
         raise ValueError("shield_cfgs.enabled=true: the shield runs in exotherm's JAX engine only (--backend jax)")
     if engine:
-        from exotherm.algos.engine import check_supported
-
         check_supported(cfg)
     seeds = list(cfg.train_cfgs.seeds) if seeds is None else seeds
     return dataclasses.replace(cfg, seed=int(seeds[0]),
@@ -131,8 +139,6 @@ class _Run:
 
 def _prepare(cfg: Any, seeds: list[int], out: Path) -> tuple[list[_Run], list[Path]]:
     """Check every run folder; return the runs to train and the finished ones."""
-    from exotherm.runconfig import dump_yaml
-
     todo, finished = [], []
     for s in seeds:
         path = layout.run_path(out, cfg.algo, s)
@@ -153,8 +159,6 @@ def _prepare(cfg: Any, seeds: list[int], out: Path) -> tuple[list[_Run], list[Pa
 
 def _strip_seeds(yaml_text: str) -> str:
     # the job's seed list may differ between a run and its resumption; the rest may not
-    import yaml
-
     d = yaml.safe_load(yaml_text)
     d.get("train_cfgs", {}).pop("seeds", None)
     return yaml.safe_dump(d, sort_keys=True)
@@ -256,8 +260,6 @@ def _write_done(run: _Run, rows: list[dict], epochs: int, spe: int) -> None:
 
 
 def _write_checkpoint(run: _Run, epoch: int, carry_one: Any, cfg: Any) -> None:
-    from exotherm.rundir.policy_file import policy_arrays, write_policy
-
     ckpt.save(run.path, epoch, carry_one)
     actor, norm = carry_one.algo.params.actor, carry_one.norms.obs
     write_policy(run.path, policy_arrays(actor["mean"], log_std=actor["log_std"], obs_mean=norm.mean,
@@ -278,11 +280,6 @@ def _dp_act(pol: Any, tabs: Any, ca: Any, T: Any, t: Any, jumped: Any) -> Any:
 def load_expert(cfg: Any) -> Any:
     """DAgger's expert: the DP reward-optimal policy of ``algo_cfgs.oracle`` (ValueError, one line, if
     the folder is not given, not an oracle, or solved for another task or model than ``cfg``'s)."""
-    import functools
-
-    from exotherm.algos.dagger import Expert
-    from exotherm.rundir.oracle_file import load_policy
-
     folder = cfg.algo_cfgs.oracle
     if folder is None:
         raise ValueError(f"{cfg.algo} needs its expert: --set algo_cfgs.oracle=DIR (an `exotherm oracle` folder "
@@ -305,8 +302,6 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
     ``stop_after_epochs`` stops this call after that many epochs as if the job had been
     killed (for tests of resumption): no final checkpoint, no done.json.
     """
-    from exotherm.algos import registry
-
     cfg = resolve_config(algo, None if seeds is None else parse_seeds(seeds), total_steps, overrides)
     seeds = list(cfg.train_cfgs.seeds)
     imitation = registry.spec(algo).family == "imitation"
@@ -324,25 +319,14 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
         return [layout.run_path(out, algo, s) for s in seeds]
     damaged = _plan_resume(todo, algo)  # every check before the first write
 
-    import jax
-
-    from exotherm.algos.engine import Engine
-    from exotherm.runconfig import dump_yaml
-
     action_filter = filter_data = None
     if cfg.shield_cfgs.enabled:
-        from exotherm.safety.shield import run_shield
-
         sc = cfg.shield_cfgs
         action_filter, filter_data, _ = run_shield(cfg.env_cfgs.model, cfg.env_cfgs.task, sc.margin, sc.noise_sigmas,
                                                    progress, safe_set=sc.safe_set)
     if expert is not None:
-        from exotherm.algos.dagger import DAggerEngine
-
         engine: Any = DAggerEngine(cfg, expert)
     elif analytic:
-        from exotherm.algos.apg import APGEngine
-
         engine = APGEngine(cfg)
     else:
         engine = Engine(cfg, action_filter=action_filter, filter_data=filter_data)
@@ -389,8 +373,6 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
 
 def _train_group(engine: Any, cfg: Any, group: list[_Run], carry: Any, start: int, progress: bool,
                  stop_budget: int | None, csv_every_s: float) -> int | None:
-    import jax
-
     n = len(group)
     spe = cfg.algo_cfgs.steps_per_epoch
     freq = max(int(cfg.logger_cfgs.save_model_freq), 1)
@@ -398,16 +380,12 @@ def _train_group(engine: Any, cfg: Any, group: list[_Run], carry: Any, start: in
     columns: list[str] | None = None
     writers = None
     if cfg.logger_cfgs.use_tensorboard:
-        from exotherm.experiments.tensorboard import EventWriter
-
         writers = [EventWriter(r.path) for r in group]
     t_prev = [r.rows[-1].get("Time/Total", 0.0) if r.rows else 0.0 for r in group]
     t0 = time.time()
     last_csv = 0.0
     bar = None
     if progress:
-        from tqdm.auto import tqdm
-
         bar = tqdm(total=(epochs - start) * spe * n, unit="step", unit_scale=True, dynamic_ncols=True, mininterval=1.0,
                    desc=f"{cfg.algo} seeds {','.join(str(r.seed) for r in group)}")
     try:

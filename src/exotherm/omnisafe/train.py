@@ -33,7 +33,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
+from exotherm.runconfig import from_dict, to_dict
 from exotherm.rundir import atomic, layout
 from exotherm.rundir.layout import OMNISAFE_DIR, OMNISAFE_PROGRESS
 from exotherm.rundir.policy_file import policy_arrays, write_policy
@@ -78,10 +80,7 @@ def actor_arrays(actor: Any, obs_normalizer: Any, obs_normalize: bool, activatio
 
 def train_run(run: str | Path, torch_threads: int = 1, progress: bool = True) -> Path:
     """Train the run folder ``run`` (holding its ``config.yaml``) with OmniSafe; return it."""
-    import yaml
-
     from exotherm.omnisafe.config import check_against_omnisafe, to_omnisafe
-    from exotherm.runconfig import from_dict, to_dict
 
     run = Path(run).resolve()
     cfg_file = run / layout.CONFIG_FILE

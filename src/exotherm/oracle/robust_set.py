@@ -36,6 +36,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 
 from exotherm.model.params import CSTRParams
@@ -178,8 +179,6 @@ def source_hash() -> str:
 
 def cache_key(kind: str, model: CSTRParams, task: TaskConfig, res: Resolution, **extra: Any) -> str:
     """The disk-cache key of ``kind`` for (model, eval-mode task, res, extra): hex SHA-256 (see the module doc)."""
-    import jax
-
     doc = {"kind": kind, "model": dataclasses.asdict(model), "task": dataclasses.asdict(eval_task(task)),
            "resolution": dataclasses.asdict(res), "extra": extra, "source": source_hash(),
            "versions": {"numpy": np.__version__, "jax": jax.__version__}}

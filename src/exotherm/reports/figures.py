@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from scipy.ndimage import gaussian_filter1d
 
 from exotherm.reports.claims import METRICS, metric_values
 from exotherm.reports.study import EP_COST, EP_LEN, EP_RET, ORDER, STEPS, Study, base_algo, display_name
@@ -168,8 +169,6 @@ def _band(ax, t, x, c, label, valid=None):
 
 def figure2(study: Study, sigma: float = TC_SIGMA):
     """Closed-loop C_A, T, T_c over time and the cumulative-reward distribution."""
-    from scipy.ndimage import gaussian_filter1d
-
     plt = pyplot()
     task = _study_task(study)
     with plt.rc_context(RC):

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
+from tqdm.auto import tqdm
 
 from exotherm.reports import figures as figs
 from exotherm.reports import robustness, stats
@@ -144,8 +145,6 @@ def build_report(runs_dir: str | Path, out_dir: str | Path, reps: int = stats.DE
     runs (``exotherm reproduce`` passes its train/evaluate/report stages), shown with the
     measured wall times.
     """
-    from tqdm.auto import tqdm
-
     t0 = time.perf_counter()
     out = check_writable_dir(out_dir, "report folder")
     study = load_study(runs_dir)

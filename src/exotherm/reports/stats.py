@@ -49,7 +49,7 @@ def _rliable() -> tuple[ModuleType, ModuleType]:
             if spec is None:  # pragma: no cover
                 raise
             sys.modules["arch"] = importlib.util.module_from_spec(spec)
-    from rliable import library, metrics
+    from rliable import library, metrics  # lazy: only after the arch workaround above has run
 
     return library, metrics
 

@@ -16,6 +16,7 @@ from typing import Any
 
 import pandas as pd
 
+from exotherm import runconfig
 from exotherm.algos import registry
 from exotherm.evaluation.controllers import BASELINE_ALGO, FILTER_SUFFIX, SHIELD_SUFFIX
 from exotherm.reports.labels import describe
@@ -173,8 +174,6 @@ def _file_id(path: Path) -> tuple[int, int]:
 def _complete_config(algo: str, cfg: dict) -> dict:
     """``cfg`` with every key at its value or default (keys added since a run was trained, optional
     sections), so that runs compare key by key; ``cfg`` itself where it is not a valid config of ``algo``."""
-    from exotherm import runconfig
-
     try:
         return runconfig.to_dict(runconfig.from_dict(algo, cfg), complete=True)
     except (ValueError, TypeError, KeyError):

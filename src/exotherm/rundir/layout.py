@@ -15,13 +15,11 @@ import re
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from exotherm.model.params import CSTRParams
 from exotherm.rundir.atomic import atomic_write_text
-
-if TYPE_CHECKING:
-    from exotherm.model.params import CSTRParams
-    from exotherm.task.config import TaskConfig
+from exotherm.task.config import TaskConfig
 
 # ----------------------------------------------------------------------------- one training run
 CONFIG_FILE = "config.yaml"
@@ -225,9 +223,6 @@ def read_config(run: str | Path) -> dict:
 
 def env_of(cfg: dict, where: str) -> tuple[TaskConfig, CSTRParams]:
     """The task and reactor of a config mapping's ``env_cfgs.{task,model}``."""
-    from exotherm.model.params import CSTRParams
-    from exotherm.task.config import TaskConfig
-
     env = cfg.get("env_cfgs") or {}
     try:
         task = TaskConfig(**(env.get("task") or {}))

@@ -23,9 +23,11 @@ from typing import Any
 
 import numpy as np
 
+from exotherm.model import integrators
 from exotherm.rundir.atomic import atomic_write_bytes
-from exotherm.rundir.layout import POLICY_FILE
+from exotherm.rundir.layout import POLICY_FILE, read_run
 from exotherm.rundir.npz import read_npz
+from exotherm.task import jump
 
 Array = Any
 
@@ -144,7 +146,6 @@ class Policy:
             if model is None or task is None:
                 raise ValueError(f"policy {source!r} runs the jump detector: load it with its run folder's model and "
                                  "task (load_policy(run_dir))")
-            from exotherm.model import integrators
 
             self.model, self.task = model, task
             self._integrate = integrators.make(task.integrator_spec, model, task.dt, "numpy")
@@ -154,8 +155,6 @@ class Policy:
     def reset(self) -> None:
         """A new episode: the jump detector's state back to its start (nothing for a memoryless policy)."""
         if self.jump_detector:
-            from exotherm.task import jump
-
             self._det = jump.init(np)
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
@@ -174,8 +173,6 @@ class Policy:
             raise ValueError(f"observation must have {self.obs_dim} entries, got shape {obs.shape}")
         flag = None
         if self.jump_detector:
-            from exotherm.task import jump
-
             if obs.ndim != 1:
                 raise ValueError(f"a policy with the jump detector acts on one observation at a time, got {obs.shape}")
             flag = jump.flag(self._det, float(obs[1]), self.task)
@@ -210,8 +207,6 @@ def load_policy(run_dir: str | Path) -> Policy:
     """The policy of a run folder (its latest checkpoint's actor and observation normaliser)."""
     arrays = read_policy(run_dir)
     if bool(arrays.get("jump_detector", np.asarray(False))):
-        from exotherm.rundir.layout import read_run
-
         info = read_run(run_dir)
         return Policy(arrays, source=str(Path(run_dir)), model=info.model, task=info.task)
     return Policy(arrays, source=str(Path(run_dir)))
@@ -236,9 +231,6 @@ def _detector_step(activation: str, normalize: bool, model: Any, task: Any, para
                    obs: Array) -> tuple[Array, Any]:
     """One decision of a policy with the jump flag: the detector's flag, the MLP, the detector's advance."""
     import jax.numpy as jnp
-
-    from exotherm.model import integrators
-    from exotherm.task import jump
 
     flag = jump.flag(det, obs[1], task, jnp)
     x = jnp.concatenate([obs.astype(jnp.float32), flag.astype(jnp.float32)[None]])
@@ -294,9 +286,6 @@ def load_jax_policy(run_dir: str | Path) -> JaxPolicy:
     shapes = tuple(tuple(layer["w"].shape) for layer in layers)
     step, carry0, obs_dim = None, (), int(shapes[0][0])
     if bool(arrays.get("jump_detector", np.asarray(False))):
-        from exotherm.rundir.layout import read_run
-        from exotherm.task import jump
-
         info = read_run(run_dir)  # the detector predicts with the run's model and task
         dkey = (activation, normalize, info.model, info.task)
         if dkey not in _APPLY_CACHE:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import platform
 import subprocess
+import sys
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -51,8 +52,6 @@ def git_revision() -> dict[str, Any]:
 
 def run_meta(algo: str, seed: int, seeds: list[int], extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """A training run's ``meta.json``: algorithm, seeds, versions, git revision, platform, command."""
-    import sys
-
     return {
         "algo": algo,
         "seed": int(seed),

@@ -20,6 +20,7 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
+from tqdm.auto import tqdm
 
 from exotherm.model.params import CSTRParams
 from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution, StateGrid, bilinear
@@ -247,8 +248,6 @@ def run_shield(model: CSTRParams, task: TaskConfig, margin: float, noise_sigmas:
     fresh = not is_cached(model, task, margin, res, safe_set=safe_set)
     bar = None
     if progress and fresh:
-        from tqdm.auto import tqdm
-
         grid = "the default grid (about a minute of CPU)" if res == DEFAULT_RESOLUTION else str(res)
         print(f"shield: the DP's tables and robust viability set on {grid}, once "
               "(then in the oracle's disk cache, docs/oracle.md)", file=sys.stderr)

@@ -68,6 +68,7 @@ from exotherm.experiments.reproduce.presets import (
 )
 from exotherm.experiments.reproduce.record import Record, fmt_s
 from exotherm.experiments.reproduce.stages import seeds_text
+from exotherm.rundir.atomic import check_writable_dir
 from exotherm.rundir.layout import REPORT_DIR, REPRODUCE_FILE, RUNS_DIR
 
 __all__ = ["ORACLE_LEVELS", "PRESETS", "PRESET_FIELDS", "REPORT_DIR", "REPRODUCE_FILE", "Preset", "ReproduceResult",
@@ -182,7 +183,6 @@ def reproduce(preset: str | Preset = "quick", out: str | os.PathLike | None = No
         p = validate_preset(preset)
     else:
         p = resolve_preset(str(preset), sets, algos, seeds, total_steps)
-    from exotherm.rundir.atomic import check_writable_dir
 
     root = check_writable_dir(out if out is not None else f"runs/{p.name}", "out")
     spec, units = plan(p, ray=ray)

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from exotherm.experiments.reproduce.presets import Preset, preset_dict
+from exotherm.rundir import atomic
 from exotherm.rundir.layout import REPRODUCE_FILE
 
 
@@ -35,7 +36,7 @@ def fmt_s(s: float) -> str:
 
 
 def _versions(ray: bool) -> dict[str, str]:
-    from exotherm.rundir.versions import study_versions
+    from exotherm.rundir.versions import study_versions  # lazy: keeps importlib.metadata out of `exotherm --help`
 
     return study_versions(ray)
 
@@ -45,7 +46,7 @@ class Record:
 
     def __init__(self, out: Path, preset: Preset, units: Sequence[Any], ident: dict, mode: str,
                  address: str | None, old: dict | None):
-        from exotherm.rundir import versions
+        from exotherm.rundir import versions  # lazy: keeps importlib.metadata out of `exotherm --help`
 
         self.path = out / REPRODUCE_FILE
         self.data: dict[str, Any] = {
@@ -87,8 +88,6 @@ class Record:
             self.write()
 
     def write(self) -> None:
-        from exotherm.rundir import atomic
-
         self.data["stages"] = self._sum("stages")
         self.data["cpu_s"] = self._sum("cpu_s")
         self.data["per_algorithm_s"] = {"train": self._sum("train_s"), "evaluate": self._sum("evaluate_s")}

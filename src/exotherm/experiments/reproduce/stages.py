@@ -13,7 +13,11 @@ from typing import Any
 
 from exotherm.experiments.reproduce.presets import ORACLE_LEVELS, Preset
 from exotherm.experiments.reproduce.record import Record, fmt_s
-from exotherm.rundir.layout import RUNS_DIR
+from exotherm.oracle.frontier import DEFAULT_LAMBDAS
+from exotherm.oracle.grid import Resolution
+from exotherm.runconfig import load_config
+from exotherm.rundir import layout
+from exotherm.rundir.layout import RUNS_DIR, read_run
 
 _SPE: dict[str, int] = {}
 
@@ -21,8 +25,6 @@ _SPE: dict[str, int] = {}
 def _spe(u: Any) -> int:
     """Steps per epoch of a unit's config."""
     if u.uid not in _SPE:
-        from exotherm.runconfig import load_config
-
         _SPE[u.uid] = int(load_config(u.algo, dict(u.overrides)).algo_cfgs.steps_per_epoch)
     return _SPE[u.uid]
 
@@ -30,7 +32,6 @@ def _spe(u: Any) -> int:
 def _steps_done(u: Any, root: Path) -> int:
     """Env steps of the unit's seeds already trained (finished runs, else the latest checkpoint)."""
     from exotherm.experiments.checkpoint import list_checkpoints
-    from exotherm.rundir import layout
 
     epochs = 0
     for run in u.run_dirs(root):
@@ -50,7 +51,6 @@ def _unit_steps(u: Any) -> int:
 def train_stage(units: Sequence[Any], root: Path, rec: Record, say: Callable[[str], None],
                  progress: bool) -> None:
     from exotherm.experiments import sweep
-    from exotherm.rundir import layout
 
     total = sum(_unit_steps(u) for u in units)
     t0 = time.time()
@@ -139,9 +139,6 @@ def oracle_stage(units: Sequence[Any], root: Path, rec: Record, preset: Preset, 
     if level is None:
         return
     from exotherm.experiments.oracle import run_oracle, same_oracle
-    from exotherm.oracle.frontier import DEFAULT_LAMBDAS
-    from exotherm.oracle.grid import Resolution
-    from exotherm.rundir.layout import read_run
 
     n_ca, dT, n_a, lambdas = level
     res = Resolution(n_ca=n_ca, dT=dT, dT_hot=3 * dT, n_actions=n_a)

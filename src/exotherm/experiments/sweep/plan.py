@@ -14,6 +14,7 @@ from typing import Any
 
 from exotherm.experiments.sweep.spec import MANIFEST, UNIT_FILE, SweepSpec, parse_spec, resolve_key
 from exotherm.experiments.sweep.unit import BaselineSpec, UnitSpec, eval_kwargs
+from exotherm.runconfig import to_dict
 from exotherm.rundir import atomic
 
 
@@ -39,8 +40,6 @@ def _plain(v: Any) -> Any:
 
 def config_dict_without_seeds(cfg: Any) -> dict[str, Any]:
     """The resolved config as plain data, without ``seed`` and ``train_cfgs.seeds``."""
-    from exotherm.runconfig import to_dict
-
     d = to_dict(cfg)
     d.pop("seed", None)
     d.get("train_cfgs", {}).pop("seeds", None)

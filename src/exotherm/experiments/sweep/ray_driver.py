@@ -20,6 +20,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+from tqdm.auto import tqdm
+
 from exotherm.experiments.sweep.plan import baseline_jobs, load_spec, plan_units, write_manifest
 from exotherm.experiments.sweep.spec import STORAGE, TOKEN_FILE, SweepSpec
 from exotherm.experiments.sweep.unit import UnitSpec
@@ -269,7 +271,6 @@ def run_grid(units: Sequence[UnitSpec], out_root: str | os.PathLike, address: st
                    max_retries=max_retries, progress=progress, echo=echo, niceness=niceness, desc="sweep")
     result = SweepResult(**{f.name: getattr(ran, f.name) for f in dataclasses.fields(JobsResult)},
                          units=units, baselines=[b.uid for b in baselines])
-    from tqdm.auto import tqdm
 
     say = echo or (tqdm.write if progress else (lambda s: None))
     views = write_views(units, baselines, out_root)
@@ -296,8 +297,6 @@ def run_jobs(jobs: Sequence[Job], out_root: str | os.PathLike, address: str | No
     out_root = _prepare(storage, out_root, [j.uid for j in jobs],
                         lambda uid: f"run_jobs: two jobs have the same uid {uid!r}")
     result = JobsResult(out_root=out_root)
-
-    from tqdm.auto import tqdm
 
     say = echo or (tqdm.write if progress else (lambda s: None))
     todo = []

@@ -11,10 +11,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from exotherm.algos import registry
-from exotherm.runconfig import COST_LIMIT_ALIAS, expand, override_keys, resolve_alias
+from exotherm.model.params import CSTRParams
+from exotherm.runconfig import COST_LIMIT_ALIAS, expand, override_keys, parse_value, resolve_alias
 from exotherm.runconfig.overrides import check_env_key
 from exotherm.rundir import layout
+from exotherm.task.config import TaskConfig
 
 SPEC_KEYS = ("name", "algorithms", "seeds", "seeds_per_unit", "total_steps", "set", "grid", "env", "evaluate",
              "num_cpus", "num_gpus", "max_retries", "storage", "compile_cache", "niceness")
@@ -56,7 +60,6 @@ def read_spec_file(source: str | os.PathLike | Mapping[str, Any], what: str = "s
     """A YAML spec file (or a mapping, copied) as a dict; one-line ``ValueError`` naming ``what`` otherwise."""
     if isinstance(source, Mapping):
         return dict(source)
-    import yaml
 
     path = Path(source)
     try:
@@ -109,9 +112,6 @@ def _check_override_key(key: Any, algos: Sequence[str], where: str) -> None:
 
 
 def _env_key(field: Any) -> str:
-    from exotherm.model.params import CSTRParams
-    from exotherm.task.config import TaskConfig
-
     if not isinstance(field, str):
         raise _err(f"env: keys must be TaskConfig field names, got {field!r}")
     if field.startswith("model."):
@@ -127,9 +127,6 @@ def _env_key(field: Any) -> str:
 
 def _typed_env_value(dotted: str, value: Any) -> Any:
     """An int given for a float field of TaskConfig/CSTRParams as float (so configs compare equal)."""
-    from exotherm.model.params import CSTRParams
-    from exotherm.task.config import TaskConfig
-
     cls = CSTRParams if dotted.startswith("env_cfgs.model.") else TaskConfig
     ann = {f.name: str(f.type) for f in dataclasses.fields(cls)}.get(dotted.rsplit(".", 1)[1], "")
     if ann == "float" and isinstance(value, int) and not isinstance(value, bool):
@@ -138,8 +135,6 @@ def _typed_env_value(dotted: str, value: Any) -> Any:
 
 
 def _parsed(value: Any) -> Any:
-    from exotherm.runconfig import parse_value
-
     return parse_value(value) if isinstance(value, str) else value
 
 

@@ -16,7 +16,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from exotherm.evaluation import scenarios
+from exotherm.model.params import CSTRParams
 from exotherm.rundir import atomic, layout
+from exotherm.task.config import TaskConfig
 
 RUNS_DIR = layout.RUNS_DIR
 UNITS_DIR = layout.UNITS_DIR
@@ -170,8 +173,6 @@ class BaselineSpec(FolderJob):
 
 def eval_kwargs(spec: UnitSpec) -> dict[str, Any]:
     """The evaluation settings of a unit (episodes, eval_seed, horizon), the protocol's defaults filled in."""
-    from exotherm.evaluation import scenarios
-
     opts = dict(spec.evaluate or {})
     return {"episodes": int(opts.get("episodes", scenarios.DEFAULT_EPISODES)),
             "eval_seed": int(opts.get("eval_seed", scenarios.DEFAULT_EVAL_SEED)),
@@ -298,8 +299,6 @@ def run_unit(spec: UnitSpec, out_root: str | os.PathLike,
 def run_baseline(spec: BaselineSpec, out_root: str | os.PathLike) -> Path:
     """Evaluate the PI baseline as :func:`~exotherm.experiments.evaluate.evaluate_runs` does; return its folder."""
     from exotherm.experiments.evaluate import evaluate_baseline
-    from exotherm.model.params import CSTRParams
-    from exotherm.task.config import TaskConfig
 
     folder = Path(out_root) / spec.dirname
     kw = dict(spec.evaluate)
