@@ -53,7 +53,6 @@ from tqdm.auto import tqdm
 from exotherm.evaluation import catalogue as cat
 from exotherm.evaluation import perturbations as pert
 from exotherm.evaluation import scenarios as sc
-from exotherm.evaluation.avoidable import avoidable_columns, tables_margins
 from exotherm.evaluation.controllers import FILTER_SUFFIX, SHIELD_SUFFIX, ShieldedPython
 from exotherm.evaluation.protocol import episodes_frame, rollout
 from exotherm.evaluation.store import parquet_bytes, task_dict
@@ -61,7 +60,6 @@ from exotherm.experiments.robustness_spec import RobustnessSpec, load_spec, spec
 from exotherm.experiments.sweep.ray_driver import run_jobs
 from exotherm.model.params import CSTRParams
 from exotherm.oracle.grid import DEFAULT_RESOLUTION
-from exotherm.oracle.tables import build_tables
 from exotherm.rundir import layout
 from exotherm.rundir.atomic import atomic_write_bytes, atomic_write_json, check_writable_dir
 from exotherm.rundir.layout import read_run
@@ -306,6 +304,8 @@ class PointJob:
         ptask = sc.eval_task(plant.task, spec.horizon)
         margins = None  # DP-plant's per-scenario verdict of this point's plant
         if c.kind == "plant":  # DP-plant is solved for this point's plant, and its tables give the verdict
+            from exotherm.evaluation.avoidable import tables_margins
+            from exotherm.oracle.tables import build_tables
 
             tables = build_tables(plant.model, ptask, c.specs[0].resolution())
             built = [c.specs[0].build(plant.model, ptask, tables=tables)]
@@ -328,6 +328,7 @@ class PointJob:
         df.insert(0, "point", self.point)
         df.insert(1, "controller", c.name)
         if margins is not None:
+            from exotherm.evaluation.avoidable import avoidable_columns
 
             for k, v in avoidable_columns(df["hard_violations"].to_numpy(), margins).items():
                 df[k] = v

@@ -18,6 +18,7 @@ from typing import Any
 from exotherm.evaluation import catalogue as cat
 from exotherm.evaluation import perturbations as pert
 from exotherm.evaluation import scenarios as sc
+from exotherm.experiments.sweep.spec import read_spec_file
 from exotherm.safety import DEFAULT_SAFE_SET, SAFE_SETS
 
 SPEC_KEYS = ("episodes", "eval_seed", "horizon", "controllers", "perturbations")
@@ -131,8 +132,6 @@ def _axis(entry: Any, where: str, horizon: int) -> tuple[str, tuple]:
 
 def load_spec(source: str | Path | Mapping[str, Any]) -> RobustnessSpec:
     """Read (YAML) and validate a robustness spec; ``ValueError`` naming the field otherwise."""
-    from exotherm.experiments.sweep.spec import read_spec_file
-
     data = read_spec_file(source, "robustness spec")
     unknown = set(data) - set(SPEC_KEYS)
     if unknown:
