@@ -78,26 +78,26 @@ def test_disk_cache_round_trips_bit_identically(counted, tmp_path):
                                                                     table2.level_step)
 
 
-@pytest.mark.parametrize("damage", ["garbage", "truncated", "other key"])
-def test_a_damaged_cache_file_is_rebuilt_with_a_warning(counted, tmp_path, capsys, damage):
+def test_a_damaged_cache_file_is_rebuilt_with_a_warning(counted, tmp_path, capsys):
     v = rs.viability(P, TASK, SMALL)
     (path,) = (tmp_path / "oracle").iterdir()
     data = path.read_bytes()
-    if damage == "garbage":
-        path.write_bytes(b"not an npz")
-    elif damage == "truncated":
-        path.write_bytes(data[: len(data) // 2])
-    else:  # a valid file of another key under this name
-        other = rs.cache_key("viability", P, TASK.replace(disturbance_magnitude=15.0), SMALL)
-        rs._write(path, other, rs._viability_arrays(v))
-    rs.clear_memory()
-    v2 = rs.viability(P, TASK, SMALL)
-    assert counted["viability"] == 2 and _same(v.w0, v2.w0)
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "unreadable" in err[0] and str(path) in err[0]
-    rs.clear_memory()
-    rs.viability(P, TASK, SMALL)  # the rebuilt file is good again
-    assert counted["viability"] == 2 and capsys.readouterr().err == ""
+    for i, damage in enumerate(["garbage", "truncated", "other key"], start=2):
+        if damage == "garbage":
+            path.write_bytes(b"not an npz")
+        elif damage == "truncated":
+            path.write_bytes(data[: len(data) // 2])
+        else:  # a valid file of another key under this name
+            other = rs.cache_key("viability", P, TASK.replace(disturbance_magnitude=15.0), SMALL)
+            rs._write(path, other, rs._viability_arrays(v))
+        rs._SMALL.clear()  # forget the set, keep the tables in memory: only the set's file is damaged
+        v2 = rs.viability(P, TASK, SMALL)
+        assert counted == {"tables": 1, "viability": i} and _same(v.w0, v2.w0), damage
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "unreadable" in err[0] and str(path) in err[0], damage
+        rs._SMALL.clear()
+        rs.viability(P, TASK, SMALL)  # the rebuilt file is good again
+        assert counted["viability"] == i and capsys.readouterr().err == "", damage
 
 
 def test_the_key_follows_the_task_model_grid_and_source(monkeypatch):
