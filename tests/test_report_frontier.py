@@ -147,3 +147,24 @@ def test_gap_figure_has_one_bar_per_controller_but_the_reference(tmp_path):
     assert sorted(files) == ["figure_frontier", "figure_gap"] and all(p.is_file() for ps in files.values() for p in ps)
     none = _study([_episodes("PPO", 0, [-300.0], [15.0])])
     assert figure_gap(table_frontier(none, SUMMARY)) is None  # no DP row: nothing to measure against
+
+
+def test_a_baseline_evaluated_twice_on_the_same_scenarios_is_one_row(tmp_path):
+    """A sweep's PI baseline and `exotherm evaluate`'s (with the DP's verdict columns) in one study: the
+    same 2 episodes once, the copy with more columns kept; a baseline on other scenarios stays apart."""
+    import json
+
+    from exotherm.reports.study import load_study
+    from exotherm.rundir import layout
+
+    meta = {"algo": "PI", "seed": 0, "kind": "baseline", "policy": "PIController.tuned", "eval_seed": 1234,
+            "episodes": 2, "horizon": 300, "deterministic": True, "task": {"mode": "eval"}, "model": {}}
+    for name, saveable, extra in (("PI-baseline-abc", None, {}), ("PI-baseline", [True, False], {}),
+                                  ("PI-other", None, {"eval_seed": 7})):
+        ev = tmp_path / name / layout.EVAL_DIR
+        ev.mkdir(parents=True)
+        _episodes("PI", 0, [-5.0, -7.0], [1.0, 2.0], saveable=saveable).to_parquet(ev / layout.EPISODES_FILE)
+        (ev / layout.EVAL_META_FILE).write_text(json.dumps({**meta, **extra}))
+    study = load_study(tmp_path)
+    assert sorted(e.path.name for e in study.evals) == ["PI-baseline", "PI-other"]
+    assert len(study.episodes) == 4 and study.episodes["saveable"].notna().sum() == 2

@@ -229,7 +229,7 @@ def figure_gap(table: Table):
         ax.set_xlabel("reward lost against the DP on the same scenarios [% of |DP reward|]")
         ax.set_title("Distance to the optimum\n(solid: 0 avoidable steps above T_hard; hatched: some; pale: unknown)",
                      fontsize=8)
-        ax.legend(loc="lower right", fontsize=7)
+        ax.legend(loc="upper right", fontsize=7)  # the shortest bars are at the top: the longest ones' labels stay free
         fig.tight_layout()
     return fig
 

@@ -171,6 +171,17 @@ def _file_id(path: Path) -> tuple[int, int]:
     return st.st_dev, st.st_ino
 
 
+#: What tells two baseline evaluations apart; equal in all of them, they are the same episodes.
+BASELINE_IDENTITY = ("algo", "policy", "eval_seed", "episodes", "horizon", "deterministic", "task", "model")
+
+
+def _baseline_key(meta: dict) -> str | None:
+    """A baseline evaluation's identity (the controller, the scenarios, the plant), None for other kinds."""
+    if meta.get("kind") != "baseline":
+        return None
+    return json.dumps([meta.get(k) for k in BASELINE_IDENTITY], sort_keys=True, default=str)
+
+
 def _complete_config(algo: str, cfg: dict) -> dict:
     """``cfg`` with every key at its value or default (keys added since a run was trained, optional
     sections), so that runs compare key by key; ``cfg`` itself where it is not a valid config of ``algo``."""
@@ -230,6 +241,7 @@ def load_study(root: str | Path) -> Study:
                                     config=info.config, meta=layout.read_json(run / layout.META_FILE),
                                     cost_limit=info.cost_limit))
     frames: dict[Path, pd.DataFrame] = {}
+    baselines: dict[str, Path] = {}  # one baseline evaluation per identity (a sweep's and evaluate's, say)
     for eps in sorted(root.rglob(f"{layout.EVAL_DIR}/{layout.EPISODES_FILE}")):
         folder = eps.parent.parent
         if _file_id(eps) in seen or folder in copies:  # ... and so do their evaluations
@@ -237,6 +249,15 @@ def load_study(root: str | Path) -> Study:
         seen.add(_file_id(eps))
         meta = layout.read_eval_meta(folder) or {}
         df = pd.read_parquet(eps)
+        key = _baseline_key(meta)
+        if key is not None and key in baselines:  # the same episodes again: keep the one with more columns
+            first = baselines[key]
+            if len(df.columns) <= len(frames[first].columns):
+                continue
+            del frames[first]
+            study.evals = [e for e in study.evals if e.path != first]
+        if key is not None:
+            baselines[key] = folder
         algo = str(meta.get("algo", df["algo"].iloc[0] if len(df) else folder.name))
         study.evals.append(EvalRun(path=folder, algo=algo, seed=int(meta.get("seed", 0)), meta=meta,
                                    baseline=meta.get("kind") in ("baseline", "oracle")))
