@@ -615,7 +615,10 @@ def test_second_order_actor_step_vmaps_per_seed():
             np.testing.assert_allclose(x[i], y, rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("algo", ["FOCOPS", "P3O", "CPPOPID"])
+# FOCOPS in the fast suite (its loss takes the old actor as context); P3O and CPPO-PID in the slow tier:
+# ~8 s of compilation each on a cold JAX cache, the same fused machinery (tests/test_engine.py: PPO-Lag)
+@pytest.mark.parametrize("algo", ["FOCOPS", pytest.param("P3O", marks=pytest.mark.slow),
+                                  pytest.param("CPPOPID", marks=pytest.mark.slow)])
 def test_first_order_updates_fused_equal_generic(algo):
     """The stacked actor+critics update (fused_update) computes the generic minibatch_update's update."""
     from exotherm.algos import common, fused_update, registry
