@@ -50,6 +50,29 @@ def git_revision() -> dict[str, Any]:
         return {"commit": None, "dirty": None}
 
 
+#: The instruction-set flags XLA:CPU compiles for: another set gives other last digits, which training grows.
+ISA_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_bf16", "amx_tile")
+
+
+def cpu_info(cpuinfo: str | Path = "/proc/cpuinfo") -> dict[str, Any]:
+    """The CPU's model name and which of :data:`ISA_FLAGS` it has (``None`` values where unreadable).
+
+    Recorded beside the package versions: the same code and packages give bit-different training on a
+    CPU with another instruction set (docs/results/quick/recheck-2026-12-25/)."""
+    try:
+        text = Path(cpuinfo).read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return {"model": platform.processor() or None, "isa": None}
+    fields: dict[str, str] = {}
+    for line in text.splitlines():
+        key, sep, value = line.partition(":")
+        if sep and key.strip() in ("model name", "flags") and key.strip() not in fields:
+            fields[key.strip()] = value.strip()
+    flags = set(fields.get("flags", "").split())
+    return {"model": fields.get("model name") or platform.processor() or None,
+            "isa": [f for f in ISA_FLAGS if f in flags] if flags else None}
+
+
 def run_meta(algo: str, seed: int, seeds: list[int], extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """A training run's ``meta.json``: algorithm, seeds, versions, git revision, platform, command."""
     return {
@@ -59,6 +82,7 @@ def run_meta(algo: str, seed: int, seeds: list[int], extra: dict[str, Any] | Non
         "versions": package_versions(),
         "git": git_revision(),
         "platform": platform.platform(),
+        "cpu": cpu_info(),
         "command": sys.argv,
         **(extra or {}),
     }

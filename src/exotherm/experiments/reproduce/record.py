@@ -57,6 +57,7 @@ class Record:
             "versions": _versions(mode == "ray"),
             "git": versions.git_revision(),
             "platform": platform.platform(),
+            "cpu": versions.cpu_info(),
             "cpus": os.cpu_count(),
             "status": "running",
             "stages": {},  # stage -> wall seconds summed over every invocation
