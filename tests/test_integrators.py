@@ -11,7 +11,11 @@ sample by sample.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import importlib.util
+import inspect
+import json
 import sys
 from pathlib import Path
 
@@ -70,10 +74,51 @@ def scenarios(p):
     return bench.open_loop_set(p)
 
 
+#: The Radau reference of the open-loop set, computed once (12 CPU-s) and committed; the key names what it
+#: depends on, and a stale file is recomputed here (test_the_committed_reference_is_current checks it).
+REFERENCE_FILE = Path(__file__).resolve().parent / "data" / "radau_open_loop.npz"
+
+
+def _reference_key(scenarios, p: CSTRParams) -> str:
+    """SHA-256 of the parameters, the scenarios, the reference's settings and the code that computes it."""
+    h = hashlib.sha256(json.dumps(dataclasses.asdict(p), sort_keys=True).encode())
+    for a in (scenarios.ca0, scenarios.T0, scenarios.actions, scenarios.disturbed):
+        h.update(np.ascontiguousarray(a).tobytes())
+    h.update(repr((bench.DT, bench.STEPS, bench.REF_TOL, bench.DISTURBANCE_STEP, bench.DISTURBANCE)).encode())
+    for f in (bench.radau_sample, bench.open_loop_reference, rhs, coolant_temperature):
+        h.update(inspect.getsource(f).encode())
+    return h.hexdigest()
+
+
+def write_reference(path: Path = REFERENCE_FILE) -> None:
+    """Recompute the committed reference (``python -c 'import test_integrators as t; t.write_reference()'``
+    from tests/)."""
+    p = CSTRParams()
+    s = bench.open_loop_set(p)
+    ca, T = bench.open_loop_reference(s, p)
+    np.savez_compressed(path, ca=ca, T=T, key=np.array(_reference_key(s, p)))
+
+
 @pytest.fixture(scope="module")
 def reference(scenarios, p):
-    """Radau (rtol = atol = 1e-10, analytic Jacobian) states, shape (30, 301) each."""
+    """Radau (rtol = atol = 1e-10, analytic Jacobian) states, shape (30, 301) each: the committed file
+    where its key matches, else computed."""
+    if REFERENCE_FILE.is_file():
+        with np.load(REFERENCE_FILE) as z:
+            if str(z["key"]) == _reference_key(scenarios, p):
+                return z["ca"], z["T"]
+    print(f"{REFERENCE_FILE} is missing or stale: computing the Radau reference (write_reference() renews it)")
     return bench.open_loop_reference(scenarios, p)
+
+
+@pytest.mark.slow  # ~12 CPU-s: the reference computed again
+def test_the_committed_reference_is_current(scenarios, p):
+    with np.load(REFERENCE_FILE) as z:
+        assert str(z["key"]) == _reference_key(scenarios, p), "stale: run write_reference()"
+        ca, T = bench.open_loop_reference(scenarios, p)
+        # equal to far below the reference's own tolerance (1e-10): another BLAS may move the last digits
+        np.testing.assert_allclose(z["ca"], ca, rtol=1e-9, atol=0)
+        np.testing.assert_allclose(z["T"], T, rtol=1e-9, atol=0)
 
 
 @pytest.fixture(scope="module")
