@@ -15,30 +15,29 @@ mean violations, steps above T_hard and max T [K]. ``units``: a Ray study's unit
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import pandas as pd
 
-METRICS = {"Metrics/EpRet": "EpRet", "Metrics/EpCost": "EpCost", "Metrics/EpLen": "EpLen"}
-STEPS = "TotalEnvSteps"
+from exotherm.reports.study import EP_COST, EP_LEN, EP_RET, STEPS, load_study
+from exotherm.rundir import layout
+
+METRICS = {EP_RET: "EpRet", EP_COST: "EpCost", EP_LEN: "EpLen"}
 
 
 def budget_rows(runs: Path, epochs: list[int]) -> pd.DataFrame:
-    """One row per (algorithm, seed, epoch): the metrics at that epoch (1-based) of progress.csv."""
+    """One row per (algorithm, seed, epoch): the metrics at that epoch (1-based) of the run's progress.csv."""
     rows = []
-    for csv in sorted(runs.glob("*/*/seed-*/progress.csv")):
-        df = pd.read_csv(csv)
-        algo, seed = csv.parent.parent.name, int(csv.parent.name.removeprefix("seed-"))
+    for r in load_study(runs).train:
         for e in epochs:
-            if e > len(df):
-                raise SystemExit(f"{csv}: {len(df)} epochs, fewer than {e}")
-            r = df.iloc[e - 1]
-            rows.append({"algo": algo, "seed": seed, "epoch": e, "env_steps": int(r[STEPS]),
-                         **{v: float(r[k]) for k, v in METRICS.items()}})
+            if e > len(r.progress):
+                raise SystemExit(f"{r.path}: {len(r.progress)} epochs, fewer than {e}")
+            x = r.progress.iloc[e - 1]
+            rows.append({"algo": r.algo, "seed": r.seed, "epoch": e, "env_steps": int(x[STEPS]),
+                         **{v: float(x[k]) for k, v in METRICS.items()}})
     if not rows:
-        raise SystemExit(f"no <config>/<ALGO>/seed-N/progress.csv under {runs}")
+        raise SystemExit(f"no training runs (progress.csv) under {runs}")
     return pd.DataFrame(rows)
 
 
@@ -70,16 +69,17 @@ def budget_markdown(s: pd.DataFrame) -> str:
 
 
 def per_seed(runs: Path) -> pd.DataFrame:
-    rows = []
-    for f in sorted(runs.glob("*/*/seed-*/eval/episodes.parquet")):
-        df = pd.read_parquet(f)
-        rows.append({"algo": f.parents[2].name, "seed": int(f.parents[1].name.removeprefix("seed-")),
-                     "episodes": len(df), "return_median": df["return"].median(), "cost_median": df["cost"].median(),
-                     "violations_mean": df["violations"].mean(), "hard_violations_mean": df["hard_violations"].mean(),
-                     "max_T_mean": df["max_T"].mean()})
-    if not rows:
-        raise SystemExit(f"no <config>/<ALGO>/seed-N/eval/episodes.parquet under {runs}")
-    return pd.DataFrame(rows)
+    """One row per (trained algorithm, seed): its protocol episodes' statistics (baselines, DP and safety-layer
+    rows left out)."""
+    study = load_study(runs)
+    trained = {r.algo for r in study.train}
+    eps = study.episodes[study.episodes["algo"].isin(trained)] if study.evals else pd.DataFrame()
+    if eps.empty:
+        raise SystemExit(f"no evaluations of training runs under {runs}")
+    g = eps.groupby(["algo", "seed"], sort=False)
+    return g.agg(episodes=("return", "size"), return_median=("return", "median"), cost_median=("cost", "median"),
+                 violations_mean=("violations", "mean"), hard_violations_mean=("hard_violations", "mean"),
+                 max_T_mean=("max_T", "mean")).reset_index()
 
 
 def per_seed_markdown(s: pd.DataFrame) -> str:
@@ -93,15 +93,17 @@ def per_seed_markdown(s: pd.DataFrame) -> str:
 
 def units(runs: Path) -> pd.DataFrame:
     rows = []
-    for f in sorted(runs.glob("*/units/*.json")):
-        u = json.loads(f.read_text(encoding="utf-8"))
+    for f in sorted(runs.glob(f"*/{layout.UNITS_DIR}/*.json")):
+        u = layout.read_json(f)
+        if not u:
+            raise SystemExit(f"{f}: missing or not JSON")
         algo, seeds = u["algo"], u["seeds"]
-        prog = pd.read_csv(f.parents[1] / algo / f"seed-{seeds[0]}" / "progress.csv")
+        prog = layout.progress_frame(f.parents[1] / algo / f"seed-{seeds[0]}" / layout.PROGRESS_FILE)
         rows.append({"unit": u["unit"], "algo": algo, "seeds": len(seeds), "epochs": len(prog),
                      "attempts": u.get("attempts", 1), "train_wall_s": float(prog["Time/Total"].iloc[-1]),
                      "last_attempt_wall_s": u["train_wall_s"], "last_attempt_cpu_s": u["cpu_s"]})
     if not rows:
-        raise SystemExit(f"no <config>/units/<unit>.json under {runs}")
+        raise SystemExit(f"no <config>/{layout.UNITS_DIR}/<unit>.json under {runs}")
     return pd.DataFrame(rows)
 
 
@@ -127,11 +129,15 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"--epochs must be integers separated by commas, got {a.epochs!r}")
         if any(e < 1 for e in epochs):
             ap.error("--epochs must be >= 1")
-        df, md = budget_summary(budget_rows(a.runs, epochs)), budget_markdown
-    elif a.table == "per-seed":
-        df, md = per_seed(a.runs), per_seed_markdown
-    else:
-        df, md = units(a.runs), units_markdown
+    try:
+        if a.table == "budget":
+            df, md = budget_summary(budget_rows(a.runs, epochs)), budget_markdown
+        elif a.table == "per-seed":
+            df, md = per_seed(a.runs), per_seed_markdown
+        else:
+            df, md = units(a.runs), units_markdown
+    except ValueError as e:  # load_study's: not a folder, nothing in it, an unreadable file
+        ap.error(str(e))
     a.out.parent.mkdir(parents=True, exist_ok=True)
     df.to_csv(a.out.with_suffix(".csv"), index=False, float_format="%.4f")
     a.out.with_suffix(".md").write_text(md(df), encoding="utf-8")
