@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from exotherm.rundir.versions import ISA_FLAGS, cpu_info, run_meta
+from exotherm.rundir.versions import ISA_FLAGS, cpu_info, machine, run_meta
 
 CPUINFO = """processor\t: 0
 vendor_id\t: AuthenticAMD
@@ -31,3 +31,4 @@ def test_cpu_info_without_proc_cpuinfo_says_so(tmp_path):
 def test_a_runs_meta_records_the_cpu():
     meta = run_meta("PPO", 0, [0, 1])
     assert meta["cpu"] == cpu_info() and meta["job_seeds"] == [0, 1]
+    assert {k: meta[k] for k in machine()} == machine()

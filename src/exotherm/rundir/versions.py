@@ -73,16 +73,20 @@ def cpu_info(cpuinfo: str | Path = "/proc/cpuinfo") -> dict[str, Any]:
             "isa": [f for f in ISA_FLAGS if f in flags] if flags else None}
 
 
+def machine() -> dict[str, Any]:
+    """What a run records of the machine it ran on: the OS platform string and :func:`cpu_info`."""
+    return {"platform": platform.platform(), "cpu": cpu_info()}
+
+
 def run_meta(algo: str, seed: int, seeds: list[int], extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    """A training run's ``meta.json``: algorithm, seeds, versions, git revision, platform, command."""
+    """A training run's ``meta.json``: algorithm, seeds, versions, git revision, machine, command."""
     return {
         "algo": algo,
         "seed": int(seed),
         "job_seeds": [int(s) for s in seeds],
         "versions": package_versions(),
         "git": git_revision(),
-        "platform": platform.platform(),
-        "cpu": cpu_info(),
+        **machine(),
         "command": sys.argv,
         **(extra or {}),
     }

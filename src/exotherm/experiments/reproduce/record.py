@@ -6,7 +6,6 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import os
-import platform
 import sys
 import time
 from collections.abc import Iterator, Sequence
@@ -56,8 +55,7 @@ class Record:
                        "dir": u.dirname, "epochs": u.epochs, "overrides": dict(u.overrides)} for u in units],
             "versions": _versions(mode == "ray"),
             "git": versions.git_revision(),
-            "platform": platform.platform(),
-            "cpu": versions.cpu_info(),
+            **versions.machine(),
             "cpus": os.cpu_count(),
             "status": "running",
             "stages": {},  # stage -> wall seconds summed over every invocation
