@@ -31,13 +31,14 @@ PI_ONLY = {"controllers": {"runs": False, "pi": True}, "horizon": H, "episodes":
     ({"perturbations": [{"kind": "UA", "values": [10]}], "bogus": 1}, "bogus"),
     ({"perturbations": [{"kind": "UA", "values": [10]}, {"kind": "UAA", "values": [1]}]}, r"perturbations\[1\]\.kind"),
     ({"perturbations": [{"kind": "UA", "values": [10]}, {"kind": "k0", "values": [5]},
-                        {"kind": "noise_scale", "values": [1, -2]}]}, r"perturbations\[2\]\.values\[1\]: must be >= 0"),
-    ({"perturbations": [{"kind": "UA", "values": [-100]}]}, r"perturbations\[0\]\.values\[0\]: must be > -100"),
+                        {"kind": "noise_scale", "values": [1, -2]}]},
+     r"perturbations\[2\]\.values\[1\] must be >= 0, got -2"),
+    ({"perturbations": [{"kind": "UA", "values": [-100]}]}, r"perturbations\[0\]\.values\[0\] must be > -100"),
     ({"perturbations": [{"kind": "disturbance_window", "values": [[80, 60]]}]}, r"perturbations\[0\]\.values\[0\]"),
     ({"perturbations": [{"kind": "disturbance_window", "values": [[60, 300]]}]}, r"values\[0\].*horizon \(300\)"),
-    ({"perturbations": [{"kind": "actuator_bias", "values": [1.5]}]}, r"values\[0\]: must lie in \[-1, 1\]"),
+    ({"perturbations": [{"kind": "actuator_bias", "values": [1.5]}]}, r"values\[0\] must lie in \[-1, 1\]"),
     ({"perturbations": [{"kind": "UA", "values": []}]}, r"perturbations\[0\]\.values"),
-    ({"perturbations": [{"kind": "UA", "values": [10, 10]}]}, "repeats"),
+    ({"perturbations": [{"kind": "UA", "values": [10, 10]}]}, "must not repeat a value"),
     ({"perturbations": [{"grid": [{"kind": "UA", "values": [1]}]}]}, r"perturbations\[0\]\.grid"),
     ({"perturbations": [{"grid": [{"kind": "UA", "values": [1]}, {"kind": "UA", "values": [2]}]}]},
      r"perturbations\[0\]\.grid\[1\]\.kind"),
@@ -51,7 +52,7 @@ PI_ONLY = {"controllers": {"runs": False, "pi": True}, "horizon": H, "episodes":
     ({"perturbations": [{"kind": "UA", "values": [1]}], "controllers": {"dp_grid": {"nca": 3}}},
      "controllers.dp_grid"),
     ({"perturbations": [{"kind": "UA", "values": [1]}], "controllers": {"dp_grid": {"dT": -1}}},
-     r"controllers.dp_grid.dT: must be a positive number"),
+     r"controllers.dp_grid.dT must be a finite number > 0"),
 ])
 def test_spec_errors_name_the_field(spec, field):
     with pytest.raises(ValueError, match=field):
@@ -186,7 +187,7 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
                    "  - {kind: noise_scale, values: [-1]}\n")
     assert main(["robustness", str(bad), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "perturbations[2].values[0]: must be >= 0" in err
+    assert err.count("\n") == 0 and "perturbations[2].values[0] must be >= 0" in err
     assert main(["robustness", str(tmp_path / "missing.yaml")]) == 2
     assert "cannot read robustness spec" in capsys.readouterr().err
     good = tmp_path / "good.yaml"

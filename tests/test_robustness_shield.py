@@ -29,17 +29,17 @@ UA = [{"kind": "UA", "values": [1]}]
 
 
 @pytest.mark.parametrize("ctl,needle", [
-    ({"shield": "PI"}, "controllers.shield: must be a list"),
-    ({"shield": ["PI", "PI"]}, "controllers.shield: repeats a name"),
-    ({"shield": [""]}, "controllers.shield: must be a list"),
-    ({"safe_set": "time-blind"}, "controllers.safe_set: must be one of windowed, robust, got 'time-blind'"),
-    ({"safe_set": None}, "controllers.safe_set: must be one of windowed, robust"),
-    ({"shields": ["PI"]}, "controllers.shields: unknown key; the keys are .*shield, safe_set"),
+    ({"shield": "PI"}, "controllers.shield must be a list"),
+    ({"shield": ["PI", "PI"]}, "controllers.shield must not repeat a name"),
+    ({"shield": [""]}, "controllers.shield must be a list"),
+    ({"safe_set": "time-blind"}, r"controllers.safe_set must be one of \['windowed', 'robust'\], got 'time-blind'"),
+    ({"safe_set": None}, r"controllers.safe_set must be one of \['windowed', 'robust'\]"),
+    ({"shields": ["PI"]}, r"unknown key controllers.shields; valid keys of controllers: \[.*'safe_set', 'shield'\]"),
 ])
 def test_spec_refuses_bad_shield_keys_in_one_line(ctl, needle):
     with pytest.raises(ValueError, match=needle) as e:
         load_spec({"perturbations": UA, "controllers": ctl})
-    assert "\n" not in str(e.value) and str(e.value).startswith("robustness spec: controllers.")
+    assert "\n" not in str(e.value) and str(e.value).startswith("robustness spec: ")
 
 
 def test_spec_reads_shield_and_safe_set():
@@ -53,7 +53,7 @@ def test_cli_error_for_a_bad_safe_set_is_one_line(tmp_path, capsys):
     bad.write_text("controllers: {runs: false, safe_set: blind}\nperturbations:\n  - {kind: UA, values: [10]}\n")
     assert main(["robustness", str(bad), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "controllers.safe_set: must be one of windowed, robust, got 'blind'" in err
+    assert err.count("\n") == 0 and "controllers.safe_set must be one of ['windowed', 'robust'], got 'blind'" in err
 
 
 def test_shield_rows_and_their_kinds(tmp_path):

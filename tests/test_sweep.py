@@ -56,7 +56,10 @@ def spec(**changes):
     ({"storage": "nfs"}, "storage must be one of"),
     ({"set": {"train_cfgs.seeds": [0]}}, "seeds are given by the spec's 'seeds' key"),
     ({"niceness": 25}, "niceness must be an integer in 0..19"),
-    ({"num_cpus": 0}, "num_cpus must be a number > 0"),
+    ({"num_cpus": 0}, "num_cpus must be a finite number > 0"),
+    ({"num_gpus": -1}, "num_gpus must be auto or a finite number >= 0"),
+    ({"compile_cache": "yes"}, "compile_cache must be a bool"),
+    ({"evaluate": {"episodes": 0}}, "evaluate.episodes must be an integer >= 1, got 0"),
 ])
 def test_spec_errors_name_the_key(bad, needle):
     with pytest.raises(ValueError) as e:

@@ -1,4 +1,4 @@
-"""Config keys as dataclass fields with their checks: the validators of the run config.
+"""Config keys as dataclass fields with their checks: the validators of the run config and the specs.
 
     class Section:                       # a frozen dataclass, one field per key
         lr: float = key(POS)             # required, a finite number > 0
@@ -8,8 +8,10 @@
 schema) and raises :class:`ValueError` naming the dotted key and the valid choices
 (``"algo_cfgs.clip must be a finite number >= 0.0, got -1"``,
 ``"unknown key algo_cfgs.clipp; valid keys of algo_cfgs: [...]"``); :func:`build` makes the
-section dataclasses of the checked values.  An int is accepted where a float is expected
-and an integral float (``6e6``) where an int is expected.  Standard library only.
+section dataclasses of the checked values; :func:`check_fields` checks a section of a spec
+(sweep, robustness, reproduce preset) against the keyed fields of its dataclass.  An int is
+accepted where a float is expected and an integral float (``6e6``) where an int is expected.
+Standard library only.
 """
 
 from __future__ import annotations
@@ -58,15 +60,21 @@ def number(lo: float | None = None, hi: float | None = None, lo_open: bool = Fal
     return check
 
 
-def integer(lo: int | None = None) -> Check:
-    """An integer >= ``lo`` (an integral float is accepted and returned as int)."""
+def integer(lo: int | None = None, hi: int | None = None, optional: bool = False) -> Check:
+    """An integer in [lo, hi] (an integral float is accepted and returned as int); None too if ``optional``."""
+    if lo is not None and hi is not None:
+        desc = f"an integer in {lo}..{hi}"
+    else:
+        desc = "an integer" + (f" >= {lo}" if lo is not None else "") + (f" <= {hi}" if hi is not None else "")
+    desc += " or null" if optional else ""
+
     def check(v: Any) -> Any:
+        if v is None and optional:
+            return None
         if isinstance(v, float) and math.isfinite(v) and v.is_integer():
             v = int(v)
-        if not isinstance(v, int) or isinstance(v, bool):
-            raise Invalid("must be an integer" + (f" >= {lo}" if lo is not None else ""))
-        if lo is not None and v < lo:
-            raise Invalid(f"must be an integer >= {lo}")
+        if not isinstance(v, int) or isinstance(v, bool) or (lo is not None and v < lo) or (hi is not None and v > hi):
+            raise Invalid(f"must be {desc}")
         return v
 
     return check
@@ -135,6 +143,20 @@ def positive_pair(v: Any) -> Any:
     return (float(v[0]), float(v[1]))
 
 
+def names(what: str) -> Check:
+    """A list of distinct non-empty strings (``what`` says what they name), returned as a tuple; [] or None: ()."""
+    def check(v: Any) -> Any:
+        if v is None:
+            return ()
+        if not isinstance(v, (list, tuple)) or not all(isinstance(a, str) and a for a in v):
+            raise Invalid(f"must be a list of {what}")
+        if len(set(v)) != len(v):
+            raise Invalid("must not repeat a name")
+        return tuple(v)
+
+    return check
+
+
 PROB = number(0.0, 1.0)
 POS = number(0.0, lo_open=True)
 NONNEG = number(0.0)
@@ -190,6 +212,8 @@ def check_section(data: Any, schema: Mapping[str, Any], prefix: str,
         raise ValueError(f"{prefix} must be a mapping, got {data!r}")
     for name in data:
         if name not in schema:
+            if not prefix:
+                raise ValueError(f"unknown key {name}; valid keys: {sorted(schema)}")
             raise ValueError(f"unknown key {prefix}.{name}; valid keys of {prefix}: {sorted(schema)}")
     out: dict[str, Any] = {}
     for name, check in schema.items():
@@ -203,11 +227,27 @@ def check_section(data: Any, schema: Mapping[str, Any], prefix: str,
         if isinstance(check, Mapping):
             out[name] = check_section(data[name], check, dotted, optional)
             continue
-        try:
-            out[name] = check(data[name])
-        except Invalid as e:
-            raise ValueError(f"{dotted} {e}, got {data[name]!r}") from None
+        out[name] = check_value(check, data[name], dotted)
     return out
+
+
+def check_value(check: Check, value: Any, dotted: str) -> Any:
+    """``check(value)``, or a one-line ``ValueError``: ``"<dotted> must be ..., got <value>"``."""
+    try:
+        return check(value)
+    except Invalid as e:
+        raise ValueError(f"{dotted} {e}, got {value!r}") from None
+
+
+def check_fields(cls: type, data: Any, prefix: str, names: tuple[str, ...]) -> dict[str, Any]:
+    """Mapping ``data`` checked against the fields ``names`` of dataclass ``cls`` (declared with :func:`key`).
+
+    A key not in ``names`` is refused with the valid ones; a missing key takes the field's default.
+    """
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    path = tuple(prefix.split(".")) if prefix else ()
+    optional = {(*path, n): fields[n].default for n in names if fields[n].default is not dataclasses.MISSING}
+    return check_section(data, {n: fields[n].metadata["check"] for n in names}, prefix, optional)
 
 
 def build(cls: type, checked: Mapping[str, Any]) -> Any:

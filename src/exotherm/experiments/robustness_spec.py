@@ -1,8 +1,9 @@
 """The robustness suite's spec (``exotherm robustness SPEC.yaml``): read, validated, as data.
 
 :func:`load_spec` reads a YAML file (or a mapping) into a :class:`RobustnessSpec`; every error is
-one line naming the field and what it takes (``robustness spec: controllers.safe_set: must be one
-of windowed, robust, got 'x'``).  The keys are documented in docs/evaluation.md ("Robustness suite");
+one line naming the field and what it takes (``robustness spec: controllers.safe_set must be one
+of ['windowed', 'robust'], got 'x'``), by the run config's checks (:mod:`exotherm.schema`).  The
+keys are documented in docs/evaluation.md ("Robustness suite");
 :mod:`exotherm.experiments.robustness` runs a spec.
 """
 
@@ -20,12 +21,15 @@ from exotherm.evaluation import perturbations as pert
 from exotherm.evaluation import scenarios as sc
 from exotherm.experiments.sweep.spec import read_spec_file
 from exotherm.safety import DEFAULT_SAFE_SET, SAFE_SETS
+from exotherm.schema import POS, Invalid, boolean, check_fields, check_section, choice, integer, key, names
 
 SPEC_KEYS = ("episodes", "eval_seed", "horizon", "controllers", "perturbations")
+TOP_KEYS = ("episodes", "eval_seed", "horizon")  # the scalar keys at the top level
 CONTROLLER_KEYS = ("runs", "pi", "nmpc", "own", "filter", "filter_seeds", "shield", "safe_set", "python_episodes",
                    "dp", "dp_grid")
 DP_GRID_KEYS = ("n_ca", "dT", "n_actions")
 DEFAULT_EPISODES = 30  # per point and controller: 30 paired episodes resolve a violation rate of ~10 %
+ROWS = "algorithm names, PI, NMPC or own controllers"
 
 
 Axis = tuple[str, tuple[Any, ...]]  # (kind, values)
@@ -33,23 +37,32 @@ Axis = tuple[str, tuple[Any, ...]]  # (kind, values)
 
 @dataclass(frozen=True)
 class RobustnessSpec:
-    """A validated robustness spec (see the module docstring and docs/evaluation.md)."""
+    """A validated robustness spec (see the module docstring and docs/evaluation.md).
+
+    Each key of the file is a field declared with its check (:func:`exotherm.schema.key`); the
+    ``controllers:`` section's keys (:data:`CONTROLLER_KEYS`) sit here flat.
+    """
 
     lines: tuple[Axis, ...] = ()  # one-at-a-time sweeps
     grids: tuple[tuple[Axis, Axis], ...] = ()  # two-axis sweeps (full product)
-    episodes: int = DEFAULT_EPISODES
-    eval_seed: int = sc.DEFAULT_EVAL_SEED
-    horizon: int = sc.DEFAULT_HORIZON
-    runs: bool = True  # the trained runs below --runs
-    pi: bool = True  # the PI baseline
-    nmpc: bool = False  # the NMPC on the noisy measurement (a few ms per step: Python)
-    own: tuple[str, ...] = ()  # users' controllers: MODULE:FACTORY or PATH.zip (evaluation.catalogue.parse_controller)
-    filter: tuple[str, ...] = ()  # rows (algorithms, PI, NMPC, own) also evaluated behind the predictive safety filter
-    filter_seeds: int = 1  # seeds per filtered algorithm (the first ones: ~ms per step too)
-    shield: tuple[str, ...] = ()  # rows (algorithms, PI, NMPC, own) also evaluated behind the JAX shield
-    safe_set: str = DEFAULT_SAFE_SET  # the DP's set the filter and the shield guard: windowed (S_t) or robust
-    python_episodes: int | None = None  # episodes of the Python rows (the first ones); None: episodes
-    dp: bool = False  # rows DP-plant (the DP solved for each point's plant) and DP-nominal (solved for the nominal)
+    episodes: int = key(integer(1), DEFAULT_EPISODES)
+    eval_seed: int = key(integer(0), sc.DEFAULT_EVAL_SEED)
+    horizon: int = key(integer(1), sc.DEFAULT_HORIZON)
+    runs: bool = key(boolean, True)  # the trained runs below --runs
+    pi: bool = key(boolean, True)  # the PI baseline
+    nmpc: bool = key(boolean, False)  # the NMPC on the noisy measurement (a few ms per step: Python)
+    # users' controllers: MODULE:FACTORY or PATH.zip (evaluation.catalogue.parse_controller)
+    own: tuple[str, ...] = key(names("MODULE:FACTORY or PATH.zip"), ())
+    # rows also evaluated behind the predictive safety filter (Python: ~ms per step)
+    filter: tuple[str, ...] = key(names(ROWS), ())
+    filter_seeds: int = key(integer(1), 1)  # seeds per filtered algorithm (the first ones)
+    shield: tuple[str, ...] = key(names(ROWS), ())  # rows also evaluated behind the JAX shield
+    # the DP's set the filter and the shield guard: windowed (S_t) or robust
+    safe_set: str = key(choice(SAFE_SETS), DEFAULT_SAFE_SET)
+    # episodes of the Python rows (the first ones); None: episodes
+    python_episodes: int | None = key(integer(1, optional=True), None)
+    # rows DP-plant (the DP solved for each point's plant) and DP-nominal (solved for the nominal)
+    dp: bool = key(boolean, False)
     dp_grid: cat.SolvedDP = cat.SolvedDP()  # the DP's grid (n_ca, dT [K], n_actions): DP rows, filter, shield
 
     def episodes_of(self, kind: str) -> int:
@@ -70,128 +83,90 @@ class RobustnessSpec:
 
 
 def spec_error(field: str, msg: str) -> ValueError:
-    """The one-line error of a spec's ``field``: ``robustness spec: <field>: <msg>``."""
+    """The one-line error of a spec's ``field`` found after validation: ``robustness spec: <field>: <msg>``."""
     return ValueError(f"robustness spec: {field}: {msg}")
-
-
-_err = spec_error
-
-
-def _bool(d: Mapping, key: str, default: bool, where: str) -> bool:
-    v = d.get(key, default)
-    if not isinstance(v, bool):
-        raise _err(f"{where}{key}", f"must be true or false, got {v!r}")
-    return v
-
-
-def _int(d: Mapping, key: str, default: int, where: str, lo: int) -> int:
-    v = d.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-        raise _err(f"{where}{key}", f"must be an integer >= {lo}, got {v!r}")
-    return v
-
-
-def _positive(d: Mapping, key: str, default: float, where: str) -> float:
-    v = d.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 or v != v or v == float("inf"):
-        raise _err(f"{where}{key}", f"must be a positive number, got {v!r}")
-    return float(v)
-
-
-def _names(d: Mapping, key: str, what: str) -> tuple[str, ...]:
-    v = d.get(key) or []
-    if not isinstance(v, list) or not all(isinstance(a, str) and a for a in v):
-        raise _err(f"controllers.{key}", f"must be a list of {what}, got {v!r}")
-    if len(set(v)) != len(v):
-        raise _err(f"controllers.{key}", f"repeats a name: {v!r}")
-    return tuple(v)
 
 
 def _axis(entry: Any, where: str, horizon: int) -> tuple[str, tuple]:
     if not isinstance(entry, Mapping):
-        raise _err(where, f"must be a mapping with kind and values, got {entry!r}")
-    unknown = set(entry) - {"kind", "values"}
-    if unknown:
-        raise _err(f"{where}.{sorted(unknown)[0]}", "unknown key (kind, values)")
-    kind = entry.get("kind")
-    if kind not in pert.KINDS:
-        raise _err(f"{where}.kind", f"must be one of {', '.join(pert.KINDS)}, got {kind!r}")
-    values = entry.get("values")
-    if not isinstance(values, list) or not values:
-        raise _err(f"{where}.values", f"must be a non-empty list, got {values!r}")
+        raise ValueError(f"{where} must be a mapping with kind and values, got {entry!r}")
+    check_section(entry, {"kind": choice(pert.KINDS), "values": _values}, where, {})
+    kind, values = entry["kind"], entry["values"]
     out = []
     for j, v in enumerate(values):
         try:
             out.append(pert.check_value(kind, v, horizon))
         except ValueError as e:
-            raise _err(f"{where}.values[{j}]", str(e)) from None
+            raise ValueError(f"{where}.values[{j}] {e}") from None
     if len(set(out)) != len(out):
-        raise _err(f"{where}.values", f"repeats a value: {values!r}")
+        raise ValueError(f"{where}.values must not repeat a value, got {values!r}")
     return kind, tuple(out)
 
 
-def load_spec(source: str | Path | Mapping[str, Any]) -> RobustnessSpec:
-    """Read (YAML) and validate a robustness spec; ``ValueError`` naming the field otherwise."""
-    data = read_spec_file(source, "robustness spec")
-    unknown = set(data) - set(SPEC_KEYS)
-    if unknown:
-        raise _err(sorted(unknown)[0], f"unknown key; the keys are {', '.join(SPEC_KEYS)}")
-    episodes = _int(data, "episodes", DEFAULT_EPISODES, "", 1)
-    eval_seed = _int(data, "eval_seed", sc.DEFAULT_EVAL_SEED, "", 0)
-    horizon = _int(data, "horizon", sc.DEFAULT_HORIZON, "", 1)
-    ctl = data.get("controllers") or {}
-    if not isinstance(ctl, Mapping):
-        raise _err("controllers", f"must be a mapping, got {ctl!r}")
-    unknown = set(ctl) - set(CONTROLLER_KEYS)
-    if unknown:
-        raise _err(f"controllers.{sorted(unknown)[0]}", f"unknown key; the keys are {', '.join(CONTROLLER_KEYS)}")
-    filt = _names(ctl, "filter", "algorithm names")
-    shield = _names(ctl, "shield", "algorithm names, PI, NMPC or own controllers")
-    safe_set = ctl.get("safe_set", DEFAULT_SAFE_SET)
-    if safe_set not in SAFE_SETS:
-        raise _err("controllers.safe_set", f"must be one of {', '.join(SAFE_SETS)}, got {safe_set!r}")
-    own = ctl.get("own") or []
-    if not isinstance(own, list) or not all(isinstance(a, str) and a for a in own):
-        raise _err("controllers.own", f"must be a list of MODULE:FACTORY or PATH.zip, got {own!r}")
-    grid = ctl.get("dp_grid") or {}
-    if not isinstance(grid, Mapping) or set(grid) - set(DP_GRID_KEYS):
-        raise _err("controllers.dp_grid", f"must be a mapping with keys among {', '.join(DP_GRID_KEYS)}, got {grid!r}")
+def _values(v: Any) -> Any:
+    if not isinstance(v, list) or not v:
+        raise Invalid("must be a non-empty list")
+    return v
+
+
+def _dp_grid(grid: Any) -> cat.SolvedDP:
     default = cat.SolvedDP()
+    checks = {"n_ca": integer(2), "dT": POS, "n_actions": integer(2)}
+    given = check_section({} if grid is None else grid, checks, "controllers.dp_grid",
+                          {("controllers", "dp_grid", k): getattr(default, k) for k in DP_GRID_KEYS})
+    dp_grid = cat.SolvedDP(**given)
     try:
-        dp_grid = cat.SolvedDP(n_ca=_int(grid, "n_ca", default.n_ca, "controllers.dp_grid.", 2),
-                               dT=_positive(grid, "dT", default.dT, "controllers.dp_grid."),
-                               n_actions=_int(grid, "n_actions", default.n_actions, "controllers.dp_grid.", 2))
         dp_grid.resolution()
     except ValueError as e:
-        raise _err("controllers.dp_grid", str(e)) from None
-    perts = data.get("perturbations")
+        raise ValueError(f"controllers.dp_grid {e}") from None
+    return dp_grid
+
+
+def _perturbations(perts: Any, horizon: int) -> tuple[list[Axis], list[tuple[Axis, Axis]]]:
     if not isinstance(perts, list) or not perts:
-        raise _err("perturbations", f"must be a non-empty list, got {perts!r}")
+        raise ValueError(f"perturbations must be a non-empty list, got {perts!r}")
     lines: list[Axis] = []
     grids: list[tuple[Axis, Axis]] = []
     for i, entry in enumerate(perts):
         where = f"perturbations[{i}]"
-        if isinstance(entry, Mapping) and "grid" in entry:
-            if set(entry) != {"grid"}:
-                raise _err(where, "a grid entry holds only grid: [{kind, values}, {kind, values}]")
-            axes = entry["grid"]
-            if not isinstance(axes, list) or len(axes) != 2:
-                raise _err(f"{where}.grid", f"must be a list of two axes, got {axes!r}")
-            ax, ay = (_axis(a, f"{where}.grid[{j}]", horizon) for j, a in enumerate(axes))
-            if ax[0] == ay[0]:
-                raise _err(f"{where}.grid[1].kind", f"must differ from grid[0].kind ({ax[0]})")
-            grids.append((ax, ay))
-        else:
+        if not (isinstance(entry, Mapping) and "grid" in entry):
             lines.append(_axis(entry, where, horizon))
-    return RobustnessSpec(lines=tuple(lines), grids=tuple(grids), episodes=episodes, eval_seed=eval_seed,
-                          horizon=horizon, runs=_bool(ctl, "runs", True, "controllers."),
-                          pi=_bool(ctl, "pi", True, "controllers."), nmpc=_bool(ctl, "nmpc", False, "controllers."),
-                          own=tuple(own), filter=filt,
-                          filter_seeds=_int(ctl, "filter_seeds", 1, "controllers.", 1),
-                          shield=shield, safe_set=str(safe_set),
-                          python_episodes=None if ctl.get("python_episodes") is None else _int(
-                              ctl, "python_episodes", 1, "controllers.", 1),
-                          dp=_bool(ctl, "dp", False, "controllers."), dp_grid=dp_grid)
+            continue
+        if set(entry) != {"grid"}:
+            raise ValueError(f"{where}: a grid entry holds only grid: [{{kind, values}}, {{kind, values}}]")
+        axes = entry["grid"]
+        if not isinstance(axes, list) or len(axes) != 2:
+            raise ValueError(f"{where}.grid must be a list of two axes, got {axes!r}")
+        ax, ay = (_axis(a, f"{where}.grid[{j}]", horizon) for j, a in enumerate(axes))
+        if ax[0] == ay[0]:
+            raise ValueError(f"{where}.grid[1].kind must differ from grid[0].kind ({ax[0]})")
+        grids.append((ax, ay))
+    return lines, grids
+
+
+def load_spec(source: str | Path | Mapping[str, Any]) -> RobustnessSpec:
+    """Read (YAML) and validate a robustness spec; one-line ``ValueError`` naming the field otherwise."""
+    data = read_spec_file(source, "robustness spec")
+    try:
+        unknown = set(data) - set(SPEC_KEYS)
+        if unknown:
+            raise ValueError(f"unknown key {sorted(unknown)[0]}; valid keys: {list(SPEC_KEYS)}")
+        top = check_fields(RobustnessSpec, {k: data[k] for k in TOP_KEYS if k in data}, "", TOP_KEYS)
+        ctl = data.get("controllers") or {}
+        if not isinstance(ctl, Mapping):
+            raise ValueError(f"controllers must be a mapping, got {ctl!r}")
+        flat = tuple(k for k in CONTROLLER_KEYS if k != "dp_grid")
+        unknown = set(ctl) - set(CONTROLLER_KEYS)
+        if unknown:
+            raise ValueError(f"unknown key controllers.{sorted(unknown)[0]}; valid keys of controllers: "
+                             f"{sorted(CONTROLLER_KEYS)}")
+        controllers = check_fields(RobustnessSpec, {k: v for k, v in ctl.items() if k != "dp_grid"},
+                                   "controllers", flat)
+        dp_grid = _dp_grid(ctl.get("dp_grid"))
+        lines, grids = _perturbations(data.get("perturbations"), top["horizon"])
+    except ValueError as e:
+        raise ValueError(f"robustness spec: {e}") from None
+    return RobustnessSpec(lines=tuple(lines), grids=tuple(grids), dp_grid=dp_grid, **top, **controllers)
 
 
 def spec_dict(spec: RobustnessSpec) -> dict:

@@ -12,8 +12,16 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from exotherm import schema
 from exotherm.algos import registry
 from exotherm.runconfig import COST_LIMIT_ALIAS, parse_sets
+
+#: The DP oracle's resolution per preset level: (C_A points, T spacing [K], action levels, lambdas).
+ORACLE_LEVELS: dict[str, tuple[int, float, int, tuple[float, ...]] | None] = {
+    "full": (61, 0.5, 41, ()),  # () = exotherm.oracle.frontier.DEFAULT_LAMBDAS
+    "coarse": (31, 1.0, 21, (0.0, 1.0, 10.0, 30.0, 100.0, 300.0, 1000.0, 10000.0)),
+    "none": None,
+}
 
 
 @dataclass(frozen=True)
@@ -29,16 +37,20 @@ class Preset:
     algorithms: tuple[str, ...]
     seeds: tuple[int, ...]
     total_steps: int  # environment steps per seed
-    steps_per_epoch: int | None = None  # None: the configs' (Table 3: 5000)
-    save_model_freq: int | None = None  # checkpoint every N epochs; None: the configs' (100)
+    # environment steps per epoch; None: the configs' (Table 3: 5000)
+    steps_per_epoch: int | None = schema.key(schema.integer(1, optional=True), None)
+    # checkpoint every N epochs; None: the configs' (100)
+    save_model_freq: int | None = schema.key(schema.integer(1, optional=True), None)
     set: Mapping[str, Any] = field(default_factory=dict)
-    episodes: int = 100  # evaluation episodes per seed (Section 2.6.6)
-    eval_seed: int = 1234  # the common scenario set
-    horizon: int = 300
-    reps: int = 2000  # bootstrap replications of the report's CIs
-    seeds_per_unit: int | None = None  # --ray: seeds per Ray unit (None: all seeds of an algorithm)
-    num_cpus: float = 1.0  # --ray: CPUs per unit
-    oracle: str = "full"  # the DP frontier of the runs' task: "full" (default grid, 25 lambdas), "coarse", "none"
+    episodes: int = schema.key(schema.integer(1), 100)  # evaluation episodes per seed (Section 2.6.6)
+    eval_seed: int = schema.key(schema.integer(0), 1234)  # the common scenario set
+    horizon: int = schema.key(schema.integer(1), 300)
+    reps: int = schema.key(schema.integer(1), 2000)  # bootstrap replications of the report's CIs
+    # --ray: seeds per Ray unit (None: all seeds of an algorithm)
+    seeds_per_unit: int | None = schema.key(schema.integer(1, optional=True), None)
+    num_cpus: float = schema.key(schema.POS, 1.0)  # --ray: CPUs per unit
+    # the DP frontier of the runs' task: "full" (default grid, 25 lambdas), "coarse", "none"
+    oracle: str = schema.key(schema.choice(tuple(ORACLE_LEVELS)), "full")
     budget: str = ""  # what the budget is and what it measured (shown in the command's output)
 
 
@@ -73,16 +85,11 @@ PRESETS: dict[str, Preset] = {
                "evaluate 33 s, report 43 s)"),
 }
 
-#: The DP oracle's resolution per preset level: (C_A points, T spacing [K], action levels, lambdas).
-ORACLE_LEVELS: dict[str, tuple[int, float, int, tuple[float, ...]] | None] = {
-    "full": (61, 0.5, 41, ()),  # () = exotherm.oracle.frontier.DEFAULT_LAMBDAS
-    "coarse": (31, 1.0, 21, (0.0, 1.0, 10.0, 30.0, 100.0, 300.0, 1000.0, 10000.0)),
-    "none": None,
-}
-
 #: Preset fields ``--set FIELD=VALUE`` may override (``name`` and ``budget`` are descriptions).
 PRESET_FIELDS = tuple(f.name for f in dataclasses.fields(Preset) if f.name not in ("name", "budget", "set"))
 _ALIASES = {"algos": "algorithms"}
+#: Preset fields declared with their check (:func:`exotherm.schema.key`).
+CHECKED_FIELDS = tuple(f.name for f in dataclasses.fields(Preset) if "check" in f.metadata)
 
 
 def _check_algorithms(value: Any, where: str) -> tuple[str, ...]:
@@ -95,16 +102,6 @@ def _check_algorithms(value: Any, where: str) -> tuple[str, ...]:
     if len(set(value)) != len(value):
         raise ValueError(f"{where}: an algorithm is repeated in {','.join(value)}")
     return tuple(value)
-
-
-def _check_int(value: Any, key: str, lo: int, none_ok: bool = False) -> int | None:
-    if value is None and none_ok:
-        return None
-    if isinstance(value, float) and value.is_integer():
-        value = int(value)
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-        raise ValueError(f"{key} must be an integer >= {lo}{' or null' if none_ok else ''}, got {value!r}")
-    return value
 
 
 def resolve_preset(name: str, sets: Sequence[str] | Mapping[str, Any] = (), algos: str | Sequence[str] | None = None,
@@ -171,19 +168,7 @@ def validate_preset(p: Mapping[str, Any] | Preset) -> Preset:
         raise ValueError("seeds: give at least one seed, e.g. 0-2")
     p["seeds"] = tuple(parse_seeds(list(seeds_v) if isinstance(seeds_v, tuple) else seeds_v))
     p["total_steps"] = parse_steps(p["total_steps"])
-    p["steps_per_epoch"] = _check_int(p["steps_per_epoch"], "steps_per_epoch", 1, none_ok=True)
-    p["save_model_freq"] = _check_int(p["save_model_freq"], "save_model_freq", 1, none_ok=True)
-    p["episodes"] = _check_int(p["episodes"], "episodes", 1)
-    p["eval_seed"] = _check_int(p["eval_seed"], "eval_seed", 0)
-    p["horizon"] = _check_int(p["horizon"], "horizon", 1)
-    p["reps"] = _check_int(p["reps"], "reps", 1)
-    p["seeds_per_unit"] = _check_int(p["seeds_per_unit"], "seeds_per_unit", 1, none_ok=True)
-    ncpu = p["num_cpus"]
-    if isinstance(ncpu, bool) or not isinstance(ncpu, (int, float)) or ncpu <= 0:
-        raise ValueError(f"num_cpus must be a number > 0, got {ncpu!r}")
-    p["num_cpus"] = float(ncpu)
-    if p.get("oracle", "full") not in ORACLE_LEVELS:
-        raise ValueError(f"oracle must be one of {', '.join(ORACLE_LEVELS)}, got {p.get('oracle')!r}")
+    p.update(schema.check_fields(Preset, {k: p[k] for k in CHECKED_FIELDS if k in p}, "", CHECKED_FIELDS))
     if p["steps_per_epoch"] is not None and p["total_steps"] < p["steps_per_epoch"]:
         raise ValueError(f"total_steps ({p['total_steps']}) is less than one epoch (steps_per_epoch "
                    f"{p['steps_per_epoch']}): nothing would be trained")

@@ -13,6 +13,7 @@ from typing import Any
 
 import yaml
 
+from exotherm import schema
 from exotherm.algos import registry
 from exotherm.model.params import CSTRParams
 from exotherm.runconfig import COST_LIMIT_ALIAS, expand, override_keys, parse_value, resolve_alias
@@ -31,29 +32,51 @@ UNITS_DIR = layout.UNITS_DIR
 TOKEN_FILE = layout.SWEEP_TOKEN_FILE
 
 
+def _gpus(v: Any) -> Any:
+    """``auto`` or a number of GPUs >= 0 per unit."""
+    if v == "auto":
+        return v
+    try:
+        return schema.NONNEG(v)
+    except schema.Invalid:
+        raise schema.Invalid("must be auto or a finite number >= 0") from None
+
+
 @dataclass(frozen=True)
 class SweepSpec:
-    """A validated sweep spec (see the module docstring)."""
+    """A validated sweep spec (see the module docstring); each scalar key is declared with its check."""
 
     algorithms: tuple[str, ...]
     seeds: tuple[int, ...]
-    seeds_per_unit: int
+    seeds_per_unit: int = schema.key(schema.integer(1))  # default: all seeds in one unit
     total_steps: int | None = None
     set: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     grid: tuple[tuple[str, tuple[Any, ...]], ...] = ()  # (dotted key or alias, values); env axes included
     evaluate: Mapping[str, Any] | None = None
-    num_cpus: float = 1.0
-    num_gpus: float | str = "auto"
-    max_retries: int = 3
-    storage: str = "auto"
-    compile_cache: bool = True
-    niceness: int | None = None
-    name: str = "sweep"
+    num_cpus: float = schema.key(schema.POS, 1.0)
+    num_gpus: float | str = schema.key(_gpus, "auto")
+    max_retries: int = schema.key(schema.integer(0), 3)
+    storage: str = schema.key(schema.choice(STORAGE), "auto")
+    compile_cache: bool = schema.key(schema.boolean, True)
+    niceness: int | None = schema.key(schema.integer(0, 19, optional=True), None)
+    name: str = schema.key(schema.text, "sweep")
     raw: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+
+SCALAR_KEYS = ("seeds_per_unit", "num_cpus", "num_gpus", "max_retries", "storage", "compile_cache", "niceness", "name")
+EVAL_CHECKS = {"episodes": schema.integer(1), "eval_seed": schema.integer(0), "horizon": schema.integer(1)}
 
 
 def _err(msg: str) -> ValueError:
     return ValueError(f"sweep spec: {msg}")
+
+
+def _checked(fn: Any, *args: Any) -> dict[str, Any]:
+    """``fn(*args)`` (a check of :mod:`exotherm.schema`), its error prefixed as the spec's."""
+    try:
+        return fn(*args)
+    except ValueError as e:
+        raise _err(str(e)) from None
 
 
 def read_spec_file(source: str | os.PathLike | Mapping[str, Any], what: str = "sweep spec") -> dict[str, Any]:
@@ -138,17 +161,6 @@ def _parsed(value: Any) -> Any:
     return parse_value(value) if isinstance(value, str) else value
 
 
-def _num(value: Any, key: str, lo: float, integer: bool = False) -> Any:
-    v = _parsed(value)
-    if integer and isinstance(v, float) and v.is_integer():
-        v = int(v)
-    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and (isinstance(v, int) or not integer)
-    if not ok or v < lo:
-        kind = "an integer" if integer else "a number"
-        raise _err(f"{key} must be {kind} >= {lo}, got {value!r}")
-    return v
-
-
 def parse_spec(source: str | os.PathLike | Mapping[str, Any]) -> SweepSpec:
     """Read and check a sweep spec (a YAML file or a mapping); ValueError naming the bad key.
 
@@ -184,7 +196,6 @@ def parse_spec(source: str | os.PathLike | Mapping[str, Any]) -> SweepSpec:
         raise _err(f"seeds: {e}") from None
     if not seeds:
         raise _err("seeds must not be empty")
-    spu = _num(data.get("seeds_per_unit", len(seeds)), "seeds_per_unit", 1, integer=True)
 
     total_steps = None
     if data.get("total_steps") is not None:
@@ -238,35 +249,14 @@ def parse_spec(source: str | os.PathLike | Mapping[str, Any]) -> SweepSpec:
     elif ev is False or ev is None:
         evaluate = None
     elif isinstance(ev, Mapping):
-        for k in ev:
-            if k not in EVAL_KEYS:
-                raise _err(f"unknown key evaluate.{k}; valid keys: {', '.join(EVAL_KEYS)}")
-        evaluate = {k: _num(v, f"evaluate.{k}", 1 if k != "eval_seed" else 0, integer=True) for k, v in ev.items()}
+        unset = {("evaluate", k): None for k in EVAL_KEYS}  # a key left out: evaluate's own default
+        checked = _checked(schema.check_section, {k: _parsed(v) for k, v in ev.items()}, EVAL_CHECKS, "evaluate", unset)
+        evaluate = {k: v for k, v in checked.items() if k in ev}
     else:
         raise _err(f"evaluate must be true, false or a mapping of {', '.join(EVAL_KEYS)}, got {ev!r}")
-
-    num_cpus = float(_num(data.get("num_cpus", 1), "num_cpus", 0))
-    if num_cpus <= 0:
-        raise _err(f"num_cpus must be a number > 0, got {data.get('num_cpus')!r}")
-    num_gpus = data.get("num_gpus", "auto")
-    if num_gpus != "auto":
-        num_gpus = float(_num(num_gpus, "num_gpus", 0))
-    max_retries = _num(data.get("max_retries", 3), "max_retries", 0, integer=True)
-    storage = data.get("storage", "auto")
-    if storage not in STORAGE:
-        raise _err(f"storage must be one of {', '.join(STORAGE)}, got {storage!r}")
-    compile_cache = data.get("compile_cache", True)
-    if not isinstance(compile_cache, bool):
-        raise _err(f"compile_cache must be true or false, got {compile_cache!r}")
-    niceness = data.get("niceness")
-    if niceness is not None and (isinstance(niceness, bool) or not isinstance(niceness, int)
-                                 or not 0 <= niceness <= 19):
-        raise _err(f"niceness must be an integer in 0..19 or null, got {niceness!r}")
-    name = data.get("name", "sweep")
-    if not isinstance(name, str) or not name:
-        raise _err(f"name must be a non-empty string, got {name!r}")
-    spec = SweepSpec(algorithms=algos, seeds=seeds, seeds_per_unit=int(spu), total_steps=total_steps,
-                     set={k: _parsed(v) for k, v in fixed.items()}, grid=tuple(axes), evaluate=evaluate,
-                     num_cpus=num_cpus, num_gpus=num_gpus, max_retries=int(max_retries), storage=storage,
-                     compile_cache=compile_cache, niceness=niceness, name=name, raw=data)
-    return spec
+    given = {k: _parsed(data[k]) if k in ("seeds_per_unit", "num_cpus", "num_gpus", "max_retries") else data[k]
+             for k in SCALAR_KEYS if k in data}
+    scalars = _checked(schema.check_fields, SweepSpec, {"seeds_per_unit": len(seeds), **given}, "", SCALAR_KEYS)
+    return SweepSpec(algorithms=algos, seeds=seeds, total_steps=total_steps,
+                     set={k: _parsed(v) for k, v in fixed.items()}, grid=tuple(axes), evaluate=evaluate, raw=data,
+                     **scalars)
