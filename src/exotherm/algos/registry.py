@@ -142,6 +142,11 @@ class AlgoSpec:
         return self.family not in ("unconstrained", "imitation")
 
     @property
+    def whole_episodes(self) -> bool:
+        """DAgger, APG: an epoch simulates whole episodes (``steps_per_epoch`` a multiple of the horizon)."""
+        return self.family in ("imitation", "analytic-gradient")
+
+    @property
     def in_paper(self) -> bool:
         """One of the paper's five (Tables 4-5)."""
         return self.paper_column is not None

@@ -49,7 +49,9 @@ from tqdm.auto import tqdm
 
 from exotherm.algos import registry
 from exotherm.algos.apg import APGEngine
+from exotherm.algos.apg import check_supported as apg_supported
 from exotherm.algos.dagger import DAggerEngine, Expert
+from exotherm.algos.dagger import check_supported as dagger_supported
 from exotherm.algos.engine import Engine, check_supported
 from exotherm.experiments import checkpoint as ckpt
 from exotherm.experiments.tensorboard import EventWriter
@@ -58,6 +60,7 @@ from exotherm.rundir import atomic, layout, versions
 from exotherm.rundir.oracle_file import load_policy
 from exotherm.rundir.policy_file import policy_arrays, write_policy
 from exotherm.safety.shield import run_shield
+from exotherm.task.config import task_differences
 
 _SEED_RANGE = re.compile(r"^\s*(\d+)\s*-\s*(\d+)\s*$")
 
@@ -123,6 +126,9 @@ def resolve_config(algo: str, seeds: list[int] | None, total_steps: Any = None,
         raise ValueError("shield_cfgs.enabled=true: the shield runs in exotherm's JAX engine only (--backend jax)")
     if engine:
         check_supported(cfg)
+        own = {"imitation": dagger_supported, "analytic-gradient": apg_supported}.get(registry.spec(algo).family)
+        if own is not None:  # DAgger's and APG's engines: whole episodes, windows that divide them
+            own(cfg, cfg.env_cfgs.task)
     seeds = list(cfg.train_cfgs.seeds) if seeds is None else seeds
     return dataclasses.replace(cfg, seed=int(seeds[0]),
                                train_cfgs=dataclasses.replace(cfg.train_cfgs, seeds=tuple(seeds)))
@@ -269,25 +275,25 @@ def _write_checkpoint(run: _Run, epoch: int, carry_one: Any, cfg: Any) -> None:
                                          jump_detector=cfg.algo_cfgs.observe_jump is True))
 
 
-#: Task fields an expert's oracle may differ in from the learner's task (what the policy observes).
-_OBSERVATION_FIELDS = ("obs_noise_std", "observe_previous_action", "observe_time")
-
-
 def _dp_act(pol: Any, tabs: Any, ca: Any, T: Any, t: Any, jumped: Any) -> Any:
     return pol.act(ca, T, t, jumped, tabs)
 
 
-def load_expert(cfg: Any) -> Any:
+def load_expert(cfg: Any, relative_to: str | Path | None = None) -> Any:
     """DAgger's expert: the DP reward-optimal policy of ``algo_cfgs.oracle`` (ValueError, one line, if
-    the folder is not given, not an oracle, or solved for another task or model than ``cfg``'s)."""
+    the folder is not given, not an oracle, or solved for another task or model than ``cfg``'s).
+
+    A relative ``algo_cfgs.oracle`` is a folder below ``relative_to`` (None: the working directory).
+    """
     folder = cfg.algo_cfgs.oracle
     if folder is None:
         raise ValueError(f"{cfg.algo} needs its expert: --set algo_cfgs.oracle=DIR (an `exotherm oracle` folder "
                          "of the same task and model)")
+    if relative_to is not None and not Path(folder).is_absolute():
+        folder = Path(relative_to) / folder
     pol = load_policy(folder, "reward")
     task, model = cfg.env_cfgs.task, cfg.env_cfgs.model
-    diff = [f.name for f in dataclasses.fields(task)
-            if f.name not in _OBSERVATION_FIELDS and getattr(task, f.name) != getattr(pol.task, f.name)]
+    diff = task_differences(task, pol.task)
     if diff or pol.model != model:
         raise ValueError(f"algo_cfgs.oracle {folder}: solved for another task or model than the config's "
                          f"(differs in {', '.join(diff) or 'the model'})")
@@ -296,11 +302,14 @@ def load_expert(cfg: Any) -> Any:
 
 def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: Any = None,
           overrides: Mapping[str, Any] | list[str] | None = None, progress: bool = True,
-          stop_after_epochs: int | None = None, csv_every_s: float = 2.0) -> list[Path]:
+          stop_after_epochs: int | None = None, csv_every_s: float = 2.0,
+          relative_to: str | Path | None = None) -> list[Path]:
     """Train (or resume) ``algo`` for ``seeds`` (None: the config's ``train_cfgs.seeds``); return the run folders.
 
     ``stop_after_epochs`` stops this call after that many epochs as if the job had been
-    killed (for tests of resumption): no final checkpoint, no done.json.
+    killed (for tests of resumption): no final checkpoint, no done.json.  ``relative_to``: the
+    folder a relative ``algo_cfgs.oracle`` lies below (None: the working directory; a sweep's
+    units give their output root, so that the config, and its hash, name no absolute path).
     """
     cfg = resolve_config(algo, None if seeds is None else parse_seeds(seeds), total_steps, overrides)
     seeds = list(cfg.train_cfgs.seeds)
@@ -310,7 +319,7 @@ def train(algo: str, seeds: Any = (0,), out: str | Path = "runs", total_steps: A
     analytic = registry.spec(algo).family == "analytic-gradient"
     if analytic and cfg.shield_cfgs.enabled:
         raise ValueError(f"shield_cfgs.enabled=true: {algo} differentiates the plain reactor, no shield in the loop")
-    expert = load_expert(cfg) if imitation else None
+    expert = load_expert(cfg, relative_to) if imitation else None
     out = atomic.check_writable_dir(out, "out")
     todo, finished = _prepare(cfg, seeds, out)
     if progress and finished:

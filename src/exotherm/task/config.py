@@ -17,6 +17,9 @@ from exotherm.model.integrators import KINDS as INTEGRATORS
 from exotherm.model.integrators import IntegratorSpec
 
 MODES = ("train", "eval")
+#: The fields that say what a policy observes, not what the task is: a DP expert solved for a task
+#: (it sees the true state) serves a learner whose task differs from it only in these.
+OBSERVATION_FIELDS = ("obs_noise_std", "observe_previous_action", "observe_time")
 
 
 def _is_number(v: Any) -> bool:
@@ -162,3 +165,9 @@ class TaskConfig:
         if unknown:
             raise ValueError(f"unknown TaskConfig field(s): {sorted(unknown)}")
         return dataclasses.replace(self, **changes)
+
+
+def task_differences(a: TaskConfig, b: TaskConfig, ignore: tuple[str, ...] = OBSERVATION_FIELDS) -> list[str]:
+    """The names of the fields in which tasks ``a`` and ``b`` differ, the ``ignore``d ones left out (by
+    default :data:`OBSERVATION_FIELDS`: ``[]`` means a DP oracle solved for ``b`` is an expert for ``a``)."""
+    return [f.name for f in dataclasses.fields(a) if f.name not in ignore and getattr(a, f.name) != getattr(b, f.name)]
