@@ -14,7 +14,7 @@ A spec (YAML)::
     seeds_per_unit: 3                 # seeds vmapped in one training job (default: all of them)
     total_steps: 6e6                  # optional: train_cfgs.total_steps
     set:                              # fixed overrides (dotted keys as exotherm train --set)
-      algo_cfgs.steps_per_epoch: 5000
+      algo_cfgs.steps_per_epoch: 5000 # or a value per algorithm: {PPO: 5000, DAgger: 4800}
     grid:                             # swept overrides: key -> non-empty list of values
       cost_limit: [40, 80, 120]       # alias of lagrange_cfgs.cost_limit / algo_cfgs.cost_limit
     env:                              # swept env variants: TaskConfig field (or model.<CSTRParams field>)
@@ -61,6 +61,10 @@ node-local scratch folder and returns the unit's files as bytes; the driver writ
 under ``<out>``.  ``auto`` -- shared when the worker sees the token file the driver just
 wrote into ``<out>``, else gather.
 
+A relative ``algo_cfgs.oracle`` (DAgger's expert, an ``exotherm oracle`` folder) is a folder below
+``<out>``: the config then names no absolute path, and a gathered unit's worker gets the folder's files
+from the driver (the unit's ``inputs``) before it trains.
+
 **Fault tolerance**: a unit whose worker dies is retried by Ray (``max_retries``) and
 resumes from its last checkpoint (the engine checkpoints every
 ``logger_cfgs.save_model_freq`` epochs).  A sweep stopped and started again skips every
@@ -85,6 +89,7 @@ from exotherm.experiments.sweep.ray_driver import (  # noqa: F401
     Job,
     JobsResult,
     SweepResult,
+    input_files,
     run_grid,
     run_jobs,
     scratch_root,

@@ -76,6 +76,10 @@ def plan_units(spec: SweepSpec) -> list[UnitSpec]:
     for algo in spec.algorithms:
         base = {}
         for key, value in spec.set.items():
+            if isinstance(value, Mapping):  # a value per algorithm
+                if algo not in value:
+                    continue
+                value = value[algo]
             k = resolve_key(key, algo)
             if k is not None:
                 base[k] = value

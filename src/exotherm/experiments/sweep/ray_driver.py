@@ -55,6 +55,22 @@ class Job(Protocol):
 
     def done_text(self, root: str | os.PathLike) -> str: ...
 
+    # optional: ``inputs`` (folders below the output root the job reads; FolderJob's default: none)
+
+
+def input_files(jobs: Sequence[Job], out_root: str | os.PathLike) -> dict[str, bytes]:
+    """The files of every job's ``inputs`` folders under ``out_root`` as ``{relative path: bytes}`` (what
+    a gathered worker needs before it runs); ValueError naming a folder that is not there."""
+    root = Path(out_root)
+    out: dict[str, bytes] = {}
+    for folder in sorted({f for j in jobs for f in getattr(j, "inputs", ())}):
+        if not (root / folder).is_dir():
+            raise ValueError(f"a job reads {root / folder}, which does not exist")
+        for p in sorted((root / folder).rglob("*")):
+            if p.is_file() and not p.name.endswith(".tmp"):
+                out[p.relative_to(root).as_posix()] = p.read_bytes()
+    return out
+
 
 def _unit_files(spec: UnitSpec, work_root: Path) -> dict[str, bytes]:
     """The unit's files under ``work_root`` (its run folders and records) as ``{relative path: bytes}``."""
@@ -101,8 +117,11 @@ def _use_compile_cache() -> None:
 
 
 def _job_task(job: Job, out_root: str, storage: str, token: str, driver_host: str,
-              board: Any = None) -> dict[str, Any]:
-    """The body of a job's Ray task: decide the storage, run the job, gather its files if needed."""
+              board: Any = None, inputs: Mapping[str, bytes] | None = None) -> dict[str, Any]:
+    """The body of a job's Ray task: decide the storage, run the job, gather its files if needed.
+
+    ``inputs`` (:func:`input_files`): written below a gathered job's scratch folder before it runs
+    (those of the job's own ``inputs`` folders; a shared job reads them in place)."""
     shared = storage == "shared"
     if storage == "auto":
         try:
@@ -110,6 +129,9 @@ def _job_task(job: Job, out_root: str, storage: str, token: str, driver_host: st
         except OSError:
             shared = False
     work = Path(out_root) if shared else scratch_root(out_root, driver_host)
+    mine = tuple(f"{f.rstrip('/')}/" for f in getattr(job, "inputs", ()))
+    if not shared and inputs and mine:
+        write_unit_files({k: v for k, v in inputs.items() if k.startswith(mine)}, work)
     if job.compile_cache:
         _use_compile_cache()
 
@@ -322,6 +344,8 @@ def run_jobs(jobs: Sequence[Job], out_root: str | os.PathLike, address: str | No
         atomic.atomic_write_text(out_root / TOKEN_FILE, token + "\n")
         driver_host = socket.gethostname()
         board = _new_board(ray)
+        files = input_files(todo, out_root)
+        inputs = ray.put(files) if files else None  # once for every job; Ray hands each task the value
         task = ray.remote(_job_task)
         say(f"{desc}: {len(todo)} job(s) to run on Ray ({result.workers:g} CPUs, {cluster_gpus:g} GPUs), "
             f"storage {storage}, out {out_root}")
@@ -331,7 +355,7 @@ def run_jobs(jobs: Sequence[Job], out_root: str | os.PathLike, address: str | No
                 raise ValueError(f"a job requests {u.num_cpus:g} CPUs; the Ray cluster has {result.workers:g}")
             opts = task_options(u, cluster_gpus, max_retries, niceness)
             u_run = dataclasses.replace(u, num_gpus=opts["num_gpus"])
-            ref = task.options(**opts).remote(u_run, str(out_root), storage, token, driver_host, board)
+            ref = task.options(**opts).remote(u_run, str(out_root), storage, token, driver_host, board, inputs)
             pending[ref] = u
         by_id = {u.uid: u for u in todo}
         epochs: dict[str, int] = {}

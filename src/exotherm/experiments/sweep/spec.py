@@ -197,9 +197,14 @@ def parse_spec(source: str | os.PathLike | Mapping[str, Any]) -> SweepSpec:
     if not isinstance(fixed, Mapping):
         raise _err(f"set must be a mapping of dotted keys to values, got {fixed!r}")
     for key in fixed:
-        _check_override_key(key, algos, "set")
-        if isinstance(fixed[key], Mapping):
-            raise _err(f"set.{key} must be a value, got a mapping")
+        value = fixed[key]
+        if isinstance(value, Mapping):  # {ALGO: value}: a value per algorithm, for those it names
+            if not value or any(a not in algos for a in value) or any(isinstance(v, Mapping) for v in value.values()):
+                raise _err(f"set.{key} must be a value or a mapping of algorithms of the sweep ({', '.join(algos)}) "
+                           f"to values, got {value!r}")
+            _check_override_key(key, tuple(value), "set")
+        else:
+            _check_override_key(key, algos, "set")
     if total_steps is not None and "train_cfgs.total_steps" in fixed:
         raise _err("give total_steps or set.train_cfgs.total_steps, not both")
 
@@ -266,7 +271,8 @@ def parse_spec(source: str | os.PathLike | Mapping[str, Any]) -> SweepSpec:
     if not isinstance(name, str) or not name:
         raise _err(f"name must be a non-empty string, got {name!r}")
     spec = SweepSpec(algorithms=algos, seeds=seeds, seeds_per_unit=int(spu), total_steps=total_steps,
-                     set={k: _parsed(v) for k, v in fixed.items()}, grid=tuple(axes), evaluate=evaluate,
+                     set={k: {a: _parsed(x) for a, x in v.items()} if isinstance(v, Mapping) else _parsed(v)
+                          for k, v in fixed.items()}, grid=tuple(axes), evaluate=evaluate,
                      num_cpus=num_cpus, num_gpus=num_gpus, max_retries=int(max_retries), storage=storage,
                      compile_cache=compile_cache, niceness=niceness, name=name, raw=data)
     return spec

@@ -43,6 +43,12 @@ class FolderJob:
     def uid(self) -> str:
         return self.name
 
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        """The folders below the output root that the job reads (relative paths; none by default): a
+        gathered job's worker gets their files from the driver before it runs."""
+        return ()
+
     def done_text(self, root: str | os.PathLike) -> str:
         """What the driver's "finished" line adds (the unit's final returns): empty by default."""
         return ""
@@ -82,6 +88,12 @@ class UnitSpec(FolderJob):
     @property
     def uid(self) -> str:
         return f"{self.name}/{self.chunk}"
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        """A relative ``algo_cfgs.oracle`` (DAgger's expert, a folder below the output root), else none."""
+        folder = self.overrides.get("algo_cfgs.oracle")
+        return (str(folder),) if isinstance(folder, str) and not Path(folder).is_absolute() else ()
 
     def label(self) -> str:
         lab = " ".join(f"{k}={v}" for k, v in self.labels.items())
@@ -230,11 +242,14 @@ class _EpochWatcher(threading.Thread):
 
 
 def train_unit(spec: UnitSpec, out_root: str | os.PathLike, progress: bool = False) -> list[Path]:
-    """Train (or resume) the unit's seeds in one job: :func:`exotherm.experiments.train.train`."""
+    """Train (or resume) the unit's seeds in one job: :func:`exotherm.experiments.train.train`.
+
+    A relative ``algo_cfgs.oracle`` (DAgger's expert) is a folder below ``out_root``.
+    """
     from exotherm.experiments.train import train
 
     return train(spec.algo, seeds=list(spec.seeds), out=Path(out_root) / spec.dirname,
-                 overrides=dict(spec.overrides), progress=progress)
+                 overrides=dict(spec.overrides), progress=progress, relative_to=out_root)
 
 
 def evaluate_unit(spec: UnitSpec, out_root: str | os.PathLike, progress: bool = False) -> Any:
