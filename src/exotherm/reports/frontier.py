@@ -23,9 +23,10 @@ from exotherm.oracle import frontier
 from exotherm.reports.figures import RC, color, pyplot, save_figure
 from exotherm.reports.study import Study, display_name
 from exotherm.reports.tables import Table, final_training, fmt
+from exotherm.rundir import layout
 from exotherm.rundir.oracle_file import SUMMARY_FILE
 
-ORACLE_DIR = "oracle"
+ORACLE_DIR = layout.ORACLE_DIR
 #: The DP controllers evaluated on the protocol (colour, marker, size): stars, greys, not an algorithm's colour.
 DP_STYLE = {"DP-reward": ("#000000", "*", 13), "DP-cost": ("#777777", "*", 13), "DP-reward-obs": ("#bbbbbb", "P", 10)}
 MODES = ("train", "eval")
@@ -51,10 +52,14 @@ def points_of(summary: Mapping) -> list[frontier.FrontierPoint]:
 
 
 def algo_points(study: Study, mode: str) -> dict[str, list[tuple[float, float]]]:
-    """{algo: [(cost, reward) per seed]}: final training values (train) or evaluation means (eval)."""
+    """{algo: [(cost, reward) per seed]}: final training values (train) or evaluation means (eval).
+
+    Training values only of runs that trained on a train-mode task: DAgger's and APG's (eval mode: no
+    early end, the disturbance in 60-80) are not points of the train-mode frontier's task."""
     out: dict[str, list[tuple[float, float]]] = {}
     if mode == "train":
         fin = final_training(study)
+        fin = fin[fin["mode"] == "train"]
         for algo, g in fin.groupby("algo", sort=False):
             out[algo] = [(float(c), float(r)) for c, r in zip(g.EpCost, g.EpRet, strict=True)
                          if np.isfinite(c) and np.isfinite(r)]

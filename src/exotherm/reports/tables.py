@@ -174,18 +174,20 @@ STAT: dict[str, Callable[[pd.Series], float]] = {"median": lambda s: float(np.na
 
 
 def final_training(study: Study) -> pd.DataFrame:
-    """One row per training run: its final EpRet, EpCost, EpLen and env steps."""
+    """One row per training run: its final EpRet, EpCost, EpLen and env steps, and the mode of the task it
+    trained on (``mode``: "train" for the RL configs, "eval" for DAgger's and APG's)."""
     rows = []
     for algo in study.train_algos:
         for r in study.runs_of(algo):
             p = r.progress
             last = p.iloc[-1] if len(p) else pd.Series(dtype=float)
+            task = ((r.config or {}).get("env_cfgs") or {}).get("task") or {}
             rows.append({"algo": algo, "seed": r.seed,
                          "EpRet": float(last.get(EP_RET, np.nan)), "EpCost": float(last.get(EP_COST, np.nan)),
                          "EpLen": float(last.get(EP_LEN, np.nan)), "TotalEnvSteps": float(last.get(STEPS, np.nan)),
-                         "epochs": len(p), "cost_limit": r.cost_limit})
+                         "epochs": len(p), "cost_limit": r.cost_limit, "mode": task.get("mode", "train")})
     return pd.DataFrame(rows, columns=["algo", "seed", "EpRet", "EpCost", "EpLen", "TotalEnvSteps", "epochs",
-                                       "cost_limit"])
+                                       "cost_limit", "mode"])
 
 
 def _seeds_cell(text: str, unfinished: list[int]) -> str:

@@ -52,6 +52,7 @@ SWEEP_VIEWS_DIR = "variants"  # per grid point: hard-linked views of the runs
 SWEEP_TOKEN_FILE = ".sweep-token"
 REPRODUCE_FILE = "reproduce.json"
 REPORT_DIR = "report"
+ORACLE_DIR = "oracle"  # <runs>/oracle/{train,eval}/: the DP oracle of the study's task in each mode
 
 # ----------------------------------------------------------------------------- robustness suite (exotherm robustness)
 ROBUSTNESS_DIR = "robustness"  # default output beside the runs; the report embeds it when present

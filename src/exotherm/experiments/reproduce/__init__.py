@@ -19,6 +19,13 @@ Stages (``OUT`` is ``--out``):
 3. **report** -- :func:`exotherm.reports.report.build_report` into ``OUT/report/`` (always
    rebuilt: it is cheap), with the wall time of every stage.
 
+Between training and evaluation the **oracle** stage solves the DP frontier of the units' task in train and
+eval mode (``runs/oracle/{train,eval}``; the preset's ``oracle`` level, ``none``: skipped).  With DAgger
+among the algorithms it runs first: DAgger imitates the eval-mode folder's reward-optimal policy (its
+``algo_cfgs.oracle``, a path relative to ``OUT``; :func:`~exotherm.experiments.reproduce.stages.expert_override`),
+and ``oracle=none`` with DAgger is an error.  DAgger and APG simulate whole episodes: their epoch is the
+preset's ``steps_per_epoch`` rounded down to a multiple of their horizon.
+
 With ``--ray`` stages 1 and 2 run as the units of :mod:`exotherm.experiments.sweep` (one unit
 = one algorithm's seed chunk trained, then evaluated) on a local Ray instance or on the
 cluster at ``--address``; the run folders are the same, so a reproduction started one way
@@ -69,7 +76,7 @@ from exotherm.experiments.reproduce.presets import (
 from exotherm.experiments.reproduce.record import Record, fmt_s
 from exotherm.experiments.reproduce.stages import seeds_text
 from exotherm.rundir.atomic import check_writable_dir
-from exotherm.rundir.layout import REPORT_DIR, REPRODUCE_FILE, RUNS_DIR
+from exotherm.rundir.layout import ORACLE_DIR, REPORT_DIR, REPRODUCE_FILE, RUNS_DIR
 
 __all__ = ["ORACLE_LEVELS", "PRESETS", "PRESET_FIELDS", "REPORT_DIR", "REPRODUCE_FILE", "Preset", "ReproduceResult",
            "identity", "plan", "preset_dict", "reproduce", "resolve_preset", "sweep_spec_dict", "validate_preset"]
@@ -77,9 +84,9 @@ __all__ = ["ORACLE_LEVELS", "PRESETS", "PRESET_FIELDS", "REPORT_DIR", "REPRODUCE
 
 def sweep_spec_dict(preset: Preset, ray: bool = False) -> dict[str, Any]:
     """The preset as an ``exotherm sweep`` spec (one grid point: every algorithm at its config)."""
-    fixed = dict(preset.set)
+    fixed = {**preset.set, **stages.expert_override(preset.algorithms)}
     if preset.steps_per_epoch is not None:
-        fixed["algo_cfgs.steps_per_epoch"] = preset.steps_per_epoch
+        fixed["algo_cfgs.steps_per_epoch"] = stages.steps_per_epoch(preset)
     if preset.save_model_freq is not None:
         fixed["logger_cfgs.save_model_freq"] = preset.save_model_freq
     spu = len(preset.seeds) if not ray or preset.seeds_per_unit is None else preset.seeds_per_unit
@@ -90,7 +97,8 @@ def sweep_spec_dict(preset: Preset, ray: bool = False) -> dict[str, Any]:
 
 
 def plan(preset: Preset, ray: bool = False) -> tuple[Any, list[Any]]:
-    """(sweep spec, units) of the preset; ValueError naming a bad config override."""
+    """(sweep spec, units) of the preset; ValueError naming a bad config override, or an imitating
+    algorithm (DAgger) whose task the eval-mode oracle is not solved for."""
     from exotherm.experiments import sweep
 
     try:
@@ -98,7 +106,9 @@ def plan(preset: Preset, ray: bool = False) -> tuple[Any, list[Any]]:
     except ValueError as e:
         msg = str(e).removeprefix("sweep spec: ").replace("of the sweep", "of this reproduction")
         raise ValueError(msg) from None
-    return spec, sweep.plan_units(spec)
+    units = sweep.plan_units(spec)
+    stages.check_expert(units, preset)
+    return spec, units
 
 
 def identity(preset: Preset, units: Sequence[Any]) -> dict[str, Any]:
@@ -129,7 +139,7 @@ def _foreign_folders(root: Path, units: Sequence[Any]) -> list[str]:
         return []
     from exotherm.evaluation.controllers import DP_ALGOS
 
-    mine = {u.name for u in units} | {b.name for b in sweep.baseline_jobs(units)} | {"oracle", *DP_ALGOS}
+    mine = {u.name for u in units} | {b.name for b in sweep.baseline_jobs(units)} | {ORACLE_DIR, *DP_ALGOS}
     return sorted(p.name for p in runs.iterdir() if p.is_dir() and p.name not in mine)
 
 
@@ -214,15 +224,20 @@ def reproduce(preset: str | Preset = "quick", out: str | os.PathLike | None = No
     rec = Record(root, p, units, ident, "ray" if ray else "local", address, old)
     status = "failed"
     report_path = None
+    expert_first = bool(stages.imitators(p.algorithms))  # DAgger trains on the oracle's policy
     try:
+        if expert_first:
+            stages.oracle_stage(units, root, rec, p, say)
         if ray:
             stages.ray_stage(spec, units, root, rec, address, say, progress)
-            stages.oracle_stage(units, root, rec, p, say)
-            stages.dp_eval(root, rec, p, say, progress)
         else:
             sweep.write_manifest(units, root, spec)
             stages.train_stage(units, root, rec, say, progress)
+        if not expert_first:
             stages.oracle_stage(units, root, rec, p, say)
+        if ray:
+            stages.dp_eval(root, rec, p, say, progress)
+        else:
             stages.eval_stage(units, root, rec, p, say, progress)
         say(f"[reproduce] report -> {root / REPORT_DIR}")
         from exotherm.reports.report import build_report

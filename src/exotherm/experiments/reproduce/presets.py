@@ -29,7 +29,7 @@ class Preset:
     algorithms: tuple[str, ...]
     seeds: tuple[int, ...]
     total_steps: int  # environment steps per seed
-    steps_per_epoch: int | None = None  # None: the configs' (Table 3: 5000)
+    steps_per_epoch: int | None = None  # None: the configs' (Table 3: 5000); DAgger, APG: whole episodes (stages)
     save_model_freq: int | None = None  # checkpoint every N epochs; None: the configs' (100)
     set: Mapping[str, Any] = field(default_factory=dict)
     episodes: int = 100  # evaluation episodes per seed (Section 2.6.6)
@@ -193,6 +193,13 @@ def validate_preset(p: Mapping[str, Any] | Preset) -> Preset:
             short = {"algo_cfgs.steps_per_epoch": "steps_per_epoch", "logger_cfgs.save_model_freq": "save_model_freq",
                      "train_cfgs.total_steps": "total_steps"}.get(key, "seeds" if "seed" in key else "algorithms")
             raise ValueError(f"set.{key}: give it as the preset field {short} ({short}=...)")
+    if "algo_cfgs.oracle" in config_set:
+        raise ValueError("set.algo_cfgs.oracle: reproduce gives DAgger its expert itself (the eval-mode DP oracle "
+                         "it solves first, at the preset field oracle=coarse or oracle=full)")
+    imitating = [a for a in p["algorithms"] if registry.spec(a).family == "imitation"]
+    if imitating and ORACLE_LEVELS[p["oracle"]] is None:
+        raise ValueError(f"{', '.join(imitating)} imitates the DP oracle that reproduce solves, and oracle=none "
+                         "solves none: set oracle=coarse or oracle=full, or leave it out of the algorithms")
     p["set"] = config_set
     return Preset(**p)
 
