@@ -181,7 +181,9 @@ def final_training(study: Study) -> pd.DataFrame:
         for r in study.runs_of(algo):
             p = r.progress
             last = p.iloc[-1] if len(p) else pd.Series(dtype=float)
-            task = ((r.config or {}).get("env_cfgs") or {}).get("task") or {}
+            env = (r.config or {}).get("env_cfgs")
+            task = env.get("task") if isinstance(env, dict) else None
+            task = task if isinstance(task, dict) else {}  # an OmniSafe run's config: the train-mode task
             rows.append({"algo": algo, "seed": r.seed,
                          "EpRet": float(last.get(EP_RET, np.nan)), "EpCost": float(last.get(EP_COST, np.nan)),
                          "EpLen": float(last.get(EP_LEN, np.nan)), "TotalEnvSteps": float(last.get(STEPS, np.nan)),
