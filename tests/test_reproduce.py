@@ -185,7 +185,7 @@ def test_interrupted_run_resumes_from_checkpoints(tmp_path, monkeypatch):
     ("quick", {"sets": ["algo_cfgs.clipp=0.2"]}, "set.algo_cfgs.clipp is not a config key"),
     ("quick", {"sets": ["algo_cfgs.steps_per_epoch=10"]}, "give it as the preset field steps_per_epoch"),
     ("quick", {"sets": ["noequals"]}, "must look like KEY=VALUE"),
-    ("quick", {"address": "auto"}, "give --ray too"),
+    ("quick", {"address": "auto"}, "which needs ray=True"),
 ])
 def test_bad_input_names_it_and_writes_nothing(tmp_path, preset, kw, needle):
     out = tmp_path / "never"

@@ -85,7 +85,7 @@ def test_python_episodes_and_only(tmp_path):
     assert res.done == 2 and not list((tmp_path / "o").rglob("PPOLag.json"))
     plan = json.loads((tmp_path / "o" / layout.ROBUSTNESS_PLAN).read_text())
     assert plan["controllers"] == ["PPOLag", "PI"]  # the spec's, whatever a process evaluates
-    with pytest.raises(ValueError, match="--only: no controller 'NMPC'"):
+    with pytest.raises(ValueError, match="only: no controller 'NMPC'"):
         run_robustness(small, [study], out=tmp_path / "o", only=["NMPC"], progress=False)
 
 
@@ -271,7 +271,7 @@ def test_a_failed_ray_job_is_reported_and_the_others_finish(ray_local, tmp_path,
 
 
 def test_ray_options_need_ray(tmp_path, capsys):
-    with pytest.raises(ValueError, match="--ray"):
+    with pytest.raises(ValueError, match="give ray=True as well"):
         run_robustness({**PI_ONLY, "perturbations": [{"kind": "UA", "values": [-30]}]}, out=tmp_path / "o",
                        progress=False, num_cpus=2)
     good = tmp_path / "good.yaml"

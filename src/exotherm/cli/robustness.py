@@ -39,6 +39,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--only must name at least one controller, got {args.only!r}")
     if args.num_cpus is not None and args.num_cpus < 1:
         raise ValueError(f"--num-cpus must be >= 1, got {args.num_cpus}")
+    if not args.ray and (args.address is not None or args.num_cpus is not None):
+        raise ValueError("--address and --num-cpus are Ray options: give --ray as well")
     if args.num_cpus is not None and args.address:
         raise ValueError("--num-cpus sizes a local Ray instance; it cannot be given with --address")
     try:

@@ -331,15 +331,16 @@ class Shielded(ControllerSpec):
 
 
 def parse_controller(text: str, name: str | None = None) -> ControllerSpec:
-    """The spec of ``--controller``: ``MODULE:FACTORY`` or ``PATH.zip`` (a Stable-Baselines3 model), an :class:`Own`.
+    """The spec of a user's controller (``evaluate --controller``, a robustness spec's ``own``), an
+    :class:`Own`: ``MODULE:FACTORY`` or ``PATH.zip`` (a Stable-Baselines3 model).
 
     ``name``: the row's name (default: the file's stem, or FACTORY)."""
     if text.endswith(".zip"):
         if not Path(text).is_file():
-            raise ValueError(f"--controller {text}: no such file")
+            raise ValueError(f"controller {text}: no such file")
         return Own(name or Path(text).stem, text)
     module, sep, factory = text.partition(":")
     if not sep or not module or not factory.isidentifier():
-        raise ValueError(f"--controller {text!r}: give MODULE:FACTORY (a factory returning an object with "
+        raise ValueError(f"controller {text!r}: give MODULE:FACTORY (a factory returning an object with "
                          "act(obs), or a callable) or PATH.zip (a Stable-Baselines3 model)")
     return Own(name or factory, text)

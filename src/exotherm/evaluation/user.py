@@ -87,10 +87,10 @@ def load_factory(target: str) -> Any:
     try:
         mod = importlib.import_module(module)
     except Exception as e:  # noqa: BLE001 (a user's module: one line, whatever it raised)
-        raise ControllerError(f"--controller {target}: cannot import {module}: {_one_line(e)}") from None
+        raise ControllerError(f"controller {target}: cannot import {module}: {_one_line(e)}") from None
     fn = getattr(mod, factory, None)
     if not callable(fn):
-        raise ControllerError(f"--controller {target}: {module} has no callable {factory}")
+        raise ControllerError(f"controller {target}: {module} has no callable {factory}")
     return fn
 
 
@@ -105,7 +105,7 @@ def from_factory(target: str, name: str, model: CSTRParams, task: TaskConfig) ->
     try:
         made = fn(model, task) if n == 2 else fn()
     except Exception as e:  # noqa: BLE001
-        raise ControllerError(f"--controller {target}: the factory raised {_one_line(e)}") from None
+        raise ControllerError(f"controller {target}: the factory raised {_one_line(e)}") from None
     return Checked(made, name)
 
 
@@ -136,7 +136,7 @@ def load_sb3(path: str | Path) -> Any:
         import stable_baselines3 as sb3
         from stable_baselines3.common.save_util import load_from_zip_file
     except ImportError:
-        raise ControllerError(f"--controller {path}: Stable-Baselines3 is not installed "
+        raise ControllerError(f"controller {path}: Stable-Baselines3 is not installed "
                               "(pip install 'exotherm[sb3]')") from None
     try:
         data, _, _ = load_from_zip_file(path, device="cpu", print_system_info=False, load_data=True)
@@ -144,7 +144,7 @@ def load_sb3(path: str | Path) -> Any:
         algo = next((a for k, a in _SB3_ALGOS.items() if f".{k}." in f".{module}."), "PPO")
         return getattr(sb3, algo).load(path, device="cpu")
     except Exception as e:  # noqa: BLE001 (a damaged or foreign file: one line)
-        raise ControllerError(f"--controller {path}: Stable-Baselines3 cannot load it: {_one_line(e)}") from None
+        raise ControllerError(f"controller {path}: Stable-Baselines3 cannot load it: {_one_line(e)}") from None
 
 
 def from_sb3(path: str | Path, name: str, task: TaskConfig) -> Checked:
@@ -152,7 +152,7 @@ def from_sb3(path: str | Path, name: str, task: TaskConfig) -> Checked:
     model = load_sb3(path)
     shape = tuple(getattr(model.observation_space, "shape", ()) or ())
     if shape != (task.obs_dim,):
-        raise ControllerError(f"--controller {path}: the model observes shape {shape}, the task gives "
+        raise ControllerError(f"controller {path}: the model observes shape {shape}, the task gives "
                               f"({task.obs_dim},) (observe_previous_action={task.observe_previous_action}, "
                               f"observe_time={task.observe_time})")
     return Checked(SB3Policy(model), name)

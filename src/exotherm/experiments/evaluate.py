@@ -170,13 +170,13 @@ def dp_policies(oracle: str | Path, model: CSTRParams | None = None, task: TaskC
     for algo, (name, _) in DP_ALGOS.items():
         pol = load_policy(oracle, name)
         if pol.task.mode != "eval":
-            raise ValueError(f"--oracle {oracle}: solved in {pol.task.mode} mode; the protocol evaluates in eval "
+            raise ValueError(f"oracle {oracle}: solved in {pol.task.mode} mode; the protocol evaluates in eval "
                              f"mode (exotherm oracle --mode eval)")
         if task is not None:
             diff = [f.name for f in dataclasses.fields(task) if getattr(task, f.name) != getattr(pol.task, f.name)
                     and f.name not in ("obs_noise_std", "observe_previous_action", "observe_time")]
             if diff or pol.model != model:
-                raise ValueError(f"--oracle {oracle}: solved for another task or model than the runs' "
+                raise ValueError(f"oracle {oracle}: solved for another task or model than the runs' "
                                  f"(differs in {', '.join(diff) or 'the model'})")
         out[algo] = pol
     return out
@@ -227,7 +227,7 @@ def check_filter_seeds(n: Any) -> int | None:
     if n is None:
         return None
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ValueError(f"--filter-seeds must be a positive integer (seeds per algorithm to filter), got {n!r}")
+        raise ValueError(f"filter_seeds must be a positive integer (seeds per algorithm to filter), got {n!r}")
     return n
 
 

@@ -179,7 +179,7 @@ def build_controllers(c: SuiteRow, model: Any, task: Any) -> list[Any]:
     """
     missing = [r for r in c.runs if r and not Path(r).is_dir()]
     if missing:
-        raise ValueError(f"--runs: {missing[0]} is not a folder on {socket.gethostname()} (on Ray, the trained "
+        raise ValueError(f"runs: {missing[0]} is not a folder on {socket.gethostname()} (on Ray, the trained "
                          "runs must lie on a filesystem every worker sees)")
     if c.kind == "policy":
         return c.specs[0].policies()
@@ -368,27 +368,27 @@ def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[s
     if episodes is not None:
         spec = dataclasses.replace(spec, episodes=sc.check_episodes(episodes))
     if not ray and (address is not None or num_cpus is not None):
-        raise ValueError("--address and --num-cpus are Ray options: give --ray as well")
+        raise ValueError("address and num_cpus are Ray options: give ray=True as well")
     run_dirs: list[Path] = []
     singles = {cat.PI().name, cat.NMPC().name, *(cat.parse_controller(t).name for t in spec.own)}
     needs_runs = spec.runs or any(name not in singles for name in (*spec.filter, *spec.shield))  # a wrapped algorithm
     if needs_runs:
         if not runs:
-            raise ValueError("--runs: give the folder of the trained runs (or set controllers.runs: false)")
+            raise ValueError("runs: give the folder of the trained runs (or set controllers.runs: false)")
         run_dirs = layout.find_run_dirs(runs)
     if run_dirs:
         infos = [layout.read_run(r) for r in run_dirs]
         model, task = infos[0].model, sc.eval_task(infos[0].task, spec.horizon)
         for info in infos[1:]:
             if (info.model, sc.eval_task(info.task, spec.horizon)) != (model, task):
-                raise ValueError(f"--runs: {info.path} was trained on another task or reactor than {infos[0].path}; "
+                raise ValueError(f"runs: {info.path} was trained on another task or reactor than {infos[0].path}; "
                                  "the suite perturbs one nominal plant (give runs of one study)")
     else:
         model, task = CSTRParams(), sc.eval_task(TaskConfig(), spec.horizon)
     points = spec.points(task)
     if out is None:
         if not runs:
-            raise ValueError("--out: give an output folder (there are no --runs to put it beside)")
+            raise ValueError("out: give an output folder (there are no runs to put it beside)")
         first = Path(runs[0])
         out = (first.parent if layout.is_run_dir(first) else first) / layout.ROBUSTNESS_DIR
     out = check_writable_dir(out, "--out")
@@ -402,7 +402,7 @@ def run_robustness(spec: RobustnessSpec | str | Path | Mapping, runs: Sequence[s
     if only:
         unknown = [n for n in only if n not in all_names]
         if unknown:
-            raise ValueError(f"--only: no controller {unknown[0]!r} in this spec; its controllers are "
+            raise ValueError(f"only: no controller {unknown[0]!r} in this spec; its controllers are "
                              f"{', '.join(all_names)}")
     plants = {p: pert.plant(p, model, task) for p in points}
     # points with the same plant are one unit, named after the first of them (points[0] is the nominal one):

@@ -186,7 +186,7 @@ def reproduce(preset: str | Preset = "quick", out: str | os.PathLike | None = No
     """
     t_start = time.time()
     if address and not ray:
-        raise ValueError("--address is the Ray cluster of --ray; give --ray too")
+        raise ValueError("address names the Ray cluster to run on, which needs ray=True (exotherm reproduce --ray)")
     if isinstance(preset, Preset):
         if sets or algos is not None or seeds is not None or total_steps is not None:
             raise ValueError("give overrides with a preset name, not with a Preset object")

@@ -229,7 +229,7 @@ def _connect(address: str | None, num_cpus: int | None, quiet: bool) -> bool:
     kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": not quiet}
     if address:
         if num_cpus is not None:
-            raise ValueError("--num-cpus sizes a local Ray instance; it cannot be given with --address")
+            raise ValueError("num_cpus sizes a local Ray instance; it cannot be given with address (a running cluster)")
         # Ray >= 2.5x clusters started with token authentication (the default of a local
         # `ray start` / ray.init) refuse a driver that does not send the token; a driver on
         # the same machine/user has it in ~/.ray/auth_token but only sends it in token mode.
