@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from call_counter import Counter
 from exotherm.algos import registry
 from exotherm.experiments import evaluate as ev
 from exotherm.experiments import reproduce as rp
@@ -31,17 +32,6 @@ def _run(out: Path, **kw):
     lines: list[str] = []
     res = rp.reproduce("quick", out=out, progress=False, echo=lines.append, **args)
     return res, lines
-
-
-class Counter:
-    """Wraps a function and counts its calls."""
-
-    def __init__(self, fn):
-        self.fn, self.calls = fn, 0
-
-    def __call__(self, *a, **k):
-        self.calls += 1
-        return self.fn(*a, **k)
 
 
 def _patch_counters(mp: pytest.MonkeyPatch) -> dict[str, Counter]:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from call_counter import Counter
 from exotherm.experiments import oracle as oracle_mod
 from exotherm.experiments import reproduce as rp
 from exotherm.experiments import sweep
@@ -28,17 +29,6 @@ TINY = {"sets": {"steps_per_epoch": 2 * H, "save_model_freq": 1, "episodes": 2, 
                  "algo_cfgs.update_iters": 2, "algo_cfgs.batch_size": 64},
         "algos": "DAgger,APG", "seeds": "0", "total_steps": 4 * H}
 TINY_ORACLE = (11, 4.0, 9, (0.0, 10.0))  # C_A points, T spacing [K], actions, lambdas: seconds to solve
-
-
-class Counter:
-    """Wraps a function and counts its calls."""
-
-    def __init__(self, fn):
-        self.fn, self.calls = fn, 0
-
-    def __call__(self, *a, **k):
-        self.calls += 1
-        return self.fn(*a, **k)
 
 
 def _run(out: Path, mp: pytest.MonkeyPatch, **kw):
