@@ -24,7 +24,6 @@ from exotherm.task.config import TaskConfig
 SPEC_KEYS = ("name", "algorithms", "seeds", "seeds_per_unit", "total_steps", "set", "grid", "env", "evaluate",
              "num_cpus", "num_gpus", "max_retries", "storage", "compile_cache", "niceness")
 STORAGE = ("auto", "shared", "gather")
-EVAL_KEYS = ("episodes", "eval_seed", "horizon")
 MANIFEST = layout.SWEEP_MANIFEST
 RUNS_DIR = layout.RUNS_DIR
 UNIT_FILE = layout.UNIT_FILE
@@ -63,8 +62,9 @@ class SweepSpec:
     raw: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
 
-SCALAR_KEYS = ("seeds_per_unit", "num_cpus", "num_gpus", "max_retries", "storage", "compile_cache", "niceness", "name")
+SCALAR_KEYS = tuple(f.name for f in dataclasses.fields(SweepSpec) if "check" in f.metadata)
 EVAL_CHECKS = {"episodes": schema.integer(1), "eval_seed": schema.integer(0), "horizon": schema.integer(1)}
+EVAL_KEYS = tuple(EVAL_CHECKS)
 
 
 def _err(msg: str) -> ValueError:
