@@ -104,7 +104,7 @@ class AlgoCfgs:
     # and whether the policy's input has the jump detector's flag (exotherm.task.jump)
     oracle: str | None = key(_dir_or_null, None, only=IMIT)
     expert_rounds: int | None = key(integer(0), None, only=IMIT)
-    observe_jump: bool | None = key(boolean, None, only=IMIT + APG)
+    observe_jump: bool = key(boolean, False, extension=False)  # every algorithm; on-policy: envs.jump_flag
     # APG (exotherm.algos.apg): steps per window of the gradient (stopped between windows) and the RK4
     # substeps of the integrator the gradient is taken through
     truncation_length: int | None = key(integer(1), None, only=APG)

@@ -29,6 +29,7 @@ from exotherm.algos.gae import gae
 from exotherm.algos.normalize import norm_init, scalar_norm_init
 from exotherm.algos.rollout import EpWindow, Norms, rollout, window_init, window_means
 from exotherm.envs.jax_env import CSTRJaxEnv, EnvParams
+from exotherm.envs.jump_flag import JumpFlagEnv
 
 Array = Any
 
@@ -92,12 +93,14 @@ class Engine:
         self.cfg = cfg
         check_supported(cfg)
         self.algo = registry.get(cfg.algo)
-        self.env = env if env is not None else CSTRJaxEnv()
+        if env is None:  # the jump detector's flag as the observation's last entry (algo_cfgs.observe_jump)
+            env = JumpFlagEnv() if cfg.algo_cfgs.observe_jump else CSTRJaxEnv()
+        self.env = env
         if env_params is None:
             env_params = EnvParams(model=cfg.env_cfgs.model, task=cfg.env_cfgs.task)
         self.env_params = env_params
         self.action_filter, self.filter_data = action_filter, filter_data
-        self.obs_dim = int(env_params.task.obs_dim)
+        self.obs_dim = int(self.env.obs_dim(env_params))
         self.act_dim = 1
         self.window_len = int(cfg.logger_cfgs.window_lens)
         self.epochs = common.num_epochs(cfg)
