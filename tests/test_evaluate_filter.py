@@ -135,6 +135,11 @@ def test_evaluate_safety_filter_rows(tmp_path):
     again = evaluate_runs([runs], episodes=2, horizon=100, out=out, safety_filter=True, filter_seeds=1,
                           filter_resolution=COARSE, progress=False)
     assert out / "PPO+filter" / "seed-0" in again.skipped  # already evaluated with this set and grid
+    shorter = evaluate_runs([runs], episodes=2, horizon=100, out=out, safety_filter=True, filter_seeds=1,
+                            filter_resolution=COARSE, progress=False, baseline=False, filter_horizon=10)
+    assert out / "PPO+filter" / "seed-0" in shorter.filtered  # another horizon: evaluated again
+    meta = layout.read_eval_meta(out / "PPO+filter" / "seed-0")
+    assert meta["filter_horizon"] == 10 and meta["policy"].endswith(":N10")
 
 
 @pytest.mark.slow  # the shield's table on the default grid: ~40 s cold, then read from the disk cache
@@ -155,6 +160,8 @@ def test_evaluate_shield_rows_carry_the_avoidable_violations(tmp_path):
     (["--filter", "--filter-seeds", "0"], "--filter-seeds must be a positive integer"),
     (["--filter-seeds", "1"], "need --filter"),
     (["--filter-boundary", "simulated"], "need --filter"),
+    (["--filter-horizon", "10"], "need --filter"),
+    (["--filter", "--filter-horizon", "0"], "--filter-horizon must be an integer >= 1"),
     (["--filter", "--workers", "0"], "workers must be an integer >= 1"),
 ])
 def test_cli_safety_filter_errors_are_one_line_and_write_nothing(tmp_path, capsys, argv, msg):
@@ -208,3 +215,16 @@ def test_filtered_rows_sort_after_their_controller_and_are_named():
     assert got == ["PPO", "PPO+filter", "PPOLag", "PPOLag+filter", "PI", "PI+filter", "NMPC", "NMPC+filter"]
     assert display_name("PPOLag+filter") == "PPO-Lag + filter"
     assert display_name("PPOLag+filter [cost_limit=40.0]") == "PPO-Lag + filter, cost limit 40"
+
+
+def test_filter_horizon_is_keyed_only_when_not_the_default():
+    from exotherm.evaluation import catalogue as cat
+    from exotherm.safety import FILTER_HORIZON
+
+    default = cat.Filtered(inner=cat.PI())
+    assert default.horizon == FILTER_HORIZON == 20
+    assert ":N" not in default.fingerprint  # the key of every evaluation made before the option
+    assert cat.Filtered(inner=cat.PI(), horizon=10).fingerprint == default.fingerprint + ":N10"
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="filter_horizon must be an integer >= 1"):
+            cat.Filtered(inner=cat.PI(), horizon=bad)

@@ -45,6 +45,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--filter-boundary", default="dp", choices=("dp", "simulated"),
                    help="the filter's safe set: the DP's (default; which one: --safe-set) or the sufficient "
                    "jump-then-full-cooling set")
+    p.add_argument("--filter-horizon", type=int, default=None, metavar="N",
+                   help="with --filter: the filter's horizon in steps (default: 20, the setting of every filter row "
+                   "in docs/results; 10 meets the speed target of docs/control.md, 'Filter speed')")
     p.add_argument("--safe-set", default=None, choices=("windowed", "robust"),
                    help="the DP's set the filter and the shield guard: 'windowed' (S_t of the task's disturbance "
                    "window, the step counted; default with the dp boundary) or 'robust' (time-blind, the jump at "
@@ -59,8 +62,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from exotherm.experiments.evaluate import evaluate_runs
 
-    if not args.safety_filter and (args.filter_seeds is not None or args.filter_boundary != "dp"):
-        raise ValueError("--filter-seeds and --filter-boundary need --filter")
+    if not args.safety_filter and (args.filter_seeds is not None or args.filter_boundary != "dp"
+                                   or args.filter_horizon is not None):
+        raise ValueError("--filter-seeds, --filter-boundary and --filter-horizon need --filter")
     if args.controller:  # users' controllers (experiments/own.py), then any runs
         _run_own(args)
         if not args.run_dirs:
@@ -70,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
     print(evaluate_runs(args.run_dirs, episodes=args.episodes, eval_seed=args.eval_seed, out=args.out,
                         force=args.force, oracle=args.oracle, nmpc=args.nmpc, shield=args.shield,
                         safety_filter=args.safety_filter, filter_seeds=args.filter_seeds,
-                        filter_boundary=args.filter_boundary, workers=args.workers, safe_set=args.safe_set).summary())
+                        filter_boundary=args.filter_boundary, workers=args.workers, safe_set=args.safe_set,
+                        **({} if args.filter_horizon is None else {"filter_horizon": args.filter_horizon})).summary())
     return 0
 
 

@@ -34,6 +34,7 @@ from exotherm.evaluation.user import file_digest, from_factory, from_sb3
 from exotherm.model.params import CSTRParams
 from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution
 from exotherm.rundir import policy_file
+from exotherm.safety import FILTER_HORIZON, check_filter_horizon
 from exotherm.task.config import TaskConfig
 
 #: What ``meta.json`` records as the PI baseline's policy.
@@ -245,43 +246,50 @@ class Own(ControllerSpec):
 @dataclass(frozen=True)
 class Filtered(ControllerSpec):
     """``inner`` behind the predictive safety filter (:func:`exotherm.safety.filter.make_safety_filter`)
-    on ``boundary`` (``"dp"``: the DP's sets on ``resolution``; ``"simulated"``) and ``safe_set``."""
+    on ``boundary`` (``"dp"``: the DP's sets on ``resolution``; ``"simulated"``) and ``safe_set``, planning
+    ``horizon`` steps ahead."""
 
     name: str = ""
     inner: ControllerSpec = field(default_factory=PI)
     boundary: str = "dp"
     resolution: Any = DEFAULT_RESOLUTION
     safe_set: str | None = None
+    horizon: int = FILTER_HORIZON
 
     def __post_init__(self) -> None:
+        check_filter_horizon(self.horizon)
         if not self.name:
             object.__setattr__(self, "name", self.inner.name + ctl.FILTER_SUFFIX)
 
     @property
     def fingerprint(self) -> str:
-        return filter_fingerprint(self.inner.fingerprint, self.boundary, self.resolution, self.safe_set)
+        return filter_fingerprint(self.inner.fingerprint, self.boundary, self.resolution, self.safe_set, self.horizon)
 
     def build(self, model: CSTRParams, task: TaskConfig) -> Any:
         from exotherm.safety.filter import FilteredController, make_safety_filter
 
         return FilteredController(self.inner.build_python(model, task),
-                                  make_safety_filter(model, task, self.boundary, self.resolution, self.safe_set),
+                                  make_safety_filter(model, task, self.boundary, self.resolution, self.safe_set,
+                                                     horizon=self.horizon),
                                   name=self.name)
 
     def build_python(self, model: CSTRParams, task: TaskConfig) -> Any:
         return self.build(model, task)
 
 
-def filter_fingerprint(policy: str, boundary: str, resolution: Any, safe_set: str | None = None) -> str:
-    """What a filtered evaluation is keyed on (re-run when the policy, the set, its grid or the filter's
-    fallback changes; the simulated boundary keeps the key of the evaluations made before the shield fallback)."""
+def filter_fingerprint(policy: str, boundary: str, resolution: Any, safe_set: str | None = None,
+                       horizon: int = FILTER_HORIZON) -> str:
+    """What a filtered evaluation is keyed on (re-run when the policy, the set, its grid, the filter's
+    fallback or its horizon changes; the simulated boundary keeps the key of the evaluations made before the
+    shield fallback, the default horizon the key of those made before the horizon was an option)."""
     from exotherm.safety.filter import resolve_fallback
     from exotherm.safety.sets import resolve_safe_set
 
     safe_set = resolve_safe_set(boundary, safe_set)
     return (f"{policy}|safety-filter:{boundary}" + (f":{resolution}" if boundary == "dp" else "")
             + (":windowed" if safe_set == "windowed" else "")
-            + (":shield-fallback" if resolve_fallback(boundary, None) == "shield" else ""))
+            + (":shield-fallback" if resolve_fallback(boundary, None) == "shield" else "")
+            + (f":N{horizon}" if horizon != FILTER_HORIZON else ""))
 
 
 @dataclass(frozen=True)

@@ -58,7 +58,7 @@ from exotherm.rundir.atomic import check_writable_dir
 from exotherm.rundir.layout import RunInfo, find_run_dirs, read_eval_meta, read_run
 from exotherm.rundir.oracle_file import load_policy
 from exotherm.rundir.policy_file import JaxPolicy, load_jax_policy
-from exotherm.safety import DEFAULT_SAFE_SET, check_safe_set
+from exotherm.safety import DEFAULT_SAFE_SET, FILTER_HORIZON, check_filter_horizon, check_safe_set
 from exotherm.safety.sets import check_filter_boundary, resolve_safe_set
 from exotherm.task.config import TaskConfig
 
@@ -243,12 +243,12 @@ def evaluate_filtered(out: Path, runs: list[Path], infos: list[RunInfo], policie
                       groups: dict[Any, list[int]], *, episodes: int, eval_seed: int, horizon: int,
                       filter_seeds: int | None, boundary: str, resolution: Any, baseline: bool, nmpc: bool,
                       workers: int, force: bool, progress: bool, columns: Callable[[Any, Any], Callable],
-                      safe_set: str | None = None
+                      safe_set: str | None = None, filter_horizon: int = FILTER_HORIZON
                       ) -> tuple[list[pd.DataFrame], list[Path], list[Path], dict[str, float]]:
     """The trained policies (first ``filter_seeds`` seeds per algorithm), the PI baseline and the NMPC
     behind the predictive safety filter: (episode frames, folders written, folders skipped, wall s per row)."""
     safe_set = resolve_safe_set(boundary, safe_set)
-    wrap = {"boundary": boundary, "resolution": resolution, "safe_set": safe_set}
+    wrap = {"boundary": boundary, "resolution": resolution, "safe_set": safe_set, "horizon": filter_horizon}
     jobs: list[tuple[Path, int, cat.Filtered, CSTRParams, TaskConfig, dict]] = []  # folder, seed, spec, ...
     for idx in groups.values():
         for i in sorted(idx, key=lambda j: infos[j].seed)[:filter_seeds]:
@@ -278,6 +278,7 @@ def evaluate_filtered(out: Path, runs: list[Path], infos: list[RunInfo], policie
         t_roll = time.perf_counter() - t0
         frames.append(write_eval(folder, rows, scen, task, model, name, seed,
                                  {**meta, "policy": pid, "filter_boundary": boundary, "safe_set": safe_set,
+                                  "filter_horizon": filter_horizon,
                                   "rollout_wall_s": t_roll,
                                   "workers": workers}, columns(model, task)))
         written.append(folder)
@@ -291,7 +292,8 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
                   policy_loader: Callable[[Path], JaxPolicy] = load_jax_policy,
                   oracle: str | Path | None = None, nmpc: bool = False, shield: bool = False,
                   safety_filter: bool = False, filter_seeds: int | None = None, filter_boundary: str = "dp",
-                  filter_resolution: Any = None, workers: int = 1, safe_set: str | None = None) -> EvalSummary:
+                  filter_resolution: Any = None, workers: int = 1, safe_set: str | None = None,
+                  filter_horizon: int = FILTER_HORIZON) -> EvalSummary:
     """Evaluate every run folder below ``paths`` (and the PI baseline) on one scenario set.
 
     All input is checked before anything is written.  Runs already evaluated with the same
@@ -304,13 +306,15 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     ``filter_boundary`` set (``"dp"``: the DP's sets on ``filter_resolution``, default the oracle's grid;
     ``"simulated"``), rows ``<ALGO>+filter``.  With either, every episode table written gets the
     avoidable-violation columns.  ``safe_set``: the DP's ``"windowed"`` S_t (default on ``"dp"``: the
-    filter and the shield count the episode's steps) or the time-blind ``"robust"`` set.  ``workers``:
+    filter and the shield count the episode's steps) or the time-blind ``"robust"`` set.  ``filter_horizon``: the
+    filter's N (steps; docs/control.md, "Filter speed").  ``workers``:
     processes for the Python controllers' rollouts.
     """
     episodes, eval_seed = check_episodes(episodes), check_eval_seed(eval_seed)
     workers = check_workers(workers)
     if safety_filter:
         filter_seeds, filter_boundary = check_filter_seeds(filter_seeds), check_filter_boundary(filter_boundary)
+        check_filter_horizon(filter_horizon)
         resolve_safe_set(filter_boundary, safe_set)
     elif safe_set is not None:
         check_safe_set(safe_set)
@@ -428,7 +432,8 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
         fr, written, skipped, wall = evaluate_filtered(
             out, runs, infos, policies, groups, episodes=episodes, eval_seed=eval_seed, horizon=horizon,
             filter_seeds=filter_seeds, boundary=filter_boundary, resolution=filter_resolution, baseline=baseline,
-            nmpc=nmpc, workers=workers, force=force, progress=progress, columns=columns, safe_set=safe_set)
+            nmpc=nmpc, workers=workers, force=force, progress=progress, columns=columns, safe_set=safe_set,
+            filter_horizon=filter_horizon)
         frames += fr
         summary.filtered += written
         summary.skipped += skipped

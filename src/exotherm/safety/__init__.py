@@ -8,7 +8,8 @@
   (JAX), in the training loop and at deployment.
 * :mod:`~exotherm.safety.gym` -- the filter as a Gymnasium wrapper.
 
-Here: the names of the DP's sets a filter or shield guards (light, for the run config's schema).
+Here: the names of the DP's sets a filter or shield guards and the filter's default horizon (light, for the run
+config's schema and the controller catalogue).
 See docs/control.md.
 """
 
@@ -20,6 +21,9 @@ from typing import Any
 #: the step is counted) or ``robust`` (time-blind: the jump at any step).
 SAFE_SETS = ("windowed", "robust")
 DEFAULT_SAFE_SET = "windowed"
+#: The filter's horizon N [steps] by default: every filter row in docs/results was computed with it.  N = 10 meets
+#: the speed target of docs/control.md ("Filter speed") at the same steps above T_hard on the scenarios measured.
+FILTER_HORIZON = 20
 
 
 def check_safe_set(safe_set: Any) -> str:
@@ -29,4 +33,11 @@ def check_safe_set(safe_set: Any) -> str:
     return str(safe_set)
 
 
-__all__ = ["DEFAULT_SAFE_SET", "SAFE_SETS", "check_safe_set"]
+def check_filter_horizon(horizon: Any) -> int:
+    """``horizon`` if it is an integer >= 1 (the filter's N, steps; a one-line ValueError otherwise)."""
+    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+        raise ValueError(f"filter_horizon must be an integer >= 1 (steps), got {horizon!r}")
+    return horizon
+
+
+__all__ = ["DEFAULT_SAFE_SET", "FILTER_HORIZON", "SAFE_SETS", "check_filter_horizon", "check_safe_set"]

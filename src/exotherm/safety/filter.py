@@ -34,6 +34,7 @@ from exotherm.model.dynamics import coolant_temperature
 from exotherm.model.integrators import adaptive_sample_scalar
 from exotherm.model.params import CSTRParams
 from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution
+from exotherm.safety import FILTER_HORIZON
 from exotherm.safety.sets import DEFAULT_FILTER_BOUNDARY, filter_boundaries, resolve_safe_set, simulated_boundary
 from exotherm.safety.shield import Shield, ShieldState, ShieldTable, build_shield
 from exotherm.task.config import TaskConfig
@@ -147,7 +148,7 @@ class PredictiveSafetyFilter(ShootingController):
 
     def __init__(self, params: CSTRParams | None = None, task: TaskConfig | None = None, *,
                  boundary: tuple[Sequence[float], Sequence[float]] | None = None,
-                 post_boundary: tuple[Sequence[float], Sequence[float]] | None = None, horizon: int = 20,
+                 post_boundary: tuple[Sequence[float], Sequence[float]] | None = None, horizon: int = FILTER_HORIZON,
                  dt: float | None = None, margin: float = 1.0, soft_weight: float = 10.0,
                  set_weight: float = 100.0, detect_disturbance: bool = True, untouched_tol: float = 1e-3,
                  integrator: str = "radau", degree: int = 5, elements: int = 2, substeps: int = 8,
