@@ -1,4 +1,5 @@
-# Issue 20: the learned controllers (APG, DAgger; 3 seeds each) beside the PI and the DP on perturbed plants,
+# Issue 20: the learned controllers (APG, DAgger, and PPO with the clock and the jump flag; 3 seeds each) beside
+# the PI and the DP on perturbed plants,
 # alone and behind the window-aware shield, with DP-plant (the DP solved for each point's plant) as the
 # reference of the gap column and the judge of the avoidable steps above T_hard.
 #
@@ -8,9 +9,9 @@ episodes: 30
 eval_seed: 1234
 horizon: 300
 controllers:
-  runs: true            # APG and DAgger under --runs
+  runs: true            # APG, DAgger and PPO under --runs
   pi: true
-  shield: [APG, DAgger, PI]
+  shield: [APG, DAgger, PPO, PI]
   safe_set: windowed
   dp: true
   dp_grid: {n_ca: 31, dT: 1.0, n_actions: 21}   # the coarse grid the DAgger expert was solved on
