@@ -134,6 +134,10 @@ def test_whole_episode_learners_get_whole_episodes_and_dagger_its_expert():
     tasks = stages.oracle_tasks(units, p)
     assert tasks["train"][0].mode == "train" and tasks["eval"][0].mode == "eval"
     assert stages.steps_per_epoch(rp.resolve_preset("quick", algos="PPO,PPOLag")) == 5000  # unchanged
+    # only whole-episode learners: their common value, not the preset's 5000 (DAgger refuses 5000)
+    only = rp.resolve_preset("quick", algos="DAgger,APG")
+    assert stages.steps_per_epoch(only) == 4800
+    assert {u.overrides["algo_cfgs.steps_per_epoch"] for u in rp.plan(only)[1]} == {4800}
 
 
 def test_sweep_set_takes_a_value_per_algorithm():

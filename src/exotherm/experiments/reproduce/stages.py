@@ -140,7 +140,8 @@ def steps_per_epoch(preset: Preset) -> int | dict[str, int]:
             ov = {k: v for key, v in preset.set.items() if (k := resolve_key(key, a)) is not None}
             h = int(load_config(a, ov).env_cfgs.task.horizon)
             per[a] = max(spe // h, 1) * h
-    return spe if len(set(per.values())) == 1 else per
+    values = set(per.values())
+    return values.pop() if len(values) == 1 else per  # one value for all (whole-episode learners only: theirs)
 
 
 def oracle_dir(mode: str) -> str:
