@@ -220,7 +220,7 @@ def test_override_keys_are_to_dicts_keys_plus_the_additions():
         return out
 
     for algo in RL_ALGORITHMS:
-        extra = {"algo_cfgs.reward_normalize_mode", "algo_cfgs.cost_normalize_mode",
+        extra = {"algo_cfgs.reward_normalize_mode", "algo_cfgs.cost_normalize_mode", "algo_cfgs.observe_jump",
                  *(f"shield_cfgs.{k}" for k in ("enabled", "margin", "noise_sigmas", "penalty", "safe_set"))}
         if algo in ("PCPO", "CPO"):
             extra.add("algo_cfgs.line_search_mode")
