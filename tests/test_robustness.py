@@ -320,3 +320,20 @@ def test_the_dp_of_each_plant_is_the_gap_reference(tmp_path):
     assert np.isnan(df.loc[("actuator_lag=0.2", "PI"), GAP])
     # the UA point's DP was solved for the perturbed reactor: its episodes differ from the nominal DP's there
     assert not np.array_equal(eps["UA=-20", "DP-plant"]["return"], eps["UA=-20", "DP-nominal"]["return"])
+
+
+def test_figure_lines_tell_every_row_apart():
+    """One colour per inner controller (no two controllers share one, hashed variants included), and the
+    wrapper in the line style: PI, PI+shield and PI+filter share PI's colour, solid, dashed, dotted."""
+    from exotherm.reports.figures import color, distinct_colors
+    from exotherm.reports.robustness import _inner, _style
+
+    names = ["APG", "DAgger", "PPO", "PI", "NMPC", "DP-plant", "DP-nominal", "APG+shield", "PI+filter"]
+    inner = list(dict.fromkeys(_inner(n) for n in names))
+    assert inner == ["APG", "DAgger", "PPO", "PI", "NMPC", "DP-plant", "DP-nominal"]
+    colors = distinct_colors(inner)
+    assert len(set(colors.values())) == len(inner)
+    assert colors["PPO"] == color("PPO")  # an algorithm keeps its own colour where it is free
+    assert [_style(n) for n in ("PI", "PI+shield", "PI+filter")] == ["-", "--", ":"]
+    clash = distinct_colors(["x", "x-variant"] + [f"v{i}" for i in range(12)])
+    assert len(set(clash.values())) == 14

@@ -58,6 +58,18 @@ def color(algo: str) -> str:
     return _EXTRA[digest % len(_EXTRA)]
 
 
+def distinct_colors(names: list[str]) -> dict[str, str]:
+    """One colour per name for one figure: each name's own :func:`color`, or the first palette colour no
+    earlier name took where that one is taken (the hashed colours of variants can coincide)."""
+    out: dict[str, str] = {}
+    for n in names:
+        c = color(n)
+        if c in out.values():
+            c = next((s for s in (*_PALETTE, *_EXTRA) if s not in out.values()), c)
+        out[n] = c
+    return out
+
+
 def save_figure(fig, out_dir: str | Path, stem: str, dpi: int = 200) -> list[Path]:
     """``<stem>.png`` and ``<stem>.pdf`` written atomically."""
     out = Path(out_dir)

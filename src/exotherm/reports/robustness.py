@@ -22,8 +22,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from exotherm.evaluation.controllers import FILTER_SUFFIX, SHIELD_SUFFIX
 from exotherm.evaluation.perturbations import UNITS
-from exotherm.reports.figures import RC, color, pyplot, save_figure
+from exotherm.reports.figures import RC, distinct_colors, pyplot, save_figure
 from exotherm.reports.tables import Table
 from exotherm.rundir import layout
 
@@ -181,6 +182,22 @@ def _line_values(plan: dict, kind: str) -> list[tuple[Any, str]]:
     return [(p["axes"][0][1], p["name"]) for p in plan["points"] if len(p["axes"]) == 1 and p["axes"][0][0] == kind]
 
 
+_STYLES = {SHIELD_SUFFIX: "--", FILTER_SUFFIX: ":"}
+
+
+def _inner(name: str) -> str:
+    """The controller inside a wrapped row (``PI+shield`` -> ``PI``): one colour for a controller alone and wrapped."""
+    for suffix in _STYLES:
+        if name.endswith(suffix):
+            return name[: -len(suffix)]
+    return name
+
+
+def _style(name: str) -> str:
+    """The line style of a row: solid alone, dashed behind the shield, dotted behind the filter."""
+    return next((s for suffix, s in _STYLES.items() if name.endswith(suffix)), "-")
+
+
 def figures(folder: str | Path, out_dir: str | Path) -> dict[str, list[Path]]:
     """The line figures (one per perturbation kind) and heat maps (one per grid); stem -> files."""
     folder = Path(folder)
@@ -198,6 +215,7 @@ def figures(folder: str | Path, out_dir: str | Path) -> dict[str, list[Path]]:
             vals = _line_values(plan, kind)
             categorical = isinstance(vals[0][0], list)
             fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.2))
+            colors = distinct_colors(list(dict.fromkeys(_inner(c) for c in plan["controllers"])))
             for c in plan["controllers"]:
                 xs, ys = [], {k: [] for k, _ in panels}
                 for i, (v, name) in enumerate(vals):
@@ -207,7 +225,7 @@ def figures(folder: str | Path, out_dir: str | Path) -> dict[str, list[Path]]:
                         for k, _ in panels:
                             ys[k].append(float(r.iloc[0][k]))
                 for ax, (k, _) in zip(axes, panels, strict=True):
-                    ax.plot(xs, ys[k], marker="o", ms=3, lw=1.3, color=color(c), label=c)
+                    ax.plot(xs, ys[k], marker="o", ms=3, lw=1.3, color=colors[_inner(c)], ls=_style(c), label=c)
             for ax, (k, lab) in zip(axes, panels, strict=True):
                 ax.set_xlabel(f"{kind} [{UNITS.get(kind, '')}]")
                 ax.set_ylabel(lab)
@@ -215,7 +233,8 @@ def figures(folder: str | Path, out_dir: str | Path) -> dict[str, list[Path]]:
                     ax.set_xticks(range(len(vals)), [_fmt(v) for v, _ in vals])
                 if k == "median_return":  # linear, in thousands: the spread between points is the message
                     ax.yaxis.set_major_formatter(FuncFormatter(lambda y, _: f"{y / 1e3:.4g}k"))
-            axes[0].legend(frameon=False, fontsize=7)
+            fig.legend(*axes[0].get_legend_handles_labels(), frameon=False, fontsize=7, loc="center left",
+                       bbox_to_anchor=(0.9, 0.5))
             fig.suptitle(f"Robustness to {kind} (nominal controllers, perturbed plant)")
             stem = f"robustness_{kind}"
             out[stem] = save_figure(fig, Path(out_dir) / FIGURES_DIR, stem)

@@ -1,5 +1,5 @@
 # Issue 20: the learned controllers (APG, DAgger, and PPO with the clock and the jump flag; 3 seeds each) beside
-# the PI and the DP on perturbed plants,
+# the PI, the NMPC and the DP on perturbed plants,
 # alone and behind the window-aware shield, with DP-plant (the DP solved for each point's plant) as the
 # reference of the gap column and the judge of the avoidable steps above T_hard.
 #
@@ -11,6 +11,7 @@ horizon: 300
 controllers:
   runs: true            # APG, DAgger and PPO under --runs
   pi: true
+  nmpc: true            # the NMPC (Python), on all 30 episodes of each point
   shield: [APG, DAgger, PPO, PI]
   safe_set: windowed
   dp: true
