@@ -34,7 +34,8 @@ UA = [{"kind": "UA", "values": [1]}]
     ({"shield": [""]}, "controllers.shield must be a list"),
     ({"safe_set": "time-blind"}, r"controllers.safe_set must be one of \['windowed', 'robust'\], got 'time-blind'"),
     ({"safe_set": None}, r"controllers.safe_set must be one of \['windowed', 'robust'\]"),
-    ({"shields": ["PI"]}, r"unknown key controllers.shields; valid keys of controllers: \[.*'safe_set', 'shield'\]"),
+    ({"shields": ["PI"]},
+     r"unknown key controllers.shields; valid keys of controllers: \[.*'safe_set', 'shield', 'window_margin'\]"),
 ])
 def test_spec_refuses_bad_shield_keys_in_one_line(ctl, needle):
     with pytest.raises(ValueError, match=needle) as e:

@@ -1,4 +1,4 @@
-# The disturbance window against the safety layers' clock (issue 19): a proposal, not yet run.
+# The disturbance window against the safety layers' clock (issue 19); results: docs/results/robustness/window/.
 #
 #   exotherm robustness docs/results/robustness/window-spec.yaml --out runs/robustness-window
 #

@@ -34,7 +34,7 @@ from exotherm.evaluation.user import file_digest, from_factory, from_sb3
 from exotherm.model.params import CSTRParams
 from exotherm.oracle.grid import DEFAULT_RESOLUTION, Resolution
 from exotherm.rundir import policy_file
-from exotherm.safety import FILTER_HORIZON, check_filter_horizon
+from exotherm.safety import FILTER_HORIZON, check_filter_horizon, check_window_margin, widen_window
 from exotherm.task.config import TaskConfig
 
 #: What ``meta.json`` records as the PI baseline's policy.
@@ -247,7 +247,8 @@ class Own(ControllerSpec):
 class Filtered(ControllerSpec):
     """``inner`` behind the predictive safety filter (:func:`exotherm.safety.filter.make_safety_filter`)
     on ``boundary`` (``"dp"``: the DP's sets on ``resolution``; ``"simulated"``) and ``safe_set``, planning
-    ``horizon`` steps ahead."""
+    ``horizon`` steps ahead; ``window_margin`` [steps]: the window-aware set of the task's disturbance window
+    widened by that much on each side (:func:`exotherm.safety.widen_window`)."""
 
     name: str = ""
     inner: ControllerSpec = field(default_factory=PI)
@@ -255,21 +256,28 @@ class Filtered(ControllerSpec):
     resolution: Any = DEFAULT_RESOLUTION
     safe_set: str | None = None
     horizon: int = FILTER_HORIZON
+    window_margin: int = 0
 
     def __post_init__(self) -> None:
         check_filter_horizon(self.horizon)
+        if self.window_margin:
+            from exotherm.safety.sets import resolve_safe_set
+
+            check_window_margin(self.window_margin, resolve_safe_set(self.boundary, self.safe_set))
         if not self.name:
             object.__setattr__(self, "name", self.inner.name + ctl.FILTER_SUFFIX)
 
     @property
     def fingerprint(self) -> str:
-        return filter_fingerprint(self.inner.fingerprint, self.boundary, self.resolution, self.safe_set, self.horizon)
+        return filter_fingerprint(self.inner.fingerprint, self.boundary, self.resolution, self.safe_set, self.horizon,
+                                  self.window_margin)
 
     def build(self, model: CSTRParams, task: TaskConfig) -> Any:
         from exotherm.safety.filter import FilteredController, make_safety_filter
 
+        guarded = widen_window(task, self.window_margin)
         return FilteredController(self.inner.build_python(model, task),
-                                  make_safety_filter(model, task, self.boundary, self.resolution, self.safe_set,
+                                  make_safety_filter(model, guarded, self.boundary, self.resolution, self.safe_set,
                                                      horizon=self.horizon),
                                   name=self.name)
 
@@ -278,10 +286,10 @@ class Filtered(ControllerSpec):
 
 
 def filter_fingerprint(policy: str, boundary: str, resolution: Any, safe_set: str | None = None,
-                       horizon: int = FILTER_HORIZON) -> str:
-    """What a filtered evaluation is keyed on (re-run when the policy, the set, its grid, the filter's
-    fallback or its horizon changes; the simulated boundary keeps the key of the evaluations made before the
-    shield fallback, the default horizon the key of those made before the horizon was an option)."""
+                       horizon: int = FILTER_HORIZON, window_margin: int = 0) -> str:
+    """What a filtered evaluation is keyed on (re-run when the policy, the set, its grid or window margin, the
+    filter's fallback or its horizon changes; the simulated boundary keeps the key of the evaluations made before
+    the shield fallback, the defaults the key of those made before the horizon and the margin were options)."""
     from exotherm.safety.filter import resolve_fallback
     from exotherm.safety.sets import resolve_safe_set
 
@@ -289,7 +297,8 @@ def filter_fingerprint(policy: str, boundary: str, resolution: Any, safe_set: st
     return (f"{policy}|safety-filter:{boundary}" + (f":{resolution}" if boundary == "dp" else "")
             + (":windowed" if safe_set == "windowed" else "")
             + (":shield-fallback" if resolve_fallback(boundary, None) == "shield" else "")
-            + (f":N{horizon}" if horizon != FILTER_HORIZON else ""))
+            + (f":N{horizon}" if horizon != FILTER_HORIZON else "")
+            + (f":W{window_margin}" if window_margin else ""))
 
 
 @dataclass(frozen=True)
@@ -297,7 +306,8 @@ class Shielded(ControllerSpec):
     """``inner`` behind the JAX shield of ``safe_set`` with ``margin`` [K] and ``noise_sigmas`` (see
     ``shield_cfgs``), its table on the DP's grid ``resolution``: a JAX controller when ``inner`` has one,
     else :class:`~exotherm.evaluation.controllers.ShieldedPython`.  ``info``: the JAX form records the
-    shield's interventions per step too (``controllers.shielded(info=True)``; the same actions)."""
+    shield's interventions per step too (``controllers.shielded(info=True)``; the same actions).
+    ``window_margin`` [steps]: as :class:`Filtered`'s."""
 
     name: str = ""
     inner: ControllerSpec = field(default_factory=PI)
@@ -307,21 +317,25 @@ class Shielded(ControllerSpec):
     progress: bool = field(default=False, compare=False)
     resolution: Any = DEFAULT_RESOLUTION
     info: bool = False
+    window_margin: int = 0
 
     def __post_init__(self) -> None:
+        check_window_margin(self.window_margin, self.safe_set)
         if not self.name:
             object.__setattr__(self, "name", self.inner.name + ctl.SHIELD_SUFFIX)
 
     @property
     def fingerprint(self) -> str:
         grid = "" if self.resolution == DEFAULT_RESOLUTION else f":{self.resolution}"
-        return f"{self.inner.fingerprint}|shield:{self.margin}:{self.noise_sigmas}:{self.safe_set}{grid}"
+        widened = f":W{self.window_margin}" if self.window_margin else ""
+        return f"{self.inner.fingerprint}|shield:{self.margin}:{self.noise_sigmas}:{self.safe_set}{grid}{widened}"
 
     def shield(self, model: CSTRParams, task: TaskConfig) -> tuple[Any, Any]:
         """(Shield, its data) for (model, task), built once per process."""
         from exotherm.safety.shield import run_shield
 
-        flt, data, _ = run_shield(model, task, self.margin, self.noise_sigmas, progress=self.progress,
+        flt, data, _ = run_shield(model, widen_window(task, self.window_margin), self.margin, self.noise_sigmas,
+                                  progress=self.progress,
                                   safe_set=self.safe_set, res=self.resolution)
         return flt, data
 

@@ -58,7 +58,7 @@ from exotherm.rundir.atomic import check_writable_dir
 from exotherm.rundir.layout import RunInfo, find_run_dirs, read_eval_meta, read_run
 from exotherm.rundir.oracle_file import load_policy
 from exotherm.rundir.policy_file import JaxPolicy, load_jax_policy
-from exotherm.safety import DEFAULT_SAFE_SET, FILTER_HORIZON, check_filter_horizon, check_safe_set
+from exotherm.safety import DEFAULT_SAFE_SET, FILTER_HORIZON, check_filter_horizon, check_safe_set, check_window_margin
 from exotherm.safety.sets import check_filter_boundary, resolve_safe_set
 from exotherm.task.config import TaskConfig
 
@@ -243,12 +243,13 @@ def evaluate_filtered(out: Path, runs: list[Path], infos: list[RunInfo], policie
                       groups: dict[Any, list[int]], *, episodes: int, eval_seed: int, horizon: int,
                       filter_seeds: int | None, boundary: str, resolution: Any, baseline: bool, nmpc: bool,
                       workers: int, force: bool, progress: bool, columns: Callable[[Any, Any], Callable],
-                      safe_set: str | None = None, filter_horizon: int = FILTER_HORIZON
+                      safe_set: str | None = None, filter_horizon: int = FILTER_HORIZON, window_margin: int = 0
                       ) -> tuple[list[pd.DataFrame], list[Path], list[Path], dict[str, float]]:
     """The trained policies (first ``filter_seeds`` seeds per algorithm), the PI baseline and the NMPC
     behind the predictive safety filter: (episode frames, folders written, folders skipped, wall s per row)."""
     safe_set = resolve_safe_set(boundary, safe_set)
-    wrap = {"boundary": boundary, "resolution": resolution, "safe_set": safe_set, "horizon": filter_horizon}
+    wrap = {"boundary": boundary, "resolution": resolution, "safe_set": safe_set, "horizon": filter_horizon,
+            "window_margin": window_margin}
     jobs: list[tuple[Path, int, cat.Filtered, CSTRParams, TaskConfig, dict]] = []  # folder, seed, spec, ...
     for idx in groups.values():
         for i in sorted(idx, key=lambda j: infos[j].seed)[:filter_seeds]:
@@ -278,7 +279,7 @@ def evaluate_filtered(out: Path, runs: list[Path], infos: list[RunInfo], policie
         t_roll = time.perf_counter() - t0
         frames.append(write_eval(folder, rows, scen, task, model, name, seed,
                                  {**meta, "policy": pid, "filter_boundary": boundary, "safe_set": safe_set,
-                                  "filter_horizon": filter_horizon,
+                                  "filter_horizon": filter_horizon, "window_margin": window_margin,
                                   "rollout_wall_s": t_roll,
                                   "workers": workers}, columns(model, task)))
         written.append(folder)
@@ -293,7 +294,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
                   oracle: str | Path | None = None, nmpc: bool = False, shield: bool = False,
                   safety_filter: bool = False, filter_seeds: int | None = None, filter_boundary: str = "dp",
                   filter_resolution: Any = None, workers: int = 1, safe_set: str | None = None,
-                  filter_horizon: int = FILTER_HORIZON) -> EvalSummary:
+                  filter_horizon: int = FILTER_HORIZON, window_margin: int = 0) -> EvalSummary:
     """Evaluate every run folder below ``paths`` (and the PI baseline) on one scenario set.
 
     All input is checked before anything is written.  Runs already evaluated with the same
@@ -307,7 +308,8 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     ``"simulated"``), rows ``<ALGO>+filter``.  With either, every episode table written gets the
     avoidable-violation columns.  ``safe_set``: the DP's ``"windowed"`` S_t (default on ``"dp"``: the
     filter and the shield count the episode's steps) or the time-blind ``"robust"`` set.  ``filter_horizon``: the
-    filter's N (steps; docs/control.md, "Filter speed").  ``workers``:
+    filter's N (steps; docs/control.md, "Filter speed").  ``window_margin``: steps the filter's and the shield's
+    window-aware set widens the task's disturbance window by on each side (docs/control.md).  ``workers``:
     processes for the Python controllers' rollouts.
     """
     episodes, eval_seed = check_episodes(episodes), check_eval_seed(eval_seed)
@@ -315,9 +317,13 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     if safety_filter:
         filter_seeds, filter_boundary = check_filter_seeds(filter_seeds), check_filter_boundary(filter_boundary)
         check_filter_horizon(filter_horizon)
-        resolve_safe_set(filter_boundary, safe_set)
+        check_window_margin(window_margin, resolve_safe_set(filter_boundary, safe_set))
     elif safe_set is not None:
         check_safe_set(safe_set)
+    check_window_margin(window_margin, DEFAULT_SAFE_SET if safe_set is None else safe_set)
+    if window_margin and not (safety_filter or shield):
+        raise ValueError("window_margin widens the window of the filter's or the shield's set: "
+                         "give --filter or --shield")
     filter_resolution = DEFAULT_RESOLUTION if filter_resolution is None else filter_resolution
     if not paths:
         raise ValueError("give at least one run folder or folder of run folders")
@@ -397,7 +403,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
             bar.set_postfix_str(f"{infos[idx[0]].algo}{SHIELD_SUFFIX}")
             frames += _evaluate_shielded([runs[i] for i in idx], [infos[i] for i in idx], [policies[i] for i in idx],
                                          episodes, eval_seed, horizon, summary, progress,
-                                         safe_set=safe_set or DEFAULT_SAFE_SET,
+                                         safe_set=safe_set or DEFAULT_SAFE_SET, window_margin=window_margin,
                                          columns=columns(infos[idx[0]].model, eval_task(infos[idx[0]].task, horizon)))
     if baseline:
         envs: list[tuple[CSTRParams, TaskConfig]] = []
@@ -433,7 +439,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
             out, runs, infos, policies, groups, episodes=episodes, eval_seed=eval_seed, horizon=horizon,
             filter_seeds=filter_seeds, boundary=filter_boundary, resolution=filter_resolution, baseline=baseline,
             nmpc=nmpc, workers=workers, force=force, progress=progress, columns=columns, safe_set=safe_set,
-            filter_horizon=filter_horizon)
+            filter_horizon=filter_horizon, window_margin=window_margin)
         frames += fr
         summary.filtered += written
         summary.skipped += skipped
@@ -452,8 +458,8 @@ def shield_settings(info: RunInfo) -> tuple[float, float]:
 
 def _evaluate_shielded(runs: list[Path], infos: list[RunInfo], policies: list[JaxPolicy], episodes: int,
                        eval_seed: int, horizon: int, summary: EvalSummary, progress: bool,
-                       safe_set: str = "windowed", columns: Callable[[pd.DataFrame], dict] | None = None
-                       ) -> list[pd.DataFrame]:
+                       safe_set: str = "windowed", columns: Callable[[pd.DataFrame], dict] | None = None,
+                       window_margin: int = 0) -> list[pd.DataFrame]:
     """One group's policies (stacked where they can be) behind the shield of ``safe_set``, into
     ``<run>/shield/eval/``; ``columns``: extra per-episode columns (the avoidable violations)."""
     t0 = time.perf_counter()
@@ -466,7 +472,8 @@ def _evaluate_shielded(runs: list[Path], infos: list[RunInfo], policies: list[Ja
         by_setting.setdefault(shield_settings(info), []).append(j)
     for (margin, sigmas), js in by_setting.items():
         spec = cat.Shielded(inner=cat.Run(info0.algo, tuple(str(runs[j]) for j in js), info0.algo), margin=margin,
-                            noise_sigmas=sigmas, safe_set=safe_set, progress=progress)  # shield built once per process
+                            noise_sigmas=sigmas, safe_set=safe_set, progress=progress,
+                            window_margin=window_margin)  # the shield built once per process
         group = [policies[j] for j in js]
         if cat.stackable(group):
             rows = rollout(spec.build(info0.model, task, inner=cat.policy_controller(info0.algo, group)), scen,

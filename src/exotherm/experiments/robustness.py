@@ -130,8 +130,9 @@ def _controllers(spec: RobustnessSpec, runs: list[Path]) -> list[SuiteRow]:
     out += [_row(o, "python") for o in own]
     singles = {c.name: c for c in (cat.PI(), cat.NMPC(), *own)}
     settings = "" if (spec.safe_set, res) == (DEFAULT_SAFE_SET, DEFAULT_RESOLUTION) else f"|{spec.safe_set}:{res}"
+    settings += f":W{spec.window_margin}" if spec.window_margin else ""
     for i, name in enumerate(spec.filter):  # an algorithm of one config, ALGO@CONFIG as in the table, PI, NMPC, own
-        wrap = {"resolution": res, "safe_set": spec.safe_set}
+        wrap = {"resolution": res, "safe_set": spec.safe_set, "window_margin": spec.window_margin}
         if name in groups:
             members = groups[name][:spec.filter_seeds]
             specs = tuple(cat.Filtered(f"{name}{FILTER_SUFFIX}", cat.Run(name, (str(m[0]),), m[1].algo), **wrap)
@@ -145,7 +146,7 @@ def _controllers(spec: RobustnessSpec, runs: list[Path]) -> list[SuiteRow]:
         else:
             raise _no_such(f"controllers.filter[{i}]", name, [*groups, *singles])
     for i, name in enumerate(spec.shield):  # the same names; JAX where the inner controller is (seeds stacked)
-        wrap = {"resolution": res, "safe_set": spec.safe_set, "info": True}
+        wrap = {"resolution": res, "safe_set": spec.safe_set, "window_margin": spec.window_margin, "info": True}
         if name in groups:
             members = groups[name]
             margin, sigmas = shield_settings(members[0][1])  # a shielded run's own shield_cfgs, else the defaults

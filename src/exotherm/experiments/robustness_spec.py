@@ -20,13 +20,13 @@ from exotherm.evaluation import catalogue as cat
 from exotherm.evaluation import perturbations as pert
 from exotherm.evaluation import scenarios as sc
 from exotherm.experiments.sweep.spec import read_spec_file
-from exotherm.safety import DEFAULT_SAFE_SET, SAFE_SETS
+from exotherm.safety import DEFAULT_SAFE_SET, SAFE_SETS, check_window_margin
 from exotherm.schema import POS, Invalid, boolean, check_fields, check_section, choice, integer, key, names
 
 SPEC_KEYS = ("episodes", "eval_seed", "horizon", "controllers", "perturbations")
 TOP_KEYS = ("episodes", "eval_seed", "horizon")  # the scalar keys at the top level
-CONTROLLER_KEYS = ("runs", "pi", "nmpc", "own", "filter", "filter_seeds", "shield", "safe_set", "python_episodes",
-                   "dp", "dp_grid")
+CONTROLLER_KEYS = ("runs", "pi", "nmpc", "own", "filter", "filter_seeds", "shield", "safe_set", "window_margin",
+                   "python_episodes", "dp", "dp_grid")
 DP_GRID_KEYS = ("n_ca", "dT", "n_actions")
 DEFAULT_EPISODES = 30  # per point and controller: 30 paired episodes resolve a violation rate of ~10 %
 ROWS = "algorithm names, PI, NMPC or own controllers"
@@ -59,6 +59,8 @@ class RobustnessSpec:
     shield: tuple[str, ...] = key(names(ROWS), ())  # rows also evaluated behind the JAX shield
     # the DP's set the filter and the shield guard: windowed (S_t) or robust
     safe_set: str = key(choice(SAFE_SETS), DEFAULT_SAFE_SET)
+    # steps the guarded window is widened by on each side (windowed only): the plant's window is uncertain
+    window_margin: int = key(integer(0), 0)
     # episodes of the Python rows (the first ones); None: episodes
     python_episodes: int | None = key(integer(1, optional=True), None)
     # rows DP-plant (the DP solved for each point's plant) and DP-nominal (solved for the nominal)
@@ -162,6 +164,10 @@ def load_spec(source: str | Path | Mapping[str, Any]) -> RobustnessSpec:
                              f"{sorted(CONTROLLER_KEYS)}")
         controllers = check_fields(RobustnessSpec, {k: v for k, v in ctl.items() if k != "dp_grid"},
                                    "controllers", flat)
+        try:
+            check_window_margin(controllers.get("window_margin", 0), controllers.get("safe_set", DEFAULT_SAFE_SET))
+        except ValueError as e:
+            raise ValueError(f"controllers.{e}") from None
         dp_grid = _dp_grid(ctl.get("dp_grid"))
         lines, grids = _perturbations(data.get("perturbations"), top["horizon"])
     except ValueError as e:

@@ -159,7 +159,8 @@ def table(folder: str | Path) -> Table | None:
     if spec.get("filter") or spec.get("shield"):
         safety = (" +filter and +shield rows guard the DP's "
                   f"{spec.get('safe_set', 'windowed')} set of the NOMINAL task (its disturbance window, whatever the "
-                  "point's).")
+                  "point's" + (f", widened by {spec['window_margin']} steps on each side" if spec.get("window_margin")
+                               else "") + ").")
     if AVOID in df:
         safety += (" Avoidable steps: steps above T_hard in the scenarios the point's own plant can be kept below "
                    "T_hard in (the DP's verdict, the jump's step known; – at a point without DP-plant).")

@@ -15,7 +15,10 @@ See docs/control.md.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from exotherm.task.config import TaskConfig
 
 #: Which of the DP's sets a filter or shield guards: ``windowed`` (S_t of the task's disturbance window;
 #: the step is counted) or ``robust`` (time-blind: the jump at any step).
@@ -40,4 +43,27 @@ def check_filter_horizon(horizon: Any) -> int:
     return horizon
 
 
-__all__ = ["DEFAULT_SAFE_SET", "FILTER_HORIZON", "SAFE_SETS", "check_filter_horizon", "check_safe_set"]
+def check_window_margin(margin: Any, safe_set: str | None = DEFAULT_SAFE_SET) -> int:
+    """``margin`` if it is an integer >= 0 (steps the guarded disturbance window is widened by on each side),
+    and 0 unless ``safe_set`` is the window-aware one (the time-blind set has no window to widen)."""
+    if isinstance(margin, bool) or not isinstance(margin, int) or margin < 0:
+        raise ValueError(f"window_margin must be an integer >= 0 (steps), got {margin!r}")
+    if margin and safe_set != "windowed":
+        raise ValueError(f"window_margin needs the window-aware set (safe set 'windowed'), got {safe_set!r}")
+    return margin
+
+
+def widen_window(task: TaskConfig, margin: int) -> TaskConfig:
+    """``task`` with its own mode's disturbance window widened by ``margin`` steps on each side (clipped to
+    step 0 and the last step): the task a filter or shield guards when the plant's window is uncertain."""
+    check_window_margin(margin)
+    if margin == 0:
+        return task
+    lo, hi = task.disturbance_steps
+    window = (max(0, lo - margin), min(task.horizon - 1, hi + margin))
+    field = "train_disturbance_steps" if task.mode == "train" else "eval_disturbance_steps"
+    return task.replace(**{field: window})
+
+
+__all__ = ["DEFAULT_SAFE_SET", "FILTER_HORIZON", "SAFE_SETS", "check_filter_horizon", "check_safe_set",
+           "check_window_margin", "widen_window"]
