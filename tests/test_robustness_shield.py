@@ -211,3 +211,7 @@ def test_the_documented_specs_load():
     assert (w.shield, w.filter, w.safe_set, w.dp, w.runs, w.episodes) == (("PI",), ("PI",), "windowed", True, False,
                                                                           100)
     assert w.lines == (("disturbance_window", ((20, 40), (40, 60), (80, 100), (100, 120))),)
+    m = load_spec(docs / "results" / "robustness" / "window-spec-margin.yaml")
+    r = load_spec(docs / "results" / "robustness" / "window-spec-robust.yaml")
+    assert (m.window_margin, m.safe_set, r.window_margin, r.safe_set) == (20, "windowed", 0, "robust")
+    assert m.lines == r.lines == w.lines and m.episodes == r.episodes == w.episodes
