@@ -92,3 +92,23 @@ def test_the_evaluate_command_refuses_a_margin_without_a_layer(tmp_path, capsys)
     assert "--window-margin needs --filter or --shield" in capsys.readouterr().err
     assert main(["evaluate", str(tmp_path), "--shield", "--safe-set", "robust", "--window-margin", "10"]) != 0
     assert "needs the window-aware set" in capsys.readouterr().err
+
+
+def test_the_time_blind_shield_does_not_infer_the_jump_from_the_windows_end():
+    """The time-blind set assumes the jump may come at any step: past the task's window its detector stays
+    down until the innovation raises it (the window-aware shield's goes up there: the window has passed)."""
+    import jax.numpy as jnp
+
+    from exotherm.safety.shield import ShieldState, run_shield
+
+    model, task = CSTRParams(), eval_task(TaskConfig(), 120)
+    obs = jnp.asarray([0.5, 350.0], jnp.float32)
+    flags = {}
+    for safe_set in ("robust", "windowed"):
+        flt, data, _ = run_shield(model, task, 1.0, 3.0, progress=False, safe_set=safe_set, res=COARSE)
+        for t in (70, 85):
+            state = ShieldState(jnp.asarray(t, jnp.int32), jnp.asarray(False), jnp.asarray(350.0, jnp.float32))
+            flags[safe_set, t] = bool(flt.apply(data, state, obs, jnp.asarray([0.0], jnp.float32))[1].jumped)
+        jumped = ShieldState(jnp.asarray(85, jnp.int32), jnp.asarray(False), jnp.asarray(320.0, jnp.float32))
+        assert bool(flt.apply(data, jumped, obs, jnp.asarray([0.0], jnp.float32))[1].jumped)  # 30 K above
+    assert flags == {("robust", 70): False, ("robust", 85): False, ("windowed", 70): False, ("windowed", 85): True}

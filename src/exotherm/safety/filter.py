@@ -214,10 +214,11 @@ class PredictiveSafetyFilter(ShootingController):
 
     def shield_bound(self, obs: np.ndarray) -> float:
         """The shield's a_max [-] at the measurement ``obs`` = [C_A, T] and the filter's clock and jump flag
-        (the jump counts as come once it has been seen or the window has passed, as the shield's detector says)."""
+        (the jump counts as come once it has been seen or, on the window-aware set, the window has passed, as the
+        shield's detector says; the time-blind set assumes no window)."""
         if self.shield_table is None:
             raise ValueError("shield_bound needs a shield_table")
-        jumped = self.disturbance_seen or self._t > self.task.disturbance_steps[1]
+        jumped = self.disturbance_seen or (self.windowed and self._t > self.task.disturbance_steps[1])
         state = ShieldState(jnp.asarray(self._t, jnp.int32), jnp.asarray(jumped), jnp.asarray(jnp.inf, jnp.float32))
         return float(self._shield_fn(self._shield_data, state, jnp.asarray(obs[:2], jnp.float32)))
 

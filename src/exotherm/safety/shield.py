@@ -28,7 +28,7 @@ from exotherm.oracle.robust_set import cached, eval_tables, robust_set, window_o
 from exotherm.oracle.robust_set import is_cached as robust_cached
 from exotherm.oracle.tables import Tables, step_from
 from exotherm.oracle.viability import Viability, WindowedViability
-from exotherm.safety import DEFAULT_SAFE_SET, check_safe_set
+from exotherm.safety import DEFAULT_SAFE_SET, check_safe_set, widen_window
 from exotherm.task import jump
 from exotherm.task.config import TaskConfig
 
@@ -186,7 +186,8 @@ def is_cached(model: CSTRParams, task: TaskConfig, margin: float,
 class Shield:
     """The shield as pure JAX functions on ONE measurement (static: the env it guards).
 
-    ``task`` is the guarded environment's task (its disturbance window drives the detector);
+    ``task`` is the guarded environment's task (its disturbance window drives the detector: the time-blind
+    shield of :func:`run_shield` gets one whose window spans the episode, so only the innovation raises its flag);
     the table (:class:`ShieldData`) is passed as data.
     """
 
@@ -271,7 +272,9 @@ def run_shield(model: CSTRParams, task: TaskConfig, margin: float, noise_sigmas:
               f"{n[-1]} after the jump of "
               f"{table.a_max.shape[1]}, safe sets not of the form [-1, a_max]: {table.not_interval[0]} / "
               f"{table.not_interval[1]}, built in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
-    return Shield(model=model, task=task, sigmas=float(noise_sigmas)), table.data(), table
+    # the time-blind set assumes the jump may come at any step: its detector must not infer it from the window's end
+    guarded = task if safe_set == "windowed" else widen_window(task, task.horizon)
+    return Shield(model=model, task=guarded, sigmas=float(noise_sigmas)), table.data(), table
 
 
 __all__ = ["JUMP_DETECT_K", "Shield", "ShieldData", "ShieldState", "ShieldTable", "build_shield",
