@@ -161,6 +161,8 @@ def test_evaluate_shield_rows_carry_the_avoidable_violations(tmp_path):
     (["--filter-seeds", "1"], "need --filter"),
     (["--filter-boundary", "simulated"], "need --filter"),
     (["--filter-horizon", "10"], "need --filter"),
+    (["--filter-noise-sigmas", "3"], "need --filter"),
+    (["--filter", "--filter-noise-sigmas", "-1"], "noise_sigmas must be a finite number >= 0"),
     (["--filter", "--filter-horizon", "0"], "--filter-horizon must be an integer >= 1"),
     (["--filter", "--workers", "0"], "workers must be an integer >= 1"),
 ])

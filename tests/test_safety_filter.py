@@ -179,3 +179,27 @@ def test_bad_parameters_raise_one_line_value_errors():
         f.filter([0.5, 330.0, 0.0], float("inf"))
     with pytest.raises(ValueError, match="either"):
         SafetyFilter(gym.make("exotherm/UnstableCSTR-v0"), safety_filter=f, horizon=3)
+
+
+def test_the_measurement_box_plans_from_its_hot_reactant_rich_corner():
+    """noise_sigmas = k: the filter acts at a measurement as the box-free filter acts at (C_A + k sigma_CA,
+    T + k sigma_T), the corner with the most heat to come; the detector still reads the measurement."""
+    ca, Tm = simulated_boundary(P, TASK)
+    x = np.array([0.75, float(np.interp(0.75, ca, Tm)) - 2.0])  # inside the set; heating near its edge
+    box = PredictiveSafetyFilter(P, TASK, horizon=10, noise_sigmas=3.0)
+    plain = PredictiveSafetyFilter(P, TASK, horizon=10)
+    corner = x + 3.0 * np.asarray(TASK.obs_noise_std)
+    box.reset()
+    plain.reset()
+    a_box, _ = box.filter(x, 1.0)
+    a_corner, _ = plain.filter(corner, 1.0)
+    assert a_box == pytest.approx(a_corner, abs=1e-6)
+    plain.reset()
+    a_plain, _ = plain.filter(x, 1.0)
+    assert a_box <= a_plain + 1e-9  # the box is never less cautious here
+    from exotherm.model.integrators import adaptive_sample_scalar
+
+    T1 = adaptive_sample_scalar(x[0], x[1], float(coolant_temperature(a_box, P)), box.dt, P, TASK.rtol, TASK.atol)[1]
+    assert box._T_pred == pytest.approx(T1)  # the detector's prediction starts from the measurement itself
+    with pytest.raises(ValueError, match="noise_sigmas"):
+        PredictiveSafetyFilter(P, TASK, horizon=3, noise_sigmas=-1.0)

@@ -52,6 +52,10 @@ def test_the_margin_is_in_the_fingerprint_only_when_set():
     assert cat.Filtered(inner=cat.PI(), window_margin=20).fingerprint.endswith(":W20")
     assert ":W" not in cat.Shielded(inner=cat.PI()).fingerprint
     assert cat.Shielded(inner=cat.PI(), window_margin=20).fingerprint.endswith(":windowed:W20")
+    assert cat.Filtered(inner=cat.PI(), noise_sigmas=3.0).fingerprint.endswith(":box3.0")  # the measurement box
+    assert ":box" not in cat.Filtered(inner=cat.PI()).fingerprint
+    with pytest.raises(ValueError, match="noise_sigmas must be a finite number >= 0"):
+        cat.Filtered(inner=cat.PI(), noise_sigmas=-1.0)
 
 
 def test_a_widened_shield_guards_the_widened_window_and_is_never_looser():

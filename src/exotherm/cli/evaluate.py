@@ -52,6 +52,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="the DP's set the filter and the shield guard: 'windowed' (S_t of the task's disturbance "
                    "window, the step counted; default with the dp boundary) or 'robust' (time-blind, the jump at "
                    "any step: the earlier results)")
+    p.add_argument("--filter-noise-sigmas", type=float, default=None, metavar="K",
+                   help="with --filter: plan from the corner (C_A + K sigma, T + K sigma) of the measurement box "
+                   "(default: 0, the measurement; docs/control.md, 'Not done yet')")
     p.add_argument("--window-margin", type=int, default=0, metavar="STEPS",
                    help="with --filter or --shield on the window-aware set: guard the task's disturbance window "
                    "widened by STEPS on each side (a plant whose window is uncertain; default: 0)")
@@ -66,8 +69,8 @@ def run(args: argparse.Namespace) -> int:
     from exotherm.experiments.evaluate import evaluate_runs
 
     if not args.safety_filter and (args.filter_seeds is not None or args.filter_boundary != "dp"
-                                   or args.filter_horizon is not None):
-        raise ValueError("--filter-seeds, --filter-boundary and --filter-horizon need --filter")
+                                   or args.filter_horizon is not None or args.filter_noise_sigmas is not None):
+        raise ValueError("--filter-seeds, --filter-boundary, --filter-horizon and --filter-noise-sigmas need --filter")
     if args.window_margin and not (args.safety_filter or args.shield):
         raise ValueError("--window-margin needs --filter or --shield")
     if args.controller:  # users' controllers (experiments/own.py), then any runs
@@ -76,12 +79,13 @@ def run(args: argparse.Namespace) -> int:
             return 0
     elif not args.run_dirs:
         raise ValueError("give a RUN_DIR or a --controller")
+    given = {k: v for k, v in (("filter_horizon", args.filter_horizon),
+                               ("filter_noise_sigmas", args.filter_noise_sigmas)) if v is not None}
     print(evaluate_runs(args.run_dirs, episodes=args.episodes, eval_seed=args.eval_seed, out=args.out,
                         force=args.force, oracle=args.oracle, nmpc=args.nmpc, shield=args.shield,
                         safety_filter=args.safety_filter, filter_seeds=args.filter_seeds,
                         filter_boundary=args.filter_boundary, workers=args.workers, safe_set=args.safe_set,
-                        window_margin=args.window_margin,
-                        **({} if args.filter_horizon is None else {"filter_horizon": args.filter_horizon})).summary())
+                        window_margin=args.window_margin, **given).summary())
     return 0
 
 
@@ -102,6 +106,6 @@ def _run_own(args: argparse.Namespace) -> None:
         res = evaluate_own(c, out, name=args.name, model=model, task=task, episodes=args.episodes,
                            eval_seed=args.eval_seed, oracle=args.oracle, safety_filter=args.safety_filter,
                            shield=args.shield, safe_set=args.safe_set, workers=args.workers,
-                           window_margin=args.window_margin,
+                           window_margin=args.window_margin, filter_noise_sigmas=args.filter_noise_sigmas or 0.0,
                            progress=sys.stderr.isatty())
         print(f"{c}:\n{res.summary()}")

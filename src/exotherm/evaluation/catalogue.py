@@ -248,7 +248,8 @@ class Filtered(ControllerSpec):
     """``inner`` behind the predictive safety filter (:func:`exotherm.safety.filter.make_safety_filter`)
     on ``boundary`` (``"dp"``: the DP's sets on ``resolution``; ``"simulated"``) and ``safe_set``, planning
     ``horizon`` steps ahead; ``window_margin`` [steps]: the window-aware set of the task's disturbance window
-    widened by that much on each side (:func:`exotherm.safety.widen_window`)."""
+    widened by that much on each side (:func:`exotherm.safety.widen_window`); ``noise_sigmas``: the filter plans
+    from that corner of the measurement box (``PredictiveSafetyFilter(noise_sigmas=)``; 0: the measurement)."""
 
     name: str = ""
     inner: ControllerSpec = field(default_factory=PI)
@@ -257,9 +258,13 @@ class Filtered(ControllerSpec):
     safe_set: str | None = None
     horizon: int = FILTER_HORIZON
     window_margin: int = 0
+    noise_sigmas: float = 0.0
 
     def __post_init__(self) -> None:
         check_filter_horizon(self.horizon)
+        if isinstance(self.noise_sigmas, bool) or not isinstance(self.noise_sigmas, (int, float)) \
+                or not 0 <= self.noise_sigmas < float("inf"):
+            raise ValueError(f"noise_sigmas must be a finite number >= 0, got {self.noise_sigmas!r}")
         if self.window_margin:
             from exotherm.safety.sets import resolve_safe_set
 
@@ -270,7 +275,7 @@ class Filtered(ControllerSpec):
     @property
     def fingerprint(self) -> str:
         return filter_fingerprint(self.inner.fingerprint, self.boundary, self.resolution, self.safe_set, self.horizon,
-                                  self.window_margin)
+                                  self.window_margin, self.noise_sigmas)
 
     def build(self, model: CSTRParams, task: TaskConfig) -> Any:
         from exotherm.safety.filter import FilteredController, make_safety_filter
@@ -278,7 +283,9 @@ class Filtered(ControllerSpec):
         guarded = widen_window(task, self.window_margin)
         return FilteredController(self.inner.build_python(model, task),
                                   make_safety_filter(model, guarded, self.boundary, self.resolution, self.safe_set,
-                                                     horizon=self.horizon),
+                                                     horizon=self.horizon,
+                                                     **({"noise_sigmas": float(self.noise_sigmas)}
+                                                        if self.noise_sigmas else {})),
                                   name=self.name)
 
     def build_python(self, model: CSTRParams, task: TaskConfig) -> Any:
@@ -286,7 +293,7 @@ class Filtered(ControllerSpec):
 
 
 def filter_fingerprint(policy: str, boundary: str, resolution: Any, safe_set: str | None = None,
-                       horizon: int = FILTER_HORIZON, window_margin: int = 0) -> str:
+                       horizon: int = FILTER_HORIZON, window_margin: int = 0, noise_sigmas: float = 0.0) -> str:
     """What a filtered evaluation is keyed on (re-run when the policy, the set, its grid or window margin, the
     filter's fallback or its horizon changes; the simulated boundary keeps the key of the evaluations made before
     the shield fallback, the defaults the key of those made before the horizon and the margin were options)."""
@@ -298,7 +305,8 @@ def filter_fingerprint(policy: str, boundary: str, resolution: Any, safe_set: st
             + (":windowed" if safe_set == "windowed" else "")
             + (":shield-fallback" if resolve_fallback(boundary, None) == "shield" else "")
             + (f":N{horizon}" if horizon != FILTER_HORIZON else "")
-            + (f":W{window_margin}" if window_margin else ""))
+            + (f":W{window_margin}" if window_margin else "")
+            + (f":box{float(noise_sigmas)}" if noise_sigmas else ""))
 
 
 @dataclass(frozen=True)

@@ -243,13 +243,13 @@ def evaluate_filtered(out: Path, runs: list[Path], infos: list[RunInfo], policie
                       groups: dict[Any, list[int]], *, episodes: int, eval_seed: int, horizon: int,
                       filter_seeds: int | None, boundary: str, resolution: Any, baseline: bool, nmpc: bool,
                       workers: int, force: bool, progress: bool, columns: Callable[[Any, Any], Callable],
-                      safe_set: str | None = None, filter_horizon: int = FILTER_HORIZON, window_margin: int = 0
-                      ) -> tuple[list[pd.DataFrame], list[Path], list[Path], dict[str, float]]:
+                      safe_set: str | None = None, filter_horizon: int = FILTER_HORIZON, window_margin: int = 0,
+                      noise_sigmas: float = 0.0) -> tuple[list[pd.DataFrame], list[Path], list[Path], dict[str, float]]:
     """The trained policies (first ``filter_seeds`` seeds per algorithm), the PI baseline and the NMPC
     behind the predictive safety filter: (episode frames, folders written, folders skipped, wall s per row)."""
     safe_set = resolve_safe_set(boundary, safe_set)
     wrap = {"boundary": boundary, "resolution": resolution, "safe_set": safe_set, "horizon": filter_horizon,
-            "window_margin": window_margin}
+            "window_margin": window_margin, "noise_sigmas": noise_sigmas}
     jobs: list[tuple[Path, int, cat.Filtered, CSTRParams, TaskConfig, dict]] = []  # folder, seed, spec, ...
     for idx in groups.values():
         for i in sorted(idx, key=lambda j: infos[j].seed)[:filter_seeds]:
@@ -280,6 +280,7 @@ def evaluate_filtered(out: Path, runs: list[Path], infos: list[RunInfo], policie
         frames.append(write_eval(folder, rows, scen, task, model, name, seed,
                                  {**meta, "policy": pid, "filter_boundary": boundary, "safe_set": safe_set,
                                   "filter_horizon": filter_horizon, "window_margin": window_margin,
+                                  "filter_noise_sigmas": noise_sigmas,
                                   "rollout_wall_s": t_roll,
                                   "workers": workers}, columns(model, task)))
         written.append(folder)
@@ -294,7 +295,8 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
                   oracle: str | Path | None = None, nmpc: bool = False, shield: bool = False,
                   safety_filter: bool = False, filter_seeds: int | None = None, filter_boundary: str = "dp",
                   filter_resolution: Any = None, workers: int = 1, safe_set: str | None = None,
-                  filter_horizon: int = FILTER_HORIZON, window_margin: int = 0) -> EvalSummary:
+                  filter_horizon: int = FILTER_HORIZON, window_margin: int = 0,
+                  filter_noise_sigmas: float = 0.0) -> EvalSummary:
     """Evaluate every run folder below ``paths`` (and the PI baseline) on one scenario set.
 
     All input is checked before anything is written.  Runs already evaluated with the same
@@ -309,7 +311,8 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     avoidable-violation columns.  ``safe_set``: the DP's ``"windowed"`` S_t (default on ``"dp"``: the
     filter and the shield count the episode's steps) or the time-blind ``"robust"`` set.  ``filter_horizon``: the
     filter's N (steps; docs/control.md, "Filter speed").  ``window_margin``: steps the filter's and the shield's
-    window-aware set widens the task's disturbance window by on each side (docs/control.md).  ``workers``:
+    window-aware set widens the task's disturbance window by on each side (docs/control.md).
+    ``filter_noise_sigmas``: the filter plans from that corner of the measurement box.  ``workers``:
     processes for the Python controllers' rollouts.
     """
     episodes, eval_seed = check_episodes(episodes), check_eval_seed(eval_seed)
@@ -317,6 +320,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
     if safety_filter:
         filter_seeds, filter_boundary = check_filter_seeds(filter_seeds), check_filter_boundary(filter_boundary)
         check_filter_horizon(filter_horizon)
+        cat.Filtered(noise_sigmas=filter_noise_sigmas)  # its check, before anything is written
         check_window_margin(window_margin, resolve_safe_set(filter_boundary, safe_set))
     elif safe_set is not None:
         check_safe_set(safe_set)
@@ -439,7 +443,7 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
             out, runs, infos, policies, groups, episodes=episodes, eval_seed=eval_seed, horizon=horizon,
             filter_seeds=filter_seeds, boundary=filter_boundary, resolution=filter_resolution, baseline=baseline,
             nmpc=nmpc, workers=workers, force=force, progress=progress, columns=columns, safe_set=safe_set,
-            filter_horizon=filter_horizon, window_margin=window_margin)
+            filter_horizon=filter_horizon, window_margin=window_margin, noise_sigmas=filter_noise_sigmas)
         frames += fr
         summary.filtered += written
         summary.skipped += skipped

@@ -90,13 +90,14 @@ def evaluate_own(controller: Any, out: str | Path, name: str | None = None, mode
                  task: TaskConfig | None = None, episodes: int = DEFAULT_EPISODES, eval_seed: int = DEFAULT_EVAL_SEED,
                  horizon: int = DEFAULT_HORIZON, oracle: str | Path | None = None, safety_filter: bool = False,
                  shield: bool = False, safe_set: str | None = None, workers: int = 1,
-                 progress: bool = False, window_margin: int = 0) -> OwnResult:
+                 progress: bool = False, window_margin: int = 0, filter_noise_sigmas: float = 0.0) -> OwnResult:
     """Evaluate ``controller`` by the protocol into ``<out>/<name>/`` (and its wrapped rows); see the module.
 
     (model, task): the plant it is evaluated on (default: the study's nominal reactor, eval mode).
     ``safety_filter``/``shield``: also behind the predictive safety filter on the DP's set / the JAX shield,
     ``safe_set`` ``"windowed"`` (default) or ``"robust"``, its window widened by ``window_margin`` steps on each
-    side.  ``workers``: processes for the rollout.
+    side; the filter plans from the ``filter_noise_sigmas`` corner of the measurement box.  ``workers``: processes
+    for the rollout.
     """
     from exotherm.reports.frontier import DP_REFERENCE, dp_gap_pct
 
@@ -107,7 +108,8 @@ def evaluate_own(controller: Any, out: str | Path, name: str | None = None, mode
     base = as_spec(controller, name)
     specs: list[cat.ControllerSpec] = [base]
     if safety_filter:
-        specs.append(cat.Filtered(inner=base, safe_set=safe_set, window_margin=window_margin))
+        specs.append(cat.Filtered(inner=base, safe_set=safe_set, window_margin=window_margin,
+                                  noise_sigmas=filter_noise_sigmas))
     if shield:
         specs.append(cat.Shielded(inner=base, safe_set=safe_set or "windowed", progress=progress,
                                   window_margin=window_margin))

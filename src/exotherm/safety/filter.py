@@ -142,6 +142,9 @@ class PredictiveSafetyFilter(ShootingController):
                          does not converge applies the shield's bound min(a_RL, a_max(C_A, T, t, jumped)), read
                          at the measurement with the box of ``shield_sigmas`` noise sigmas (safe by the DP).
                          None (default): the NMPC's fallback (the last plan, else full cooling).
+      noise_sigmas       plan from the corner (C_A + k sigma_CA, T + k sigma_T) of the measurement box, k =
+                         ``noise_sigmas`` (the reactant-rich, hot corner: the most heat to come); the jump's
+                         detector still reads the measurement itself.  0 (default): the measurement.
       integrator, degree, elements, substeps, solver, max_iter, tol: as :class:`~exotherm.control.mpc.NMPC`
                          (``max_iter`` caps each of a step's at most two solves).
     """
@@ -156,12 +159,14 @@ class PredictiveSafetyFilter(ShootingController):
                  cooling_reserve: float = 0.2, backup_check: bool = True,
                  window_boundary: tuple[Sequence[float], Any] | None = None,
                  window: tuple[int, int] | None = None, shield_table: ShieldTable | None = None,
-                 shield_sigmas: float = 3.0) -> None:
+                 shield_sigmas: float = 3.0, noise_sigmas: float = 0.0) -> None:
         super().__init__(params, task, horizon, dt, integrator, degree, elements, substeps, solver, max_iter, tol)
         if boundary is None:
             boundary = simulated_boundary(self.params, self.task)
         self.ca_grid, self.T_max = check_boundary(boundary)
         self.margin = check_pos("margin", margin, allow_zero=True)
+        self.noise_sigmas = check_pos("noise_sigmas", noise_sigmas, allow_zero=True)
+        self._box = self.noise_sigmas * np.asarray(self.task.obs_noise_std, float)
         self.soft_weight = check_pos("soft_weight", soft_weight)
         self.set_weight = check_pos("set_weight", set_weight)
         self.untouched_tol = check_pos("untouched_tol", untouched_tol)
@@ -357,10 +362,11 @@ class PredictiveSafetyFilter(ShootingController):
         if not math.isfinite(a_rl):
             raise ValueError(f"a_rl must be finite, got {a_rl!r}")
         a_rl = min(1.0, max(-1.0, a_rl))
-        x0 = o[:2]
+        x_meas = o[:2]  # what the detector reads; the plan starts from the box's corner
+        x0 = x_meas + self._box if self.noise_sigmas else x_meas
         mag = self.task.disturbance_magnitude
         if (self.detect_disturbance and not self.disturbance_seen and self._T_pred is not None and mag > 0
-                and x0[1] - self._T_pred > 0.5 * mag):
+                and x_meas[1] - self._T_pred > 0.5 * mag):
             self.disturbance_seen = True
         p = np.concatenate([x0, np.zeros(self.N), [a_rl, 0.0 if self.disturbance_seen else 1.0]])
         if self.windowed:
@@ -410,13 +416,13 @@ class PredictiveSafetyFilter(ShootingController):
             a0 = float(np.clip(self._plan_u[0], -1.0, 1.0))
             a = a_rl if (clean and abs(a0 - a_rl) <= self.untouched_tol) else a0
         elif self.shield_table is not None:  # the shield's bound: safe by the DP whatever the solver did
-            a = min(a_rl, self.shield_bound(x0))
+            a = min(a_rl, self.shield_bound(x_meas))  # the shield reads its own box around the measurement
         else:
             a = float(np.clip(self.fallback_action(float(x0[1])), -1.0, 1.0))
         # The one-step prediction for the disturbance detection uses the env's accurate adaptive
         # integrator, not the NLP's fixed collocation grid, whose error through an ignition front
         # (tens of K) would otherwise pass for the jump.
-        T1 = adaptive_sample_scalar(float(x0[0]), float(x0[1]), float(coolant_temperature(a, self.params)),
+        T1 = adaptive_sample_scalar(float(x_meas[0]), float(x_meas[1]), float(coolant_temperature(a, self.params)),
                                     self.dt, self.params, self.task.rtol, self.task.atol)[1]
         self._T_pred = T1 if math.isfinite(T1) else None
         self._t += 1
