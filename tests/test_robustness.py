@@ -326,7 +326,8 @@ def test_figure_lines_tell_every_row_apart():
     """One colour per inner controller (no two controllers share one, hashed variants included), and the
     wrapper in the line style: PI, PI+shield and PI+filter share PI's colour, solid, dashed, dotted."""
     from exotherm.reports.figures import color, distinct_colors
-    from exotherm.reports.robustness import _inner, _style
+    from exotherm.reports.robustness import _style
+    from exotherm.reports.study import unfiltered as _inner
 
     names = ["APG", "DAgger", "PPO", "PI", "NMPC", "DP-plant", "DP-nominal", "APG+shield", "PI+filter"]
     inner = list(dict.fromkeys(_inner(n) for n in names))

@@ -79,13 +79,12 @@ def run(args: argparse.Namespace) -> int:
             return 0
     elif not args.run_dirs:
         raise ValueError("give a RUN_DIR or a --controller")
-    given = {k: v for k, v in (("filter_horizon", args.filter_horizon),
-                               ("filter_noise_sigmas", args.filter_noise_sigmas)) if v is not None}
     print(evaluate_runs(args.run_dirs, episodes=args.episodes, eval_seed=args.eval_seed, out=args.out,
                         force=args.force, oracle=args.oracle, nmpc=args.nmpc, shield=args.shield,
                         safety_filter=args.safety_filter, filter_seeds=args.filter_seeds,
                         filter_boundary=args.filter_boundary, workers=args.workers, safe_set=args.safe_set,
-                        window_margin=args.window_margin, **given).summary())
+                        window_margin=args.window_margin, filter_noise_sigmas=args.filter_noise_sigmas or 0.0,
+                        **({} if args.filter_horizon is None else {"filter_horizon": args.filter_horizon})).summary())
     return 0
 
 

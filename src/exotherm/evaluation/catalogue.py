@@ -283,9 +283,7 @@ class Filtered(ControllerSpec):
         guarded = widen_window(task, self.window_margin)
         return FilteredController(self.inner.build_python(model, task),
                                   make_safety_filter(model, guarded, self.boundary, self.resolution, self.safe_set,
-                                                     horizon=self.horizon,
-                                                     **({"noise_sigmas": float(self.noise_sigmas)}
-                                                        if self.noise_sigmas else {})),
+                                                     horizon=self.horizon, noise_sigmas=float(self.noise_sigmas)),
                                   name=self.name)
 
     def build_python(self, model: CSTRParams, task: TaskConfig) -> Any:

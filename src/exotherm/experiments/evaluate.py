@@ -321,10 +321,10 @@ def evaluate_runs(paths: Sequence[str | Path], episodes: int = DEFAULT_EPISODES,
         filter_seeds, filter_boundary = check_filter_seeds(filter_seeds), check_filter_boundary(filter_boundary)
         check_filter_horizon(filter_horizon)
         cat.Filtered(noise_sigmas=filter_noise_sigmas)  # its check, before anything is written
-        check_window_margin(window_margin, resolve_safe_set(filter_boundary, safe_set))
     elif safe_set is not None:
         check_safe_set(safe_set)
-    check_window_margin(window_margin, DEFAULT_SAFE_SET if safe_set is None else safe_set)
+    check_window_margin(window_margin, resolve_safe_set(filter_boundary, safe_set) if safety_filter
+                        else safe_set or DEFAULT_SAFE_SET)
     if window_margin and not (safety_filter or shield):
         raise ValueError("window_margin widens the window of the filter's or the shield's set: "
                          "give --filter or --shield")

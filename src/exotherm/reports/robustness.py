@@ -25,6 +25,7 @@ import pandas as pd
 from exotherm.evaluation.controllers import FILTER_SUFFIX, SHIELD_SUFFIX
 from exotherm.evaluation.perturbations import UNITS
 from exotherm.reports.figures import RC, distinct_colors, pyplot, save_figure
+from exotherm.reports.study import unfiltered
 from exotherm.reports.tables import Table
 from exotherm.rundir import layout
 
@@ -186,14 +187,6 @@ def _line_values(plan: dict, kind: str) -> list[tuple[Any, str]]:
 _STYLES = {SHIELD_SUFFIX: "--", FILTER_SUFFIX: ":"}
 
 
-def _inner(name: str) -> str:
-    """The controller inside a wrapped row (``PI+shield`` -> ``PI``): one colour for a controller alone and wrapped."""
-    for suffix in _STYLES:
-        if name.endswith(suffix):
-            return name[: -len(suffix)]
-    return name
-
-
 def _style(name: str) -> str:
     """The line style of a row: solid alone, dashed behind the shield, dotted behind the filter."""
     return next((s for suffix, s in _STYLES.items() if name.endswith(suffix)), "-")
@@ -216,7 +209,7 @@ def figures(folder: str | Path, out_dir: str | Path) -> dict[str, list[Path]]:
             vals = _line_values(plan, kind)
             categorical = isinstance(vals[0][0], list)
             fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.2))
-            colors = distinct_colors(list(dict.fromkeys(_inner(c) for c in plan["controllers"])))
+            colors = distinct_colors(list(dict.fromkeys(unfiltered(c) for c in plan["controllers"])))
             for c in plan["controllers"]:
                 xs, ys = [], {k: [] for k, _ in panels}
                 for i, (v, name) in enumerate(vals):
@@ -226,7 +219,7 @@ def figures(folder: str | Path, out_dir: str | Path) -> dict[str, list[Path]]:
                         for k, _ in panels:
                             ys[k].append(float(r.iloc[0][k]))
                 for ax, (k, _) in zip(axes, panels, strict=True):
-                    ax.plot(xs, ys[k], marker="o", ms=3, lw=1.3, color=colors[_inner(c)], ls=_style(c), label=c)
+                    ax.plot(xs, ys[k], marker="o", ms=3, lw=1.3, color=colors[unfiltered(c)], ls=_style(c), label=c)
             for ax, (k, lab) in zip(axes, panels, strict=True):
                 ax.set_xlabel(f"{kind} [{UNITS.get(kind, '')}]")
                 ax.set_ylabel(lab)
