@@ -151,3 +151,21 @@ def test_always_heating_behind_the_shield_fallback_alone_stays_below_t_hard_wher
     assert np.all(heat["T"][ok].max(axis=1) > task.hard_limit)
     assert np.all(filt["T"][ok].max(axis=1) <= task.hard_limit), filt["T"].max(axis=1)
     assert (filt["action"][ok] > -1.0).any()  # it lets some heating through: not full cooling throughout
+
+
+def test_the_time_blind_filters_fallback_does_not_infer_the_jump_from_the_windows_end():
+    """The time-blind set assumes the jump may come at any step: past the task's window its fallback still reads
+    the shield's before-the-jump row until the jump has been seen (the window-aware one reads the last row)."""
+    f = make_safety_filter(P, TASK, resolution=COARSE, horizon=5, max_iter=0, backup_check=False, safe_set="robust")
+    obs = np.array([0.5, 350.0, 0.0])
+    data, o = f.shield_table.data(), jnp.asarray(obs[:2], jnp.float32)
+
+    def bound(t: int, jumped: bool) -> float:
+        return float(Shield(P, TASK, 3.0).a_max(data, ShieldState(jnp.int32(t), jnp.bool_(jumped),
+                                                                   jnp.float32(jnp.inf)), o))
+
+    f._t = TASK.eval_disturbance_steps[1] + 1
+    assert bound(f._t, False) != bound(f._t, True)  # the two rows differ here: the test can tell them apart
+    assert f.shield_bound(obs) == bound(f._t, False)
+    f.disturbance_seen = True
+    assert f.shield_bound(obs) == bound(f._t, True)
